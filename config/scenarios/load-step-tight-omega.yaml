@@ -1,0 +1,10 @@
+description: Paper case 3, MPC with omega limits 0.85-1.10 and VSG at 1 % droop; Bus 7 load -160 MW at 0 s, +160 MW at 60 s.
+duration_s: 120.0
+controller: mpc
+parameters:
+  vsg.droop: 0.01
+  mpc_controller.slack.omega_min: 0.85
+  mpc_controller.slack.omega_max: 1.10
+events:
+  - {t_s: 0.0, kind: load_step, target: bus7, value_mw: -160.0, fraction: 0.0}
+  - {t_s: 60.0, kind: load_step, target: bus7, value_mw: 160.0, fraction: 0.0}

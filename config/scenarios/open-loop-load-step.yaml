@@ -1,0 +1,6 @@
+description: Bus 7 load -160 MW at 0 s, +160 MW at 60 s; fixed setpoints, no controllers (plant and grid only).
+duration_s: 120.0
+controller: none
+events:
+  - {t_s: 0.0, kind: load_step, target: bus7, value_mw: -160.0, fraction: 0.0}
+  - {t_s: 60.0, kind: load_step, target: bus7, value_mw: 160.0, fraction: 0.0}

@@ -1,0 +1,176 @@
+"""Load the ROS 2 parameter YAML of config/, apply scenario and command-line overrides, and
+turn sections into typed, validated settings.
+
+Parameter keys are dotted: `plant.waterway.c_s_s`, `vsg.droop` (the shared `/**` section) or
+`mpc_controller.solver` (a node's own section). The same keys serve scenario files and
+`vshp run --set KEY=VALUE`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .paths import config_dir, scenarios_dir
+from .settings.base import SettingsError, build
+from .settings.plant import SharedSettings
+from .settings.scenario import ScenarioSettings
+
+SHARED = "/**"
+
+
+class ConfigError(ValueError):
+    """A config or scenario file cannot be read; the message names the file."""
+
+
+def _read_yaml(path: Path) -> Any:
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+
+
+def _flatten(tree: Any, prefix: str, out: dict[str, str], origin: str) -> None:
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            _flatten(value, f"{prefix}.{key}" if prefix else str(key), out, origin)
+    else:
+        out[prefix] = origin
+
+
+def parse_value(text: str) -> Any:
+    """A --set value as YAML (numbers, true/false, lists), so `0.04` is a float, `pid` a string."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+@dataclass
+class Config:
+    """Parameters of every node: `sections[node_name]` and `sections['/**']`, with the file
+    each key came from."""
+
+    sections: dict[str, dict[str, Any]] = field(default_factory=dict)
+    origins: dict[str, str] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, folder: Path | None = None) -> Config:
+        folder = Path(folder) if folder else config_dir()
+        files = sorted(folder.glob("*.yaml"))
+        if not files:
+            raise ConfigError(f"{folder}: no parameter files (*.yaml)")
+        cfg = cls()
+        for path in files:
+            cfg.add_file(path)
+        return cfg
+
+    def add_file(self, path: Path) -> None:
+        data = _read_yaml(path)
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected 'node_name: ros__parameters: ...' sections")
+        for node, body in data.items():
+            if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
+                raise ConfigError(f"{path}: section '{node}' must hold exactly 'ros__parameters'")
+            params = body["ros__parameters"] or {}
+            section = self.sections.setdefault(str(node), {})
+            for key in params:
+                if key in section:
+                    raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
+            section.update(copy.deepcopy(params))
+            flat: dict[str, str] = {}
+            _flatten(params, "" if node == SHARED else str(node), flat, str(path))
+            self.origins.update(flat)
+
+    def _locate(self, key: str) -> tuple[str, list[str]]:
+        parts = key.split(".")
+        if parts[0] in self.sections.get(SHARED, {}):
+            return SHARED, parts
+        if parts[0] in self.sections and len(parts) > 1:
+            return parts[0], parts[1:]
+        known = sorted(set(self.sections.get(SHARED, {})) | (set(self.sections) - {SHARED}))
+        raise SettingsError(key, f"unknown parameter group '{parts[0]}'; known: {', '.join(known)}")
+
+    def set(self, key: str, value: Any, origin: str) -> None:
+        """Override one dotted key; the key must exist already (so typos fail loudly)."""
+        section, parts = self._locate(key)
+        node = self.sections[section]
+        for i, part in enumerate(parts[:-1]):
+            if not isinstance(node.get(part), dict):
+                raise SettingsError(key, f"'{'.'.join(parts[: i + 1])}' is not a parameter group", origin)
+            node = node[part]
+        if parts[-1] not in node:
+            raise SettingsError(key, "unknown parameter", origin)
+        if isinstance(node[parts[-1]], dict):
+            raise SettingsError(key, "is a group; set one of its parameters", origin)
+        node[parts[-1]] = value
+        self.origins[key] = origin
+
+    def origin(self, key: str) -> str:
+        while key:
+            if key in self.origins:
+                return self.origins[key]
+            key = key.rpartition(".")[0]
+        return "config/"
+
+    def shared(self) -> SharedSettings:
+        return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
+
+    def node(self, name: str, cls: type) -> Any:
+        if name not in self.sections:
+            raise SettingsError(name, "no ros__parameters section for this node in config/")
+        return build(cls, self.sections[name], name, self.origin)
+
+    def node_params(self, name: str) -> dict[str, Any]:
+        """The ROS 2 parameter file content one node needs: its own section and `/**`."""
+        out = {SHARED: {"ros__parameters": copy.deepcopy(self.sections.get(SHARED, {}))}}
+        if name in self.sections:
+            out[name] = {"ros__parameters": copy.deepcopy(self.sections[name])}
+        return out
+
+    def dump(self, path: Path) -> None:
+        """Write all sections as one ROS 2 parameter file (for --params-file)."""
+        body = {k: {"ros__parameters": v} for k, v in self.sections.items()}
+        path.write_text(yaml.safe_dump(body, sort_keys=False))
+
+
+def scenario_path(name: str) -> Path:
+    path = Path(name)
+    if path.suffix in (".yaml", ".yml") and path.exists():
+        return path
+    candidate = scenarios_dir() / f"{name}.yaml"
+    if not candidate.exists():
+        known = ", ".join(list_scenarios())
+        raise ConfigError(f"unknown scenario '{name}'; known: {known}")
+    return candidate
+
+
+def list_scenarios() -> list[str]:
+    return sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
+
+
+def load_scenario(name: str) -> ScenarioSettings:
+    path = scenario_path(name)
+    data = _read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping")
+    data = {"parameters": {}, "events": [], **{k: v for k, v in data.items() if v is not None}}
+    return build(ScenarioSettings, data, "", lambda _k: str(path))
+
+
+def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
+            folder: Path | None = None) -> tuple[ScenarioSettings, Config]:
+    """The scenario and the parameters with its overrides, then command-line ones, applied."""
+    scenario = load_scenario(scenario_name)
+    cfg = Config.load(folder)
+    for key, value in scenario.parameters.items():
+        cfg.set(key, value, f"scenario {scenario_path(scenario_name)}")
+    for key, value in (overrides or {}).items():
+        cfg.set(key, value, "--set")
+    return scenario, cfg

@@ -1,0 +1,1 @@
+"""Estimators and controllers (pure numpy/scipy/osqp/filterpy; no transport)."""

@@ -1,0 +1,1 @@
+"""Node logic as plain Python: inputs, outputs, period and step, knowing nothing of transport."""

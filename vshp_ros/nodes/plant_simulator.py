@@ -1,0 +1,142 @@
+"""plant_simulator: the VSHP plant and the grid, the time master of the loop.
+
+At tick k it integrates [t_(k-1), t_k) holding the newest commands (zero-order hold), applies
+the scenario's events due by t_k, and publishes /clock and the plant topics stamped t_k.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from .. import messages as m
+from ..models.optimal_speed import optimal_speed
+from ..models.plant import ANGLE, DELTA_F, H_ST, OMEGA, Q_HR, G, PlantModel, Q
+from ..settings.nodes import PlantSimulatorSettings
+from ..settings.plant import SharedSettings
+from ..settings.scenario import EventSettings
+from .base import (
+    CLOCK,
+    EVENTS,
+    MEASUREMENT,
+    SETPOINTS,
+    STATE,
+    VOLTAGE,
+    VSG_COMMAND,
+    Node,
+    Port,
+)
+
+NAME = "plant_simulator"
+
+
+def period_ticks(period_s: float, tick_s: float) -> int:
+    """A node period as a whole number of base ticks (DESIGN.md §2)."""
+    n = round(period_s / tick_s)
+    if n < 1 or abs(n * tick_s - period_s) > 1e-9:
+        raise ValueError(f"period {period_s} s is not a whole multiple of the {tick_s} s tick")
+    return n
+
+
+class PlantSimulator(Node):
+    name = NAME
+    inputs = (
+        Port(SETPOINTS, m.SETPOINTS, limits={"g_ref": (-1.0, 3.0), "p_g_ref": (-2.0, 3.0)}),
+        Port(VSG_COMMAND, m.CONVERTER_COMMAND, limits={"p_g_cmd": (-2.0, 3.0)}),
+    )
+    outputs = (
+        Port(CLOCK, m.CLOCK, qos="clock"),
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT),
+        Port(VOLTAGE, m.VOLTAGE_PHASOR),
+        Port(STATE, m.PLANT_STATE),
+        Port(EVENTS, m.GRID_EVENT, qos="latched"),
+    )
+
+    def __init__(self, shared: SharedSettings, own: PlantSimulatorSettings,
+                 events: Sequence[EventSettings] = ()):
+        super().__init__()
+        self.shared, self.own = shared, own
+        self.tick_s = own.period_s
+        self.period_ticks = 1
+        self.stale_after_s = own.stale_after_periods * own.period_s
+        self.model = PlantModel(shared)
+        self.x, self.p_g = self.model.stationary_state()
+        self.g_ref = self.x[G]
+        self.p_g_cmd = self.p_g
+        self.p_g_ref = self.p_g
+        self.pending = list(events)
+        for e in self.pending:
+            if e.kind == "unit_trip":
+                self.model.network.unit(e.target)  # unknown unit: fail before the run
+        self.t_last: float | None = None
+        self.rng = np.random.default_rng(own.noise.seed)
+
+    def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
+        if self.stale:  # hold the last commands: a stale setpoint is not trusted as new
+            return
+        sp, cmd = inputs.get(SETPOINTS), inputs.get(VSG_COMMAND)
+        if sp is not None:
+            self.g_ref, self.p_g_ref = sp.g_ref, sp.p_g_ref
+        if cmd is not None:
+            self.p_g_cmd = cmd.p_g_cmd
+
+    def _apply_events(self, t: float) -> list[Any]:
+        fired = []
+        net = self.model.network
+        while self.pending and self.pending[0].t_s <= t + 1e-9:
+            e = self.pending.pop(0)
+            if e.kind == "load_step":
+                net.add_load(e.value_mw)
+            else:
+                net.trip(e.target, e.value_mw, e.fraction)
+            h_grid = net.h_sys() * self.shared.grid.s_sys_mva / self.shared.plant.rating.s_v_mva
+            fired.append(m.make(m.GRID_EVENT, t, kind=e.kind, target=e.target, value_mw=e.value_mw,
+                                fraction=e.fraction, h_grid=h_grid))
+        return fired
+
+    def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        if self.t_last is not None:
+            self.x, self.p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
+                                                  t - self.t_last, self.own.substeps)
+        self.t_last = t
+        fired = self._apply_events(t)
+        self._apply_commands(inputs)
+        return self.publish(t, fired)
+
+    def publish(self, t: float, fired: list[Any]) -> dict[str, Any]:
+        x, p = self.x, self.shared.plant
+        c = p.converter
+        _, out = self.model.rates(x, self.p_g, self.g_ref)
+        truth = dict(g=x[G], h_st=x[H_ST], h=out.h, p_m=out.p_m, omega=x[OMEGA], p_g=self.p_g)
+        meas = dict(truth)
+        noise = self.own.noise
+        if noise.enabled:
+            for key in meas:
+                std = getattr(noise, key)
+                if std > 0:
+                    meas[key] += float(self.rng.normal(0.0, std))
+        net = self.model.network
+        s_sys, s_v = self.shared.grid.s_sys_mva, p.rating.s_v_mva
+        outputs: dict[str, Any] = {
+            CLOCK: m.clock(t),
+            MEASUREMENT: m.make(m.PLANT_MEASUREMENT, t, **meas),
+            VOLTAGE: m.make(m.VOLTAGE_PHASOR, t, magnitude=1.0,
+                            angle=math.remainder(x[ANGLE], 2 * math.pi)),
+            STATE: m.make(
+                m.PLANT_STATE, t, delta_f=x[DELTA_F], rocof=out.rocof, q=x[Q], q_hr=x[Q_HR],
+                g_ref=self.g_ref, omega_ref=optimal_speed(self.p_g, p.optimal_speed),
+                p_g_cmd=min(c.p_max, max(c.p_min, self.p_g_cmd)), p_g_ref=self.p_g_ref,
+                p_load=net.dp_load, p_units=out.dp_units,
+                h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], **truth,
+            ),
+        }
+        if fired:
+            outputs[EVENTS] = fired
+        return outputs
+
+
+def create(cfg: Any, scenario: Any) -> PlantSimulator:
+    return PlantSimulator(cfg.shared(), cfg.node(NAME, PlantSimulatorSettings), scenario.events)

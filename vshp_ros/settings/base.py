@@ -1,0 +1,138 @@
+"""Typed settings built from ROS 2 parameter YAML, validated on load.
+
+A settings class is a frozen dataclass whose fields are declared with `param()`: unit, source
+and allowed range live beside the field, as do-mpc's settings classes keep theirs. Values are
+never defaulted in code; they come from config/ (and scenario or command-line overrides).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import typing
+from collections.abc import Callable, Mapping
+from typing import Any
+
+
+class SettingsError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+    def __init__(self, key: str, problem: str, origin: str = ""):
+        self.key, self.problem, self.origin = key, problem, origin
+        where = f" (from {origin})" if origin else ""
+        super().__init__(f"parameter '{key}'{where}: {problem}")
+
+
+def param(
+    doc: str,
+    *,
+    unit: str = "pu",
+    source: str = "proposed",
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+) -> Any:
+    """Declare a settings field: `doc` says what it is, `unit` and `source` where it comes from;
+    `lo`/`hi` bound it (inclusive, or exclusive below with `lo_open`)."""
+    meta = dict(doc=doc, unit=unit, source=source, lo=lo, hi=hi, lo_open=lo_open, choices=choices)
+    return dataclasses.field(metadata=meta)
+
+
+Origin = Callable[[str], str]
+
+
+def _check_range(key: str, value: float, meta: Mapping[str, Any], origin: Origin) -> None:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    unit = meta.get("unit", "")
+    if lo is not None and (value <= lo if meta.get("lo_open") else value < lo):
+        rel = ">" if meta.get("lo_open") else ">="
+        raise SettingsError(key, f"{value} is out of range: must be {rel} {lo} {unit}", origin(key))
+    if hi is not None and value > hi:
+        raise SettingsError(key, f"{value} is out of range: must be <= {hi} {unit}", origin(key))
+
+
+def _convert(key: str, typ: Any, raw: Any, meta: Mapping[str, Any], origin: Origin) -> Any:
+    where = origin(key)
+    if dataclasses.is_dataclass(typ):
+        if not isinstance(raw, Mapping):
+            raise SettingsError(key, f"expected a group of parameters, got {raw!r}", where)
+        return build(typ, raw, key, origin)
+    org = typing.get_origin(typ)
+    if org is dict:
+        _, item = typing.get_args(typ)
+        if not isinstance(raw, Mapping):
+            raise SettingsError(key, "expected a group of named entries", where)
+        return {str(k): _convert(f"{key}.{k}", item, v, meta, origin) for k, v in raw.items()}
+    if org in (list, tuple):
+        (item, *_) = typing.get_args(typ)
+        if not isinstance(raw, list | tuple):
+            raise SettingsError(key, f"expected a list, got {raw!r}", where)
+        values = [_convert(f"{key}[{i}]", item, v, meta, origin) for i, v in enumerate(raw)]
+        return tuple(values)
+    if typ is object:
+        return raw
+    if typ is float:
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise SettingsError(key, f"expected a number, got {raw!r}", where)
+        value = float(raw)
+        if value != value or value in (float("inf"), float("-inf")):
+            raise SettingsError(key, f"expected a finite number, got {raw!r}", where)
+        _check_range(key, value, meta, origin)
+        return value
+    if typ is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise SettingsError(key, f"expected an integer, got {raw!r}", where)
+        _check_range(key, raw, meta, origin)
+        return raw
+    if typ is bool:
+        if not isinstance(raw, bool):
+            raise SettingsError(key, f"expected true or false, got {raw!r}", where)
+        return raw
+    if typ is str:
+        if not isinstance(raw, str):
+            raise SettingsError(key, f"expected a string, got {raw!r}", where)
+        choices = meta.get("choices")
+        if choices and raw not in choices:
+            raise SettingsError(key, f"{raw!r} is not one of {', '.join(choices)}", where)
+        return raw
+    raise TypeError(f"unsupported settings type {typ!r} for {key}")
+
+
+def build(cls: type, data: Mapping[str, Any], prefix: str = "", origin: Origin = lambda _: "") -> Any:
+    """Instantiate settings class `cls` from a parameter mapping, checking every key."""
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    join = (lambda n: f"{prefix}.{n}") if prefix else (lambda n: n)
+    unknown = [k for k in data if k not in names]
+    if unknown:
+        key = join(str(unknown[0]))
+        close = difflib.get_close_matches(str(unknown[0]), names, n=1)
+        hint = f"; did you mean '{join(close[0])}'?" if close else f"; known: {', '.join(names)}"
+        raise SettingsError(key, "unknown parameter" + hint, origin(key))
+    values = {}
+    for f in dataclasses.fields(cls):
+        key = join(f.name)
+        if f.name not in data:
+            raise SettingsError(key, "missing (every parameter must be set in config/)", origin(prefix))
+        values[f.name] = _convert(key, hints[f.name], data[f.name], f.metadata, origin)
+    try:
+        return cls(**values)
+    except SettingsError as err:  # cross-field checks in __post_init__ name a relative key
+        full = join(err.key)
+        raise SettingsError(full, err.problem, origin(full)) from None
+
+
+def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """(key, unit, source, doc) of every parameter of `cls`, for docs and `vshp params`."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        typ = hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            rows += describe(typ, key)
+        else:
+            m = f.metadata
+            rows.append((key, m.get("unit", ""), m.get("source", ""), m.get("doc", "")))
+    return rows

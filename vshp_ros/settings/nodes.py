@@ -1,0 +1,27 @@
+"""Settings of the plant simulator node (its own ros__parameters section)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import param
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    enabled: bool = param("add seeded Gaussian noise to PlantMeasurement")
+    seed: int = param("random seed of the sensor noise", unit="-", lo=0)
+    g: float = param("noise standard deviation of g", lo=0)
+    h_st: float = param("noise standard deviation of h_st", lo=0)
+    h: float = param("noise standard deviation of h", lo=0)
+    p_m: float = param("noise standard deviation of P_m", lo=0)
+    omega: float = param("noise standard deviation of omega", lo=0)
+    p_g: float = param("noise standard deviation of P_g", lo=0)
+
+
+@dataclass(frozen=True)
+class PlantSimulatorSettings:
+    period_s: float = param("simulation tick, the base tick T_b", unit="s", lo=0, lo_open=True)
+    substeps: int = param("RK4 substeps per tick", unit="-", lo=1, hi=1000)
+    noise: NoiseSettings
+    stale_after_periods: int = param("ticks after which commands count as stale", unit="ticks", lo=1)

@@ -1,0 +1,179 @@
+"""Physical parameters shared by every node (the `/**` section of config/plant.yaml)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .base import SettingsError, param
+
+
+@dataclass(frozen=True)
+class RatingSettings:
+    s_v_mva: float = param("VSHP rating, the per-unit base of every plant quantity", unit="MVA",
+                           source="inferred from the paper's numbers", lo=0, lo_open=True)
+    p_g0: float = param("initial converter power", source="inferred from the paper", lo=0, hi=1)
+    f_nominal_hz: float = param("nominal grid frequency", unit="Hz", lo=0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ServoSettings:
+    t_g_s: float = param("guide vane servo time constant T_G, eq. (1)", unit="s", lo=0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class WaterwaySettings:
+    t_w2_s: float = param("headrace tunnel water time constant T_w2, eq. (2)", unit="s", lo=0, lo_open=True)
+    c_s_s: float = param("surge tank capacity C_s, eq. (2)", unit="s", lo=0, lo_open=True)
+    f_p1: float = param("penstock friction factor f_p1", lo=0, hi=0.5)
+    f_p2: float = param("headrace tunnel friction factor f_p2", lo=0, lo_open=True, hi=0.5)
+    f_0: float = param("surge tank throttle loss factor f_0", lo=0, hi=0.5)
+
+    def __post_init__(self) -> None:
+        thoma = self.t_w2_s / (2 * self.f_p2)
+        if self.c_s_s <= thoma:
+            raise SettingsError(
+                "c_s_s",
+                f"{self.c_s_s} s breaks the Thoma condition C_s > T_w2/(2 f_p2) = {thoma:.3g} s: "
+                "the surge tank oscillation would grow",
+            )
+        if self.f_p1 + self.f_p2 >= 1:
+            raise SettingsError("f_p1", "f_p1 + f_p2 must be below 1 (no head left at rated flow)")
+
+
+@dataclass(frozen=True)
+class TurbineSettings:
+    t_w1_s: float = param("penstock water time constant T_w1, eq. (3)", unit="s", lo=0, lo_open=True)
+    alpha_1r_deg: float = param("rated guide vane angle alpha_1R", unit="deg", lo=0, lo_open=True, hi=45)
+    sigma: float = param("turbine speed-head coupling sigma", lo=0, hi=0.9)
+    q_r_over_q_rt: float = param("rated flow over turbine rated flow Q_R/Q_Rt", lo=0, lo_open=True)
+
+    @property
+    def alpha_1r(self) -> float:
+        return math.radians(self.alpha_1r_deg)
+
+    @property
+    def psi(self) -> float:
+        """psi = (1 - sigma)/(1 + sigma): puts best efficiency at q = g = omega = 1."""
+        return (1 - self.sigma) / (1 + self.sigma)
+
+    @property
+    def xi(self) -> float:
+        """xi = (1 + psi) cos(alpha_1R): unit power at q = g = omega = 1."""
+        return (1 + self.psi) * math.cos(self.alpha_1r)
+
+
+@dataclass(frozen=True)
+class GeneratorSettings:
+    h_s: float = param("inertia constant of turbine and generator H, eq. (4)", unit="s", lo=0, lo_open=True)
+    d: float = param("generator damping D, eq. (4)", lo=0)
+
+
+@dataclass(frozen=True)
+class ConverterSettings:
+    t_c_s: float = param("converter power response time constant T_c", unit="s", lo=0, lo_open=True)
+    p_min: float = param("converter power lower limit (no power from grid to generator)", source="paper", lo=0)
+    p_max: float = param("converter power upper limit", source="paper", lo=0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        if self.p_min >= self.p_max:
+            raise SettingsError("p_min", f"{self.p_min} must be below p_max {self.p_max}")
+
+
+@dataclass(frozen=True)
+class OptimalSpeedSettings:
+    """omega*(P_g) of eq. (8): piecewise linear through two knots with the paper's slopes."""
+
+    knots_p_g: tuple[float, ...] = param("P_g at the knots of eq. (8)", source="paper")
+    knots_omega: tuple[float, ...] = param("omega* at the knots of eq. (8)", source="paper")
+    slope_below: float = param("d omega*/d P_g below the first knot", source="paper")
+    slope_above: float = param("d omega*/d P_g above the last knot", source="paper")
+
+    def __post_init__(self) -> None:
+        if len(self.knots_p_g) != len(self.knots_omega) or len(self.knots_p_g) < 1:
+            raise SettingsError("knots_omega", "needs one omega* per knot_p_g")
+        if any(b <= a for a, b in zip(self.knots_p_g, self.knots_p_g[1:], strict=False)):
+            raise SettingsError("knots_p_g", "knots must increase")
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    rating: RatingSettings
+    servo: ServoSettings
+    waterway: WaterwaySettings
+    turbine: TurbineSettings
+    generator: GeneratorSettings
+    converter: ConverterSettings
+    optimal_speed: OptimalSpeedSettings
+
+    @property
+    def h_r_over_h_rt(self) -> float:
+        """H_R/H_Rt = 1/(1 - f_p1 - f_p2): rated head over turbine at rated flow."""
+        return 1.0 / (1.0 - self.waterway.f_p1 - self.waterway.f_p2)
+
+
+@dataclass(frozen=True)
+class UnitSettings:
+    s_mva: float = param("unit rating", unit="MVA", source="Kundur", lo=0, lo_open=True)
+    h_s: float = param("unit inertia constant on its own rating", unit="s", source="Kundur", lo=0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class GovernorSettings:
+    """Transient-droop hydro governor of each other unit (Kundur, Fig. 9.10)."""
+
+    r_p: float = param("permanent droop R_p", lo=0, lo_open=True)
+    r_t: float = param("transient droop R_T", lo=0, lo_open=True)
+    t_r_s: float = param("reset time T_R", unit="s", lo=0, lo_open=True)
+    t_g_s: float = param("gate servo time constant", unit="s", lo=0, lo_open=True)
+    t_w_s: float = param("water starting time T_W", unit="s", lo=0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class GridSettings:
+    s_sys_mva: float = param("grid base: total rating of the other units", unit="MVA", source="Kundur",
+                             lo=0, lo_open=True)
+    d_l: float = param("load damping D_l on the grid base", lo=0)
+    governor: GovernorSettings
+    units: dict[str, UnitSettings]
+
+    def __post_init__(self) -> None:
+        total = sum(u.s_mva for u in self.units.values())
+        if abs(total - self.s_sys_mva) > 1e-6 * self.s_sys_mva:
+            raise SettingsError("s_sys_mva", f"{self.s_sys_mva} MVA differs from the units' sum {total} MVA")
+
+
+@dataclass(frozen=True)
+class TsoSettings:
+    """Grid data the TSO supplies to the estimator and the MPC (paper, Section III-F)."""
+
+    h_g_s: float = param("mean grid inertia H_g", unit="s", source="paper", lo=0, lo_open=True)
+    h_g_base_mva: float = param("base of H_g", unit="MVA", source="paper", lo=0, lo_open=True)
+    d_m: float = param("grid damping D_m on the VSHP base", source="paper", lo=0)
+
+
+@dataclass(frozen=True)
+class VsgSettings:
+    """VSG law of eq. (5), P_g = P_g* - k_p delta_f - k_d d(delta_f)/dt, shared with the MPC model."""
+
+    droop: float = param("VSG droop (k_p = 1/droop)", source="paper", lo=0, lo_open=True, hi=1)
+    k_d_s: float = param("VSG derivative gain k_d", unit="s", source="proposed", lo=0)
+
+    @property
+    def k_p(self) -> float:
+        return 1.0 / self.droop
+
+
+@dataclass(frozen=True)
+class SharedSettings:
+    """Everything in the `/**` section: the plant, the grid, the TSO data and the VSG law."""
+
+    plant: PlantSettings
+    grid: GridSettings
+    tso: TsoSettings
+    vsg: VsgSettings
+
+    @property
+    def h_grid_v(self) -> float:
+        """Grid inertia on the VSHP base, H_g,v = H_g S_base / S_v (no omega_s factor in pu)."""
+        return self.tso.h_g_s * self.tso.h_g_base_mva / self.plant.rating.s_v_mva

@@ -1,0 +1,1 @@
+"""Runtimes that bind nodes to a transport: inproc (lockstep), dds, rclpy."""

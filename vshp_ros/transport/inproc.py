@@ -1,0 +1,42 @@
+"""In-process lockstep runtime (DESIGN.md §4): all nodes in one process, one loop,
+deterministic. At tick k the nodes due step in dataflow order, each with the newest inputs;
+a node later in the order therefore sees this tick's outputs of those before it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from ..nodes.base import Node
+
+Recorder = Callable[[str, Any], None]
+
+
+class LockstepRuntime:
+    def __init__(self, nodes: Sequence[Node], tick_s: float, recorder: Recorder | None = None):
+        self.nodes = list(nodes)
+        self.tick_s = tick_s
+        self.recorder = recorder
+        self._subscribers: dict[str, list[Node]] = {}
+        for node in self.nodes:
+            for port in node.inputs:
+                self._subscribers.setdefault(port.topic, []).append(node)
+
+    def publish(self, topic: str, msg: Any) -> None:
+        for node in self._subscribers.get(topic, ()):
+            node.receive(topic, msg)
+        if self.recorder is not None:
+            self.recorder(topic, msg)
+
+    def run(self, n_ticks: int, progress: Callable[[int, int], None] | None = None) -> None:
+        """Run ticks 0..n_ticks (inclusive: the last outputs are at n_ticks * tick_s)."""
+        for k in range(n_ticks + 1):
+            t = k * self.tick_s
+            for node in self.nodes:
+                if k % node.period_ticks == 0:
+                    for topic, out in node.tick(t).items():
+                        for msg in out if isinstance(out, list) else (out,):
+                            self.publish(topic, msg)
+            if progress is not None:
+                progress(k, n_ticks)
