@@ -1,0 +1,166 @@
+"""`vshp`: run scenarios, list them, run single nodes, inspect bags."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from .config import ConfigError, list_scenarios, load_scenario, parse_value
+from .settings.base import SettingsError
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
+
+    def __init__(self, label: str, stream: Any = sys.stderr):
+        self.label, self.stream = label, stream
+        self.tty = stream.isatty()
+        self.start = time.perf_counter()
+        self.shown = -1
+
+    def __call__(self, k: int, n: int) -> None:
+        pct = 100 * k // max(n, 1)
+        step = 1 if self.tty else 10
+        if pct // step == self.shown // step and k != n:
+            return
+        self.shown = pct
+        elapsed = time.perf_counter() - self.start
+        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+        line = f"{self.label} [{bar}] {pct:3d}%  {elapsed:5.1f} s"
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if k == n else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def _overrides(pairs: list[str]) -> dict[str, Any]:
+    out = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise SettingsError(pair, "--set takes KEY=VALUE, e.g. --set vsg.droop=0.04")
+        out[key.strip()] = parse_value(value)
+    return out
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    for name in list_scenarios():
+        sc = load_scenario(name)
+        print(f"{name:24s} {sc.controller:4s} {sc.duration_s:6.0f} s  {sc.description}")
+    return EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .orchestrator import RunRequest, run
+
+    if args.scenario == "paper":
+        from .paper import run_paper
+
+        out = Path(args.out or "runs/paper")
+        run_paper(out, backend=args.backend, clock=args.clock, overrides=_overrides(args.set),
+                  overwrite=args.overwrite, quiet=args.quiet)
+        print(f"paper figures and runs written to {out}/")
+        return EXIT_OK
+    out = Path(args.out or f"runs/{args.scenario}")
+    request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
+                         overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
+                         plots=not args.no_plots, realtime_factor=args.rtf)
+    progress = None if args.quiet else ProgressBar(f"{args.scenario} ({args.backend})")
+    result = run(request, progress)
+    p = result.metrics["paper"]
+    print(f"{args.scenario}: {result.metrics['duration_s']:.1f} s simulated in {result.wall_s:.2f} s; "
+          f"peak |Δf| {p['peak_abs_delta_f_pct']:.3f} %, ΔP_g(2 s) {p['p_g_change_at_2s']:+.3f} pu, "
+          f"h_st max {p['h_st_max']:.4f}, ω [{p['omega_min']:.4f}, {p['omega_max']:.4f}]")
+    print(f"outputs in {out}/ (timeseries.csv, metrics.json, plots/)")
+    return EXIT_OK
+
+
+def cmd_node(args: argparse.Namespace) -> int:
+    from .transport.node_main import main as node_main
+
+    return node_main(args.rest)
+
+
+def cmd_bag_info(args: argparse.Namespace) -> int:
+    from .bag import info
+
+    print(info(Path(args.bag)))
+    return EXIT_OK
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    from .paramdoc import parameter_table
+
+    print(parameter_table(args.node))
+    return EXIT_OK
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vshp", description=__doc__)
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("scenarios", help="list the scenarios in config/scenarios/")
+    s.set_defaults(func=cmd_scenarios)
+
+    r = sub.add_parser("run", help="run a scenario (or 'paper' for all of the paper's cases and figures)")
+    r.add_argument("scenario", help="scenario name (see `vshp scenarios`), a scenario .yaml path, or 'paper'")
+    r.add_argument("--backend", default="inproc", choices=("inproc", "dds", "rclpy"),
+                   help="inproc: one process, lockstep; dds: every node its own process over Cyclone DDS")
+    r.add_argument("--clock", default="sync", choices=("sync", "realtime"),
+                   help="dds/rclpy: sync = plant is time master (lockstep numbers); realtime = wall clock")
+    r.add_argument("--rtf", type=float, default=1.0, help="realtime clock: real-time factor (default 1)")
+    r.add_argument("--out", help="output folder (default runs/SCENARIO)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter, e.g. --set vsg.droop=0.04 (repeatable)")
+    r.add_argument("--duration", type=float, metavar="SECONDS", help="simulated time (default: the scenario's)")
+    r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=cmd_run)
+
+    n = sub.add_parser("node", help="run one node (e.g. on another host): vshp node NAME --backend dds ...",
+                       add_help=False)
+    n.add_argument("rest", nargs=argparse.REMAINDER)
+    n.set_defaults(func=cmd_node)
+
+    b = sub.add_parser("bag-info", help="summarise a rosbag2 bag without ROS")
+    b.add_argument("bag", help="bag folder, e.g. runs/load-step-1pct/bag")
+    b.set_defaults(func=cmd_bag_info)
+
+    pa = sub.add_parser("params", help="list every parameter with unit, source and meaning")
+    pa.add_argument("node", nargs="?", help="only this node's section")
+    pa.set_defaults(func=cmd_params)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="[%(levelname)s] %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (SettingsError, ConfigError, FileExistsError, ValueError) as err:
+        print(f"vshp: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("vshp: interrupted; no output written", file=sys.stderr)
+        return 130
+    except Exception as err:  # a failed run: say what failed, not only a traceback
+        from .orchestrator import RunError
+
+        if isinstance(err, RunError):
+            print(f"vshp: run failed: {err}", file=sys.stderr)
+            return EXIT_FAILED
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -14,7 +14,7 @@ float64 p_m          # turbine mechanical power
 float64 p_g          # converter output power
 float64 p_g_cmd      # converter power command applied (after [0, 1] clipping)
 float64 p_g_ref      # VSG power reference P_g* last received
-float64 p_load       # load change at the disturbed buses, on the grid base S_sys
-float64 p_units      # mechanical power change of the other units, on the grid base S_sys
+float64 p_load       # load change plus generation lost, on the VSHP base
+float64 p_units      # mechanical power change of the other units, on the VSHP base
 float64 h_grid       # grid inertia constant on the VSHP base (s), after any unit loss
 float64 angle        # voltage angle, rad, against the nominal frame

@@ -129,7 +129,7 @@ class PlantSimulator(Node):
                 m.PLANT_STATE, t, delta_f=x[DELTA_F], rocof=out.rocof, q=x[Q], q_hr=x[Q_HR],
                 g_ref=self.g_ref, omega_ref=optimal_speed(self.p_g, p.optimal_speed),
                 p_g_cmd=min(c.p_max, max(c.p_min, self.p_g_cmd)), p_g_ref=self.p_g_ref,
-                p_load=net.dp_load, p_units=out.dp_units,
+                p_load=net.dp_load * s_sys / s_v, p_units=out.dp_units * s_sys / s_v,
                 h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], **truth,
             ),
         }
