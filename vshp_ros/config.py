@@ -113,11 +113,14 @@ class Config:
         self.origins[key] = origin
 
     def origin(self, key: str) -> str:
-        while key:
-            if key in self.origins:
-                return self.origins[key]
-            key = key.rpartition(".")[0]
-        return "config/"
+        """The file that set `key` (or, for a group, one of its parameters)."""
+        probe = key
+        while probe:
+            if probe in self.origins:
+                return self.origins[probe]
+            probe = probe.rpartition(".")[0]
+        inside = next((f for k, f in self.origins.items() if k.startswith(key + ".")), None)
+        return inside or "config/"
 
     def shared(self) -> SharedSettings:
         return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)

@@ -8,9 +8,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from .results import KF_STATES, Timeseries  # noqa: E402
+from .results import KF_STATES, Timeseries
 
 # (column(s), y label): the panels of the paper's Figures 7 and 8.
 PANELS = (

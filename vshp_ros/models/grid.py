@@ -13,7 +13,8 @@ from ..settings.plant import GovernorSettings, GridSettings
 GOVERNOR_STATES = 3  # transient-droop lead-lag, gate, water column
 
 
-def governor_rates(z: float, gate: float, w: float, delta_f: float, gov: GovernorSettings) -> tuple[float, float, float, float]:
+def governor_rates(z: float, gate: float, w: float, delta_f: float,
+                   gov: GovernorSettings) -> tuple[float, float, float, float]:
     """Transient-droop hydro governor and turbine of one unit (Kundur, Fig. 9.10/9.12), on the
     unit's own base, driven by the grid frequency deviation:
       gate* = -(1/R_p) (1 + s T_R)/(1 + s T_R R_T/R_p) delta_f,  gate = gate*/(1 + s T_G),

@@ -1,0 +1,34 @@
+"""The layer contract (DESIGN.md §1) and lint are part of the test command."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_import_layers_hold():
+    exe = shutil.which("lint-imports")
+    if exe is None:
+        pytest.fail("import-linter is not installed: pip install -e '.[test]'")
+    res = subprocess.run([exe, "--config", str(ROOT / ".importlinter")], capture_output=True, text=True,
+                         cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "0 broken" in res.stdout
+
+
+def test_ruff_passes():
+    res = subprocess.run([sys.executable, "-m", "ruff", "check", "vshp_ros", "test", "bench"],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_no_rclpy_stand_in_in_the_tree():
+    offenders = [p for p in ROOT.rglob("rclpy*") if ".git" not in p.parts and p.suffix in ("", ".py")
+                 and p.name in ("rclpy", "rclpy.py")]
+    assert not offenders, offenders

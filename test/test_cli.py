@@ -1,0 +1,86 @@
+"""`vshp` as a user runs it: outputs, progress, and clear errors for bad input."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REQUIRED_COLUMNS = ["t", "delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega",
+                    "omega_ref", "p_m", "p_load"]
+
+
+def vshp(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "vshp_ros.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def test_scenarios_lists_the_design_scenarios():
+    res = vshp("scenarios")
+    assert res.returncode == 0, res.stderr
+    for name in ("steady", "load-step-1pct", "load-step-4pct", "load-step-tight-omega", "gen-trip-mpc",
+                 "gen-trip-pid"):
+        assert name in res.stdout
+
+
+def test_run_writes_timeseries_metrics_and_plots(tmp_path):
+    out = tmp_path / "run"
+    res = vshp("run", "open-loop-load-step", "--out", str(out), "--duration", "3")
+    assert res.returncode == 0, res.stderr
+    assert "100%" in res.stderr  # progress shown
+    with open(out / "timeseries.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0])[: len(REQUIRED_COLUMNS)] == REQUIRED_COLUMNS
+    assert len(rows) == 301  # one row per 10 ms tick, 0 .. 3 s
+    assert float(rows[-1]["t"]) == pytest.approx(3.0)
+    assert float(rows[-1]["delta_f"]) > 0  # load shed at t = 0 raises the frequency
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["extremes"]["delta_f"]["max"] == pytest.approx(max(float(r["delta_f"]) for r in rows))
+    assert metrics["extremes"]["h_st"]["final"] == pytest.approx(float(rows[-1]["h_st"]))
+    assert metrics["events"][0]["kind"] == "load_step"
+    png = (out / "plots" / "panels.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not (tmp_path / "run.partial").exists()
+
+
+def test_set_overrides_a_parameter(tmp_path):
+    out = tmp_path / "run"
+    res = vshp("run", "open-loop-load-step", "--out", str(out), "--duration", "2", "--set",
+               "plant.servo.t_g_s=0.5", "--no-plots", "-q")
+    assert res.returncode == 0, res.stderr
+    assert not (out / "plots" / "panels.png").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
+        (["run", "open-loop-load-step", "--set", "plant.servo.t_g_s=-1"], "plant.servo.t_g_s"),
+        (["run", "open-loop-load-step", "--set", "plant.servo.tgs=1"], "unknown parameter"),
+        (["run", "open-loop-load-step", "--set", "novalue"], "KEY=VALUE"),
+        (["run", "open-loop-load-step", "--duration", "-5"], "--duration must be positive"),
+    ],
+)
+def test_bad_input_exits_nonzero_with_a_message_and_no_output(tmp_path, args, message):
+    out = tmp_path / "run"
+    res = vshp(*args, "--out", str(out))
+    assert res.returncode == 2
+    assert message in res.stderr
+    assert "Traceback" not in res.stderr
+    assert not out.exists() and not (tmp_path / "run.partial").exists()
+
+
+def test_existing_output_is_not_clobbered(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}")
+    res = vshp("run", "open-loop-load-step", "--out", str(out), "--duration", "1", "-q")
+    assert res.returncode == 2 and "--overwrite" in res.stderr
+    assert (out / "metrics.json").read_text() == "{}"
+    res = vshp("run", "open-loop-load-step", "--out", str(out), "--duration", "1", "-q", "--overwrite")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "metrics.json").read_text())["ticks"] == 101
