@@ -54,6 +54,12 @@ class GridNetwork:
         self.settings = grid
         self.units = [GridUnit(name, u.s_mva, u.h_s) for name, u in grid.units.items()]
         self.dp_load = 0.0  # load change plus generation lost, on S_sys
+        self._refresh()
+
+    def _refresh(self) -> None:
+        s_sys = self.settings.s_sys_mva
+        self._h_sys = sum(u.online * u.h_s * u.s_mva for u in self.units) / s_sys
+        self._weights = [u.online * u.s_mva / s_sys for u in self.units]
 
     def unit(self, name: str) -> GridUnit:
         for u in self.units:
@@ -63,11 +69,11 @@ class GridNetwork:
 
     def h_sys(self) -> float:
         """Inertia of the connected units on the grid base S_sys."""
-        return sum(u.online * u.h_s * u.s_mva for u in self.units) / self.settings.s_sys_mva
+        return self._h_sys
 
     def weights(self) -> list[float]:
         """Each unit's connected rating as a share of S_sys (scales its governor's dP_m)."""
-        return [u.online * u.s_mva / self.settings.s_sys_mva for u in self.units]
+        return self._weights
 
     def add_load(self, mw: float) -> None:
         self.dp_load += mw / self.settings.s_sys_mva
@@ -78,3 +84,4 @@ class GridNetwork:
         unit = self.unit(name)
         unit.online *= 1.0 - fraction
         self.dp_load += lost_mw / self.settings.s_sys_mva
+        self._refresh()
