@@ -1,0 +1,92 @@
+"""Start every node of a scenario on ROS 2 Jazzy (rclpy), with the installed config/ parameters.
+
+    ros2 launch vshp_ros vshp.launch.py scenario:=load-step-1pct
+    ros2 launch vshp_ros vshp.launch.py scenario:=load-step-4pct clock:=realtime record:=true
+
+Arguments:
+  scenario  name in config/scenarios (or a scenario .yaml path)     default load-step-1pct
+  clock     sync (plant is time master, lockstep numbers) | realtime  default sync
+  rtf       real-time factor of the realtime clock                    default 1.0
+  duration  simulated seconds; 0 = the scenario's                     default 0
+  record    true: also `ros2 bag record -s mcap` of /vshp/* and /clock  default false
+  bag       output folder of the recording                             default vshp_bag_<scenario>
+
+Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` section and its
+own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
+runtime.* parameters. The plant publishes /clock; when it has run the last tick the launch
+shuts everything down (a recording is closed cleanly).
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from ament_index_python.packages import get_package_share_directory
+from launch.actions import DeclareLaunchArgument, EmitEvent, ExecuteProcess, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+# (ruff sorts `launch` as first-party because this repository has a launch/ folder)
+from launch import LaunchDescription
+
+ARGUMENTS = {
+    "scenario": ("load-step-1pct", "scenario name in config/scenarios, or a scenario .yaml path"),
+    "clock": ("sync", "sync: the plant is the time master (lockstep numbers); realtime: wall clock"),
+    "rtf": ("1.0", "real-time factor of the realtime clock"),
+    "duration": ("0", "simulated seconds; 0 = the scenario's duration"),
+    "record": ("false", "true: ros2 bag record -s mcap of /vshp/* and /clock"),
+    "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
+}
+RECORD_REGEX = r"^/vshp/.*|^/clock$"
+
+
+def _setup(context, *_args, **_kwargs):
+    # vshp_ros is imported here, not at the top, so the file stays loadable for inspection
+    from vshp_ros.config import load_scenario
+    from vshp_ros.nodes.registry import node_names
+    from vshp_ros.transport.rclpy_adapter.params import write_scenario_overrides
+
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    scenario = arg["scenario"]
+    record = arg["record"].lower() in ("true", "1", "yes")
+    config = Path(get_package_share_directory("vshp_ros")) / "config"
+    files = [str(p) for p in sorted(config.glob("*.yaml"))]
+    overrides = write_scenario_overrides(scenario, Path(tempfile.mkdtemp(prefix="vshp_launch_")) / "overrides.yaml",
+                                         config)
+    runtime = {
+        "use_sim_time": True,
+        "runtime.scenario": scenario,
+        "runtime.clock": arg["clock"],
+        "runtime.rtf": float(arg["rtf"]),
+        "runtime.duration_s": float(arg["duration"]),
+        "runtime.config_dir": str(config),
+    }
+    actions = []
+    for name in node_names(load_scenario(scenario)):
+        params = dict(runtime)
+        if name == "plant_simulator":
+            params["runtime.expect_recorder"] = record
+        node = Node(package="vshp_ros", executable=name, name=name, output="screen",
+                    parameters=[*files, str(overrides), params])
+        actions.append(node)
+        if name == "plant_simulator":
+            actions.append(RegisterEventHandler(OnProcessExit(
+                target_action=node,
+                on_exit=[EmitEvent(event=Shutdown(reason="plant_simulator ran its last tick"))])))
+    if record:
+        out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
+        actions.insert(0, ExecuteProcess(
+            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
+            output="screen"))
+    return actions
+
+
+def generate_launch_description() -> LaunchDescription:
+    return LaunchDescription([
+        *(DeclareLaunchArgument(name, default_value=default, description=doc)
+          for name, (default, doc) in ARGUMENTS.items()),
+        OpaqueFunction(function=_setup),
+    ])

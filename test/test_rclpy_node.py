@@ -1,0 +1,135 @@
+"""The rclpy adapter on a ROS 2 Jazzy machine (skipped where rclpy or vshp_msgs is missing).
+
+Run there with Ubuntu 24.04's pytest and the workspace sourced (docs/ros2.md):
+    python3 -m pytest test/test_rclpy_node.py
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("vshp_msgs")
+
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+
+from vshp_ros import messages as m  # noqa: E402
+from vshp_ros.config import Config  # noqa: E402
+from vshp_ros.nodes import base as topics  # noqa: E402
+from vshp_ros.orchestrator import RunRequest, run  # noqa: E402
+from vshp_ros.transport.rclpy_adapter import convert  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.node import VshpNode, qos_profile  # noqa: E402
+
+TYPES = [m.CLOCK, *m.msg_definitions()]
+
+
+def sample(typename: str):
+    if typename == m.CLOCK:
+        return m.clock(7.5)
+    _, fields = m.typestore().fielddefs[typename]
+    values = {}
+    for i, (name, (kind, spec)) in enumerate(fields):
+        if name == "header":
+            continue
+        if kind.name == "BASE":
+            base = spec[0]
+            values[name] = (f"{name}?" if base == "string" else True if base == "bool"
+                            else 2 + i if base.startswith(("int", "uint")) else 0.5 + i)
+        else:
+            values[name] = np.arange(spec[1] if kind.name == "ARRAY" else 4, dtype=np.float64) + i
+    return m.make(typename, 7.5, **values)
+
+
+@pytest.mark.parametrize("typename", TYPES)
+def test_our_cdr_is_rclpys_cdr_and_the_field_copy_agrees(typename):
+    msg = sample(typename)
+    ros_cls = convert.ros_class(typename)
+    ros = convert.to_ros(msg)
+    assert isinstance(ros, ros_cls)
+    assert bytes(serialize_message(ros)) == m.serialize(msg)
+    decoded = deserialize_message(m.serialize(msg), ros_cls)
+    assert m.serialize(convert.from_ros(decoded, typename)) == m.serialize(msg)
+
+
+def test_qos_profiles_are_those_of_design_section_5():
+    data, clock, latched = qos_profile("data"), qos_profile("clock"), qos_profile("latched")
+    assert (data.reliability, data.durability, data.depth) == (ReliabilityPolicy.RELIABLE,
+                                                               DurabilityPolicy.VOLATILE, 10)
+    assert (clock.reliability, clock.depth) == (ReliabilityPolicy.BEST_EFFORT, 1)
+    assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL
+
+
+@pytest.fixture
+def params_file(tmp_path):
+    path = tmp_path / "params.yaml"
+    Config.load().dump(path)
+    return path
+
+
+def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file),
+                     "-p", "runtime.scenario:=steady-open-loop", "-p", "runtime.duration_s:=0.05"])
+    nodes = []
+    try:
+        plant = VshpNode("plant_simulator")
+        listener = rclpy.create_node("vshp_test_listener")
+        nodes += [plant, listener]
+        got: list = []
+        listener.create_subscription(convert.ros_class(m.PLANT_MEASUREMENT), topics.MEASUREMENT, got.append,
+                                     qos_profile("data", 100))
+        assert (plant.get_name(), plant.get_namespace()) == ("plant_simulator", "/")
+        assert plant.get_parameter("plant.waterway.c_s_s").value == 25.0
+        assert plant.get_parameter("period_s").value == 0.01
+        executor = SingleThreadedExecutor()
+        executor.add_node(plant)
+        executor.add_node(listener)
+        plant.run_sync(executor)
+        end = time.monotonic() + 5.0
+        while len(got) < 6 and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        assert plant.stepper.stats.steps == 6
+        assert [msg.header.stamp.nanosec for msg in got] == [k * 10_000_000 for k in range(6)]
+        assert all(0.9 < msg.omega < 1.1 for msg in got)
+        (info,) = listener.get_publishers_info_by_topic(topics.MEASUREMENT)
+        assert info.node_name == "plant_simulator"
+        assert info.topic_type == m.PLANT_MEASUREMENT
+        assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+        (clock_info,) = listener.get_publishers_info_by_topic(topics.CLOCK)
+        assert clock_info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def _table(path):
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    return rows
+
+
+def test_vshp_run_on_rclpy_with_the_sync_clock_equals_the_inproc_run(tmp_path):
+    common = dict(scenario="load-step-1pct", duration_s=2.0, plots=False)
+    run(RunRequest(out=tmp_path / "inproc", backend="inproc", **common))
+    result = run(RunRequest(out=tmp_path / "rclpy", backend="rclpy", clock="sync", **common))
+    a, b = _table(tmp_path / "inproc" / "timeseries.csv"), _table(tmp_path / "rclpy" / "timeseries.csv")
+    assert len(a) == len(b) == 201
+    skip = {"mpc_solve_ms"}  # wall-clock timing
+    for ra, rb in zip(a, b, strict=True):
+        for col in ra:
+            if col in skip:
+                continue
+            try:
+                assert abs(float(ra[col]) - float(rb[col])) <= 1e-9, col
+            except ValueError:
+                assert ra[col] == rb[col], col
+    assert (tmp_path / "rclpy" / "bag" / "metadata.yaml").exists()
+    transport = result.metrics["transport"]
+    assert transport["backend"] == "rclpy"
+    assert sum(transport["sync_timeouts"].values()) == 0

@@ -1,0 +1,238 @@
+"""ROS 2 parameters <-> the project's Config (no rclpy needed).
+
+A node started with `--params-file config/plant.yaml ...` gets, as ROS 2 parameters, the
+`/**` section and its own section of every file, nested keys flattened with dots
+(`plant.waterway.c_s_s`, `noise.enabled`). `config_from_parameters` rebuilds the Config the
+node would have had in-process: the shared section and the node's own section from those
+parameters (unflattened), the other nodes' sections (e.g. the plant's base tick) from the
+config folder. Parameters under `runtime.` configure the adapter itself (RuntimeSettings).
+"""
+
+from __future__ import annotations
+
+import array
+import copy
+import dataclasses
+import logging
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from ...config import SHARED, Config, load_scenario
+from ...settings.base import SettingsError
+
+log = logging.getLogger("vshp_ros")
+
+ORIGIN = "ROS 2 parameter"
+RUNTIME = "runtime"
+#: parameters rclpy itself declares or reads, never part of the Config
+ROS_OWN = ("use_sim_time", "start_type_description_service")
+ROS_OWN_PREFIXES = ("qos_overrides.",)
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeSettings:
+    """How the adapter runs a node (`runtime.*` parameters)."""
+
+    scenario: str = "load-step-1pct"   # scenario name or .yaml path: events, controller, duration
+    clock: str = "sync"                # sync: the plant is the time master; realtime: timers
+    rtf: float = 1.0                   # realtime: real-time factor of the plant's wall timer
+    duration_s: float = 0.0            # simulated time; <= 0: the scenario's
+    timeout_s: float = 5.0             # sync: longest wait for owed inputs before stepping anyway
+    discovery_timeout_s: float = 60.0  # plant: longest wait for the other nodes to appear
+    config_dir: str = ""               # other nodes' sections; "": the installed config/
+    diagnostics_dir: str = ""          # write <node>.json there at exit ("" = don't)
+    expect_recorder: bool = False      # plant: also wait for a recorder on every topic
+    bag_path: str = ""                 # recorder: the bag folder to write
+    progress: bool = False             # plant: print "VSHP_PROGRESS k n" lines on stdout
+
+    def __post_init__(self) -> None:
+        if self.clock not in ("sync", "realtime"):
+            raise SettingsError(f"{RUNTIME}.clock", f"{self.clock!r} is not one of sync, realtime", ORIGIN)
+        for name in ("rtf", "timeout_s", "discovery_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise SettingsError(f"{RUNTIME}.{name}", f"must be > 0, got {getattr(self, name)}", ORIGIN)
+
+
+def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
+    """RuntimeSettings from `runtime.*` parameter values (names without the prefix)."""
+    fields = {f.name: f for f in dataclasses.fields(RuntimeSettings)}
+    out: dict[str, Any] = {}
+    for name, value in values.items():
+        if name not in fields:
+            raise SettingsError(f"{RUNTIME}.{name}", f"unknown parameter; known: {', '.join(fields)}", ORIGIN)
+        default = fields[name].default
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            value = float(value) if ok else value
+        else:
+            ok = isinstance(value, str)
+        if not ok:
+            raise SettingsError(f"{RUNTIME}.{name}", f"expected a {type(default).__name__}, got {value!r}", ORIGIN)
+        out[name] = value
+    return RuntimeSettings(**out)
+
+
+# -- flattening --------------------------------------------------------------------------------
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested parameters -> {dotted name: value}, as rcl names the parameters of a YAML file."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping):
+            if not value:
+                raise SettingsError(name, "an empty group cannot be a ROS 2 parameter")
+            out.update(flatten(value, name))
+        else:
+            out[name] = value
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """{dotted name: value} -> nested parameters (the inverse of flatten)."""
+    tree: dict[str, Any] = {}
+    for name in sorted(flat):
+        node = tree
+        parts = name.split(".")
+        for i, part in enumerate(parts[:-1]):
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise SettingsError(name, f"'{'.'.join(parts[:i + 1])}' is both a parameter and a group", ORIGIN)
+            node = child
+        if isinstance(node.get(parts[-1]), dict):
+            raise SettingsError(name, "is both a parameter and a group", ORIGIN)
+        node[parts[-1]] = flat[name]
+    return tree
+
+
+def plain_value(value: Any) -> Any:
+    """A parameter value as YAML would give it: rclpy's array.array / tuples become lists."""
+    if isinstance(value, array.array | tuple | list):
+        return [plain_value(v) for v in value]
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return value.tolist()
+    return value
+
+
+def ros_parameter_problem(value: Any) -> str | None:
+    """Why `value` cannot be a ROS 2 parameter (rcl's YAML parser would refuse it), or None."""
+    if value is None:
+        return "null is not a ROS 2 parameter value"
+    if isinstance(value, list):
+        if not value:
+            return "an empty list has no ROS 2 parameter type"
+        kinds = {bool if isinstance(v, bool) else type(v) for v in value}
+        if len(kinds) > 1 or not kinds <= {bool, int, float, str}:
+            return f"a ROS 2 array parameter holds one scalar type, got {sorted(k.__name__ for k in kinds)}"
+    elif not isinstance(value, bool | int | float | str):
+        return f"{type(value).__name__} is not a ROS 2 parameter type"
+    return None
+
+
+# -- what a node receives ----------------------------------------------------------------------
+def _matches(section: str, node_name: str) -> bool:
+    return section in ("/**", "/*", node_name, f"/{node_name}", f"/**/{node_name}")
+
+
+def parameters_from_files(files: Iterable[Path | str], node_name: str) -> dict[str, Any]:
+    """The parameters rcl gives `node_name` for `--params-file` files in this order (the later
+    file wins): the matching sections' ros__parameters, flattened."""
+    params: dict[str, Any] = {}
+    for path in files:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        for section, body in data.items():
+            if _matches(str(section), node_name):
+                params.update(flatten((body or {}).get("ros__parameters") or {}))
+    return params
+
+
+def split_parameters(node_name: str, params: Mapping[str, Any], base: Config
+                     ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """(shared, own, runtime) parameters, by the groups `base` knows; an unknown name fails."""
+    shared_groups = set(base.sections.get(SHARED, {}))
+    own_groups = set(base.sections.get(node_name, {}))
+    shared: dict[str, Any] = {}
+    own: dict[str, Any] = {}
+    runtime: dict[str, Any] = {}
+    for name, value in params.items():
+        first = name.split(".")[0]
+        if name in ROS_OWN or name.startswith(ROS_OWN_PREFIXES):
+            continue
+        if first == RUNTIME:
+            runtime[name[len(RUNTIME) + 1:]] = plain_value(value)
+        elif first in shared_groups:
+            shared[name] = plain_value(value)
+        elif first in own_groups:
+            own[name] = plain_value(value)
+        else:
+            known = sorted(shared_groups | own_groups)
+            raise SettingsError(name, f"unknown parameter for {node_name}; its groups are {', '.join(known)}",
+                                ORIGIN)
+    return shared, own, runtime
+
+
+def config_from_parameters(node_name: str, params: Mapping[str, Any], base: Config | None = None
+                           ) -> tuple[Config, RuntimeSettings]:
+    """The Config a node runs with, from the ROS 2 parameters it was given.
+
+    The shared (`/**`) and the node's own section are rebuilt from the parameters alone; a
+    section for which no parameter came falls back to `base` (with a warning). Other nodes'
+    sections come from `base` (default: the folder `runtime.config_dir`, else the installed
+    config/). The settings classes then validate every value as usual."""
+    if base is None:
+        folder = params.get(f"{RUNTIME}.config_dir") or None
+        base = Config.load(Path(folder) if folder else None)
+    shared, own, runtime = split_parameters(node_name, params, base)
+    cfg = Config(sections=copy.deepcopy(base.sections), origins=dict(base.origins))
+    for section, flat, prefix in ((SHARED, shared, ""), (node_name, own, f"{node_name}.")):
+        if not flat:
+            if section in base.sections:
+                log.warning("%s: no ROS 2 parameters for section '%s'; using %s", node_name, section,
+                            "the config folder")
+            continue
+        cfg.sections[section] = unflatten(flat)
+        for name in flat:
+            cfg.origins[prefix + name] = ORIGIN
+    return cfg, runtime_settings(runtime)
+
+
+# -- the other way: files for ros2 launch and ros2 run ---------------------------------------------
+def section_of(cfg: Config, key: str) -> tuple[str, str]:
+    """(section, parameter name in it) of a dotted override key such as `vsg.droop` (shared)
+    or `mpc_controller.solver.name` (the node's own)."""
+    first, _, rest = key.partition(".")
+    if first in cfg.sections.get(SHARED, {}):
+        return SHARED, key
+    if first in cfg.sections and first != SHARED and rest:
+        return first, rest
+    raise SettingsError(key, f"unknown parameter group '{first}'")
+
+
+def overrides_document(cfg: Config, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A ROS 2 parameter file body setting `overrides` (dotted keys, as in a scenario's
+    `parameters:` or `vshp run --set`) in the sections they belong to."""
+    sections: dict[str, dict[str, Any]] = {}
+    for key, value in overrides.items():
+        cfg.set(key, value, "override")  # the key must exist: a typo fails here, not in a node
+        section, name = section_of(cfg, key)
+        problem = ros_parameter_problem(value)
+        if problem:
+            raise SettingsError(key, problem)
+        sections.setdefault(section, {})[name] = value
+    return {section: {"ros__parameters": unflatten(flat)} for section, flat in sections.items()}
+
+
+def write_scenario_overrides(scenario: str, path: Path, folder: Path | None = None) -> Path:
+    """Write the scenario's parameter overrides as a ROS 2 parameter file (for the launch file:
+    pass it after the config/ files, so it wins)."""
+    sc = load_scenario(scenario)
+    body = overrides_document(Config.load(folder), sc.parameters)
+    # never an empty file (rcl's parser wants a node section): name the scenario there too
+    shared = body.setdefault(SHARED, {"ros__parameters": {}})["ros__parameters"]
+    shared[RUNTIME] = {"scenario": scenario}
+    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    return path

@@ -1,0 +1,98 @@
+"""The recorder of `vshp run --backend rclpy`: an rclpy node `vshp_recorder` subscribing (raw
+CDR) to every topic of the run and writing it to a rosbag2 bag with bag.BagWriter, each message
+at its header stamp (sim time), so the bag has the same order and times as the in-process run.
+
+It stops by itself once every regular topic has reached the stamp of its last tick (or on
+SIGINT/SIGTERM, or after `runtime.timeout_s` with nothing new once the run has started), and
+always closes the bag. (`ros2 launch ... record:=true` uses `ros2 bag record` instead.)
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node as RosNode
+
+from ...bag import BagWriter, stamp_from_cdr
+from ...config import ConfigError, load_scenario
+from ...nodes.registry import create_nodes
+from ...settings.base import SettingsError
+from .convert import ros_class
+from .node import parameters_of, qos_profile
+from .params import config_from_parameters
+from .sync import Graph
+
+NAME = "vshp_recorder"
+DEPTH = {"data": 1000, "clock": 100, "latched": 10}
+
+
+class Recorder(RosNode):
+    def __init__(self) -> None:
+        super().__init__(NAME, automatically_declare_parameters_from_overrides=True)
+        cfg, self.runtime = config_from_parameters(NAME, parameters_of(self))
+        if not self.runtime.bag_path:
+            raise ConfigError("runtime.bag_path: the recorder needs the bag folder to write")
+        scenario = load_scenario(self.runtime.scenario)
+        nodes = create_nodes(cfg, scenario)
+        self.graph = Graph.from_nodes(nodes, nodes[0].tick_s)
+        duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
+        n = int(round(duration / nodes[0].tick_s))
+        topics = self.graph.topics()
+        self.final = {t: k for t, k in self.graph.final_ticks(n).items() if topics[t][1] == "data"}
+        self.newest: dict[str, int] = {}
+        self.last_arrival: float | None = None
+        self.bag = BagWriter(Path(self.runtime.bag_path), [(t, typ, qos) for t, (typ, qos) in topics.items()],
+                             custom_data={"vshp_ros.scenario": self.runtime.scenario,
+                                          "vshp_ros.clock": self.runtime.clock})
+        try:
+            for topic, (typename, qos) in topics.items():
+                self.create_subscription(ros_class(typename), topic, self._writer(topic),
+                                         qos_profile(qos, DEPTH[qos]), raw=True)
+        except BaseException:
+            self.bag.close()
+            raise
+
+    def _writer(self, topic: str):
+        def callback(data: bytes) -> None:
+            stamp = stamp_from_cdr(data)
+            self.bag.write(topic, stamp, data)
+            self.newest[topic] = max(self.newest.get(topic, -1), round(stamp / self.graph.tick_ns))
+            self.last_arrival = time.monotonic()
+        return callback
+
+    @property
+    def complete(self) -> bool:
+        return all(self.newest.get(t, -1) >= k for t, k in self.final.items())
+
+    @property
+    def idle(self) -> bool:
+        return self.last_arrival is not None and time.monotonic() - self.last_arrival > self.runtime.timeout_s
+
+
+def main(argv: list[str] | None = None) -> int:
+    rclpy.init(args=sys.argv if argv is None else argv)
+    node = None
+    try:
+        node = Recorder()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while rclpy.ok() and not node.complete and not node.idle:
+            executor.spin_once(timeout_sec=0.1)
+        if not node.complete:
+            short = {t: (node.newest.get(t, -1), k) for t, k in node.final.items() if node.newest.get(t, -1) < k}
+            print(f"{NAME}: stopped before the last tick of {short}", file=sys.stderr)
+        return 0
+    except (SettingsError, ConfigError, ValueError) as err:
+        print(f"{NAME}: error: {err}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        return 0
+    finally:
+        if node is not None:
+            node.bag.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
