@@ -137,10 +137,20 @@ def _run_distributed(request: RunRequest, scenario: ScenarioSettings, cfg: Confi
     from .bag import read_messages
 
     if request.backend == "dds":
-        from .transport.dds.launcher import run_distributed
+        from .transport.dds.launcher import LaunchError, run_distributed
+
+        try:
+            extra = run_distributed(request, scenario, cfg, duration, partial, progress)
+        except LaunchError as err:
+            raise RunError(str(err)) from None
     else:
-        from .transport.rclpy_adapter.launcher import run_distributed
-    extra = run_distributed(request, scenario, cfg, duration, partial, progress)
+        from .transport.rclpy_adapter.launcher import LaunchError as RclpyLaunchError
+        from .transport.rclpy_adapter.launcher import run_distributed as run_rclpy
+
+        try:
+            extra = run_rclpy(request, scenario, cfg, duration, partial, progress)
+        except RclpyLaunchError as err:
+            raise RunError(str(err)) from None
     rec = Recorder()
     rec.feed(read_messages(partial / "bag"))
     return rec, extra
