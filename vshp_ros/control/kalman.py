@@ -1,0 +1,143 @@
+"""Kalman filter of the hydraulic states (paper, Section V) on `filterpy.kalman.KalmanFilter`.
+
+x = [g, q, q_hr, h_st], y = [g, h_st, h, P_m], u = [g*, omega]. The filter works in
+deviations from the initial stationary point x_0 (models.steady_state at P_g0, omega*(P_g0)).
+
+- linearisation "fixed" (the paper): eqs. (1)-(3) linearised once at x_0, discretised by
+  zero-order hold at the filter period; prediction and measurement are that linear model.
+- linearisation "extended": an extended KF; each step the nonlinear eqs. (1)-(3) predict
+  the state (RK4 with u held) and are re-linearised at the current estimate for the
+  covariance and the measurement Jacobian. Far from x_0 (after a load step g falls from 0.76
+  to below 0.3) the fixed model's P_m and h are biased and so are q and q_hr.
+- Q is a continuous-time intensity (the paper's filter is continuous-time), Q_d = Q T per
+  period; R is the covariance of one sample.
+- gain "covariance": the time-varying KF gain; "steady_state": the paper's gain from the
+  discrete algebraic Riccati equation (scipy solve_discrete_are) of the current linear model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+from scipy.linalg import solve_discrete_are
+
+from ..settings.plant import PlantSettings
+from . import kalman_model as km
+
+G_MIN = 1e-3  # the turbine model divides by g: evaluate it no closer to a closed vane
+
+
+@dataclass(frozen=True)
+class KalmanOptions:
+    period_s: float
+    linearisation: str  # "fixed" | "extended"
+    gain: str  # "covariance" | "steady_state"
+    q_diag_per_s: tuple[float, ...]  # process noise intensity (continuous time), pu^2/s
+    r_diag: tuple[float, ...]  # measurement noise covariance
+    p0_diag: tuple[float, ...]  # initial error covariance
+    substeps: int  # RK4 substeps of the nonlinear prediction
+
+
+def steady_state_gain(f: np.ndarray, h: np.ndarray, q: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steady-state KF gain K = P H' (H P H' + R)^-1 with P the prior covariance solving the
+    discrete algebraic Riccati equation P = F P F' - F P H'(H P H' + R)^-1 H P F' + Q.
+    Returns (K, P prior)."""
+    p = solve_discrete_are(f.T, h.T, q, r)
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+    return k, p
+
+
+class HydraulicKalmanFilter:
+    def __init__(self, plant: PlantSettings, opts: KalmanOptions, x_0: np.ndarray, u_0: np.ndarray):
+        if opts.linearisation not in ("fixed", "extended") or opts.gain not in ("covariance", "steady_state"):
+            raise ValueError(f"unknown Kalman filter option {opts.linearisation!r}/{opts.gain!r}")
+        self.plant, self.opts = plant, opts
+        self.x_0, self.u_0 = np.asarray(x_0, float), np.asarray(u_0, float)
+        self.y_0 = km.outputs(self.x_0, self.u_0, plant)
+        self.lin_0 = km.jacobians(self.x_0, self.u_0, plant)
+        f, g = km.discretise_zoh(self.lin_0.a, self.lin_0.b, opts.period_s)
+        kf = KalmanFilter(dim_x=4, dim_z=4, dim_u=2)
+        kf.x = np.zeros(4)
+        kf.F, kf.B, kf.H = f, g, self.lin_0.c.copy()
+        # the paper's filter is continuous-time: Q is an intensity, Q_d = Q T per period
+        kf.Q, kf.R = np.diag(opts.q_diag_per_s) * opts.period_s, np.diag(opts.r_diag)
+        kf.P = np.diag(opts.p0_diag)
+        self.kf = kf
+        self.steady = opts.gain == "steady_state"
+        if self.steady:
+            kf.K, kf.P = steady_state_gain(f, kf.H, kf.Q, kf.R)
+        self.u_prev: np.ndarray | None = None
+
+    @property
+    def x(self) -> np.ndarray:
+        """The estimate [g, q, q_hr, h_st] (absolute, per unit)."""
+        return self.x_0 + self.kf.x
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """Error covariance of the estimate (posterior; the Riccati prior's posterior in
+        steady-state mode)."""
+        if self.steady:
+            i_kh = np.eye(4) - self.kf.K @ self.kf.H
+            return i_kh @ self.kf.P
+        return self.kf.P
+
+    def set_estimate(self, x: np.ndarray) -> None:
+        self.kf.x = np.asarray(x, float) - self.x_0
+
+    def _safe(self, x: np.ndarray) -> np.ndarray:
+        x = np.array(x, float)
+        x[km.G] = max(x[km.G], G_MIN)
+        return x
+
+    def predict(self, u: np.ndarray) -> None:
+        """Propagate the estimate over one period with u = [g*, omega] held."""
+        kf, opts = self.kf, self.opts
+        if opts.linearisation == "fixed":
+            du = u - self.u_0
+            if self.steady:
+                kf.predict_steadystate(u=du)
+            else:
+                kf.predict(u=du)
+            return
+        x = self._safe(self.x)
+        lin = km.jacobians(x, u, self.plant)
+        f, _ = km.discretise_zoh(lin.a, lin.b, opts.period_s)
+        x_next = km.integrate(x, u, opts.period_s, opts.substeps, self.plant)
+        if self.steady:
+            kf.F = f
+        else:
+            kf.predict(F=f)
+        kf.x = x_next - self.x_0
+        kf.x_prior = kf.x.copy()
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> None:
+        """Correct with the measurement y = [g, h_st, h, P_m] taken with u = [g*, omega]."""
+        kf = self.kf
+        if self.opts.linearisation == "fixed":
+            z = y - self.y_0 - self.lin_0.d @ (u - self.u_0)
+        else:
+            x = self._safe(self.x)
+            lin = km.jacobians(x, u, self.plant)
+            kf.H = lin.c
+            # residual y - h(x, u) expressed as z - H dx, the form filterpy's update expects
+            z = y - km.outputs(x, u, self.plant) + lin.c @ kf.x
+            if self.steady:
+                kf.K, kf.P = steady_state_gain(kf.F, kf.H, kf.Q, kf.R)
+        if self.steady:
+            kf.update_steadystate(z)
+        else:
+            kf.update(z)
+
+    def step(self, y: np.ndarray, u: np.ndarray, u_interval: np.ndarray | None = None) -> np.ndarray:
+        """One filter period: predict over the period just ended with `u_interval` (the input
+        the plant had over it; default: the previous step's input held), then correct with y
+        measured now under input u. Returns the estimate."""
+        y, u = np.asarray(y, float), np.asarray(u, float)
+        if self.u_prev is not None:
+            self.predict(self.u_prev if u_interval is None else np.asarray(u_interval, float))
+        self.update(y, u)
+        self.u_prev = u
+        return self.x

@@ -1,0 +1,51 @@
+"""The paper's comparison controller: a PI speed governor of the guide vane (after Reigstad &
+Uhlen 2019, "Variable speed hydropower conversion and control"), on the speed error
+e = omega - omega*(P_g) with omega* of eq. (8), the VSG's power reference held."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PidOutput:
+    g_ref: float  # guide vane reference g*, after rate and range limits
+    error: float  # omega - omega*(P_g)
+    omega_ref: float
+    range_limited: bool
+    rate_limited: bool
+    integrating: bool  # false while anti-windup holds the integral
+
+
+class PidGovernor:
+    """g* = g_0 - (K_p e + K_i integral(e)): overspeed (e > 0) closes the vane. g* is range
+    limited to [g_min, g_max] and rate limited to rate_max per second; while a limit is active
+    and the error would push further into it, the integral is held (conditional-integration
+    anti-windup). Bumpless: the integral starts at zero and g_0 is the stationary opening."""
+
+    def __init__(self, k_p: float, k_i_per_s: float, g_min: float, g_max: float,
+                 rate_max_per_s: float, period_s: float, g_0: float):
+        self.k_p, self.k_i = k_p, k_i_per_s
+        self.g_min, self.g_max, self.rate_max = g_min, g_max, rate_max_per_s
+        self.period_s, self.g_0 = period_s, g_0
+        self.integral = 0.0
+        self.g_ref = g_0
+
+    def step(self, omega: float, omega_ref: float) -> PidOutput:
+        """One period with measured speed `omega` and optimal speed omega*(P_g) `omega_ref`."""
+        e = omega - omega_ref
+        trial = self.integral + e * self.period_s
+        raw = self.g_0 - (self.k_p * e + self.k_i * trial)
+        step_max = self.rate_max * self.period_s
+        lo = max(self.g_min, self.g_ref - step_max)
+        hi = min(self.g_max, self.g_ref + step_max)
+        g_ref = min(hi, max(lo, raw))
+        # integrating moves raw by -K_i e T: hold it when that pushes further past the limit
+        winding = (raw > hi and e < 0) or (raw < lo and e > 0)
+        if not winding:
+            self.integral = trial
+        range_limited = (raw > hi and hi == self.g_max) or (raw < lo and lo == self.g_min)
+        rate_limited = g_ref != raw and not range_limited
+        self.g_ref = g_ref
+        return PidOutput(g_ref=g_ref, error=e, omega_ref=omega_ref, range_limited=range_limited,
+                         rate_limited=rate_limited, integrating=not winding)

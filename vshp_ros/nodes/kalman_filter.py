@@ -1,0 +1,98 @@
+"""kalman_filter: estimates of the hydraulic states [g, q, q_hr, h_st] for the MPC."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .. import messages as m
+from ..control.kalman import HydraulicKalmanFilter, KalmanOptions
+from ..models.optimal_speed import optimal_speed
+from ..models.steady_state import hydraulic_steady_state
+from ..settings.kalman import KalmanFilterSettings
+from ..settings.nodes import PlantSimulatorSettings
+from ..settings.plant import SharedSettings
+from .base import KALMAN, MEASUREMENT, SETPOINTS, Node, Port
+from .plant_simulator import period_ticks
+
+NAME = "kalman_filter"
+
+
+class KalmanFilterNode(Node):
+    name = NAME
+    inputs = (
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"g": (-0.5, 2.0), "h_st": (-1.0, 3.0), "h": (-1.0, 3.0),
+                                                       "p_m": (-2.0, 3.0), "omega": (0.05, 3.0)}),
+        Port(SETPOINTS, m.SETPOINTS, limits={"g_ref": (-1.0, 3.0)}),
+    )
+    outputs = (Port(KALMAN, m.HYDRAULIC_ESTIMATE),)
+    required_inputs = (MEASUREMENT,)
+
+    def __init__(self, shared: SharedSettings, own: KalmanFilterSettings, tick_s: float):
+        super().__init__()
+        self.tick_s = tick_s
+        self.period_ticks = period_ticks(own.period_s, tick_s)
+        self.stale_after_s = own.stale_after_periods * own.period_s
+        plant = shared.plant
+        omega_0 = optimal_speed(plant.rating.p_g0, plant.optimal_speed)
+        hp = hydraulic_steady_state(plant.rating.p_g0, omega_0, plant)
+        opts = KalmanOptions(period_s=own.period_s, linearisation=own.linearisation, gain=own.gain,
+                             q_diag_per_s=own.q_diag_per_s, r_diag=own.r_diag, p0_diag=own.p0_diag,
+                             substeps=own.substeps)
+        self.filter = HydraulicKalmanFilter(plant, opts, np.array([hp.g, hp.q, hp.q_hr, hp.h_st]),
+                                            np.array([hp.g, omega_0]))
+        self.setpoint_delay_s = own.setpoint_delay_s
+        self._last_meas_ns: int | None = None
+        self._t_prev: float | None = None
+        self._omega_prev = omega_0
+        self._g_in_force = hp.g  # g* the plant had at the previous step
+        self.updates = 0
+        self.predict_only_steps = 0
+
+    def _interval_g_ref(self, t: float, sp: Any) -> tuple[float, float]:
+        """(g* averaged over the period just ended, g* in force at t): the newest setpoint
+        takes effect `setpoint_delay_s` after its stamp, possibly inside the period."""
+        g_start = self._g_in_force
+        if sp is None:
+            return g_start, g_start
+        t_apply = m.stamp_ns(sp) * 1e-9 + self.setpoint_delay_s
+        g_new = sp.g_ref
+        if t_apply >= t - 1e-9:
+            return g_start, g_start
+        if self._t_prev is None or t_apply <= self._t_prev + 1e-9:
+            return g_new, g_new
+        frac = (t_apply - self._t_prev) / (t - self._t_prev)
+        return frac * g_start + (1.0 - frac) * g_new, g_new
+
+    def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        meas, sp = inputs[MEASUREMENT], inputs[SETPOINTS]
+        if meas is None:
+            return {}
+        g_mean, g_now = self._interval_g_ref(t, sp)
+        fresh = not self.stale and m.stamp_ns(meas) != self._last_meas_ns
+        omega = meas.omega if fresh else self._omega_prev
+        if self._t_prev is not None:
+            self.filter.predict(np.array([g_mean, 0.5 * (self._omega_prev + omega)]))
+        if fresh:
+            self._last_meas_ns = m.stamp_ns(meas)
+            self.filter.update(np.array([meas.g, meas.h_st, meas.h, meas.p_m]), np.array([g_now, omega]))
+            self.updates += 1
+        else:  # no new measurement: predict only
+            self.predict_only_steps += 1
+        self._t_prev, self._omega_prev, self._g_in_force = t, omega, g_now
+        x = self.filter.x
+        return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, g=x[0], q=x[1], q_hr=x[2], h_st=x[3],
+                               covariance=self.filter.covariance.reshape(16))}
+
+    def diagnostics(self) -> dict[str, Any]:
+        out = super().diagnostics()
+        out.update(updates=self.updates, predict_only_steps=self.predict_only_steps,
+                   linearisation=self.filter.opts.linearisation, gain=self.filter.opts.gain)
+        return out
+
+
+def create(cfg: Any, scenario: Any) -> KalmanFilterNode:
+    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    return KalmanFilterNode(cfg.shared(), cfg.node(NAME, KalmanFilterSettings), tick_s)

@@ -1,0 +1,67 @@
+"""pid_governor: the paper's comparison turbine controller (replaces mpc_controller): a PI
+guide vane governor on omega - omega*(P_g), with P_g* held at P_g0."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from .. import messages as m
+from ..control.pid_governor import PidGovernor
+from ..models.optimal_speed import optimal_speed
+from ..models.steady_state import hydraulic_steady_state
+from ..settings.controllers import PidGovernorSettings
+from ..settings.nodes import PlantSimulatorSettings
+from ..settings.plant import SharedSettings
+from .base import MEASUREMENT, SETPOINTS, Node, Port
+from .plant_simulator import period_ticks
+
+NAME = "pid_governor"
+
+
+class PidGovernorNode(Node):
+    name = NAME
+    inputs = (Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"omega": (0.05, 3.0), "p_g": (-2.0, 3.0)}),)
+    outputs = (Port(SETPOINTS, m.SETPOINTS),)
+
+    def __init__(self, shared: SharedSettings, own: PidGovernorSettings, tick_s: float):
+        super().__init__()
+        self.own = own
+        self.tick_s = tick_s
+        self.period_ticks = period_ticks(own.period_s, tick_s)
+        self.stale_after_s = own.stale_after_periods * own.period_s
+        plant = shared.plant
+        self.speed_curve = plant.optimal_speed
+        self.p_g_ref = plant.rating.p_g0
+        g_0 = hydraulic_steady_state(self.p_g_ref, optimal_speed(self.p_g_ref, self.speed_curve), plant).g
+        self.governor = PidGovernor(own.k_p, own.k_i_per_s, own.g_ref_min, own.g_ref_max,
+                                    own.rate_max_per_s, own.period_s, g_0)
+        self.rate_limited_steps = 0
+        self.range_limited_steps = 0
+        self.held_steps = 0
+
+    def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        meas = inputs[MEASUREMENT]
+        if meas is None or self.stale:  # no (fresh) speed: hold g*
+            self.held_steps += meas is not None
+        else:
+            out = self.governor.step(meas.omega, optimal_speed(meas.p_g, self.speed_curve))
+            self.rate_limited_steps += out.rate_limited
+            self.range_limited_steps += out.range_limited
+        return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=self.p_g_ref, g_ref=self.governor.g_ref, source="pid")}
+
+    def hard_limits(self) -> dict[str, float]:
+        """The g* limits this controller promises, for the run's violation check."""
+        return {"g_ref_min": self.own.g_ref_min, "g_ref_max": self.own.g_ref_max,
+                "g_ref_rate_max_per_s": self.own.rate_max_per_s, "setpoint_period_s": self.own.period_s}
+
+    def diagnostics(self) -> dict[str, Any]:
+        out = super().diagnostics()
+        out.update(rate_limited_steps=self.rate_limited_steps, range_limited_steps=self.range_limited_steps,
+                   held_steps=self.held_steps, k_p=self.own.k_p, k_i_per_s=self.own.k_i_per_s)
+        return out
+
+
+def create(cfg: Any, scenario: Any) -> PidGovernorNode:
+    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    return PidGovernorNode(cfg.shared(), cfg.node(NAME, PidGovernorSettings), tick_s)

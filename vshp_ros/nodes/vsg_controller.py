@@ -1,0 +1,58 @@
+"""vsg_controller: the grid converter's power command from the VSG law, eq. (5)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from .. import messages as m
+from ..control.vsg import vsg_power
+from ..settings.controllers import VsgControllerSettings
+from ..settings.nodes import PlantSimulatorSettings
+from ..settings.plant import SharedSettings
+from .base import FREQUENCY, SETPOINTS, VSG_COMMAND, Node, Port
+from .plant_simulator import period_ticks
+
+NAME = "vsg_controller"
+
+
+class VsgController(Node):
+    name = NAME
+    inputs = (
+        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits={"delta_f": (-0.5, 0.5), "rocof": (-10.0, 10.0)}),
+        Port(SETPOINTS, m.SETPOINTS, limits={"p_g_ref": (-2.0, 3.0)}),
+    )
+    outputs = (Port(VSG_COMMAND, m.CONVERTER_COMMAND),)
+
+    def __init__(self, shared: SharedSettings, own: VsgControllerSettings, tick_s: float):
+        super().__init__()
+        self.tick_s = tick_s
+        self.period_ticks = period_ticks(own.period_s, tick_s)
+        self.stale_after_s = own.stale_after_periods * own.period_s
+        self.vsg = shared.vsg
+        self.converter = shared.plant.converter
+        self.p_g_ref = shared.plant.rating.p_g0  # until the first setpoint arrives
+        self.saturated_steps = 0
+        self.held_ref_steps = 0
+
+    def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        freq, sp = inputs[FREQUENCY], inputs[SETPOINTS]
+        if SETPOINTS in self.stale:
+            self.held_ref_steps += 1  # keep the last P_g*: a stale reference is not trusted as new
+        elif sp is not None:
+            self.p_g_ref = sp.p_g_ref
+        delta_f, rocof = (freq.delta_f, freq.rocof) if freq is not None else (0.0, 0.0)
+        c = self.converter
+        out = vsg_power(self.p_g_ref, delta_f, rocof, self.vsg.k_p, self.vsg.k_d_s, c.p_min, c.p_max)
+        self.saturated_steps += out.saturated
+        return {VSG_COMMAND: m.make(m.CONVERTER_COMMAND, t, p_g_cmd=out.p_g_cmd, saturated=out.saturated)}
+
+    def diagnostics(self) -> dict[str, Any]:
+        out = super().diagnostics()
+        out.update(saturated_steps=self.saturated_steps, held_reference_steps=self.held_ref_steps)
+        return out
+
+
+def create(cfg: Any, scenario: Any) -> VsgController:
+    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    return VsgController(cfg.shared(), cfg.node(NAME, VsgControllerSettings), tick_s)

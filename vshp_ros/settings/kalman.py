@@ -1,0 +1,34 @@
+"""Settings of the kalman_filter node (paper, Section V; DESIGN.md §8-9)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import SettingsError, param
+
+
+@dataclass(frozen=True)
+class KalmanFilterSettings:
+    period_s: float = param("filter period (also its discretisation step)", unit="s", lo=0, lo_open=True)
+    stale_after_periods: int = param("periods without a new measurement before it is stale (then predict only)",
+                                     unit="periods", lo=1)
+    linearisation: str = param("'fixed': linearised once at the initial stationary point (the paper); "
+                               "'extended': nonlinear prediction, re-linearised at the estimate (EKF)",
+                               unit="-", choices=("fixed", "extended"))
+    gain: str = param("'covariance': time-varying KF gain; 'steady_state': the Riccati (DARE) gain as "
+                      "in the paper", unit="-", choices=("covariance", "steady_state"))
+    setpoint_delay_s: float = param("time from a setpoint's stamp until the plant applies it (the plant takes "
+                                    "commands at its next tick); places the g* change inside the period",
+                                    unit="s", lo=0)
+    substeps: int = param("RK4 substeps of the nonlinear prediction per period", unit="-", lo=1, hi=100)
+    q_diag_per_s: tuple[float, ...] = param("process noise intensity (continuous time, Q_d = Q T), diagonal "
+                                            "[g, q, q_hr, h_st]", unit="pu^2/s", lo=0, lo_open=True)
+    r_diag: tuple[float, ...] = param("measurement noise covariance, diagonal [g, h_st, h, P_m]",
+                                      unit="pu^2", lo=0, lo_open=True)
+    p0_diag: tuple[float, ...] = param("initial error covariance, diagonal [g, q, q_hr, h_st]",
+                                       unit="pu^2", lo=0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        for key in ("q_diag_per_s", "r_diag", "p0_diag"):
+            if len(getattr(self, key)) != 4:
+                raise SettingsError(key, f"needs 4 values, got {len(getattr(self, key))}")
