@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: see vshp_ros/__init__.py
+
 import pytest
 
 from vshp_ros.config import Config

@@ -190,12 +190,22 @@ def compute_metrics(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) 
             "iterations_max": int(max(f["iterations"] for _, f in diag)),
             "slack_max": {k: float(max(f[f"slack_{k}"] for _, f in diag)) for k in ("q", "h_st", "omega")},
         }
-    if "g_hat" in ts:
-        out["kalman_rmse"] = {
-            s: float(np.sqrt(np.nanmean((ts[f"{s}_hat"] - ts[s]) ** 2))) for s in KF_STATES
-        }
+    kf = kalman_rmse(rec)
+    if kf:
+        out["kalman_rmse"] = kf
     out["events"] = rec.events
     return out
+
+
+def kalman_rmse(rec: Recorder) -> dict[str, float]:
+    """RMS error of each Kalman estimate against the true state at the estimate's own stamp
+    (the filter runs every 20 ms; holding its output over the 10 ms ticks would add its lag)."""
+    estimates = rec.topics.get(topics.KALMAN, [])
+    truth = {stamp: f for stamp, f in rec.topics.get(topics.STATE, [])}
+    pairs = [(f, truth[s]) for s, f in estimates if s in truth]
+    if not pairs:
+        return {}
+    return {s: float(np.sqrt(np.mean([(e[s] - x[s]) ** 2 for e, x in pairs]))) for s in KF_STATES}
 
 
 def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, float]:
