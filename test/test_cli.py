@@ -84,3 +84,13 @@ def test_existing_output_is_not_clobbered(tmp_path):
     res = vshp("run", "open-loop-load-step", "--out", str(out), "--duration", "1", "-q", "--overwrite")
     assert res.returncode == 0, res.stderr
     assert json.loads((out / "metrics.json").read_text())["ticks"] == 101
+
+
+def test_params_lists_every_node_with_units():
+    res = vshp("params")
+    assert res.returncode == 0, res.stderr
+    for key in ("plant.waterway.c_s_s", "vsg.droop", "plant_simulator.substeps", "mpc_controller.slack.omega_min",
+                "kalman_filter.period_s", "pid_governor.k_p", "vsg_controller.period_s", "pll_estimator.period_s"):
+        assert key in res.stdout
+    res = vshp("params", "nope")
+    assert res.returncode == 2 and "no parameter section 'nope'" in res.stderr

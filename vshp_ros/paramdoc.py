@@ -11,6 +11,11 @@ from .settings.plant import SharedSettings
 # node name -> (settings module, class name); a node without settings is left out.
 NODE_SETTINGS = {
     "plant_simulator": ("vshp_ros.settings.nodes", "PlantSimulatorSettings"),
+    "pll_estimator": ("vshp_ros.settings.estimator", "PllEstimatorSettings"),
+    "kalman_filter": ("vshp_ros.settings.kalman", "KalmanFilterSettings"),
+    "mpc_controller": ("vshp_ros.settings.mpc", "MpcSettings"),
+    "pid_governor": ("vshp_ros.settings.controllers", "PidGovernorSettings"),
+    "vsg_controller": ("vshp_ros.settings.controllers", "VsgControllerSettings"),
 }
 
 
@@ -25,10 +30,9 @@ def parameter_table(only: str | None = None) -> str:
     cfg = Config.load()
     sections = [("/**", SharedSettings, "")]
     for node in sorted(set(cfg.sections) - {"/**"}):
-        module, cls = NODE_SETTINGS.get(node, (None, None))
-        settings_cls = getattr(importlib.import_module(module), cls) if module else _discover(node)
-        if settings_cls is not None:
-            sections.append((node, settings_cls, node))
+        if node in NODE_SETTINGS:
+            module, cls = NODE_SETTINGS[node]
+            sections.append((node, getattr(importlib.import_module(module), cls), node))
     lines = []
     for section, cls, prefix in sections:
         if only and only not in (section, prefix):
@@ -38,15 +42,7 @@ def parameter_table(only: str | None = None) -> str:
             value = _lookup(cfg.sections[section], key)
             full = f"{prefix}.{key}" if prefix else key
             lines.append(f"  {full:44s} = {value!s:18s} {unit:8s} {source:10s} {doc}")
-    if only and len(lines) == 0:
+    if only and not lines:
         raise ValueError(f"no parameter section '{only}'; known: {', '.join(s for s, _, _ in sections)}")
     return "\n".join(lines)
 
-
-def _discover(node: str):
-    """A node module names its settings class in SETTINGS."""
-    try:
-        module = importlib.import_module(f"vshp_ros.nodes.{node}")
-    except ImportError:
-        return None
-    return getattr(module, "SETTINGS", None)

@@ -134,5 +134,6 @@ def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
             rows += describe(typ, key)
         else:
             m = f.metadata
-            rows.append((key, m.get("unit", ""), m.get("source", ""), m.get("doc", "")))
+            unit = "-" if typ in (bool, str) else m.get("unit", "")
+            rows.append((key, unit, m.get("source", ""), m.get("doc", "")))
     return rows
