@@ -1,0 +1,88 @@
+"""mpc_controller: the MPC of DESIGN.md §9 every 200 ms. Reads the KF's hydraulic estimate, the
+PLL's Δf, the power balance P_pb (with H_g,v, so a unit trip updates the model) and the
+measured ω and P_g; publishes the setpoints (P_g*, g*) and its diagnostics."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from .. import messages as m
+from ..control.mpc.controller import MpcController, MpcInputs, MpcOutput
+from ..settings.mpc import MpcSettings
+from ..settings.nodes import PlantSimulatorSettings
+from ..settings.plant import SharedSettings
+from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, POWER_BALANCE, SETPOINTS, Node, Port
+from .plant_simulator import period_ticks
+
+NAME = "mpc_controller"
+
+
+def _finite(x: float) -> float:
+    """Messages carry no NaN (receivers reject them): an unknown cost or ω* goes out as 0."""
+    return x if math.isfinite(x) else 0.0
+
+
+class MpcControllerNode(Node):
+    name = NAME
+    inputs = (
+        Port(KALMAN, m.HYDRAULIC_ESTIMATE,
+             limits={"g": (0.0, 2.0), "q": (-1.0, 3.0), "q_hr": (-1.0, 3.0), "h_st": (0.0, 3.0)}),
+        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits={"delta_f": (-0.5, 0.5), "rocof": (-10.0, 10.0)}),
+        Port(POWER_BALANCE, m.POWER_BALANCE, limits={"p_pb": (-10.0, 10.0), "h_grid": (0.0, 1e4)}),
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"omega": (0.05, 3.0), "p_g": (-2.0, 3.0)}),
+    )
+    outputs = (Port(SETPOINTS, m.SETPOINTS), Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
+
+    def __init__(self, shared: SharedSettings, own: MpcSettings, tick_s: float, solver: str | None = None):
+        super().__init__()
+        self.own = own
+        self.tick_s = tick_s
+        self.period_ticks = period_ticks(own.period_s, tick_s)
+        self.stale_after_s = own.stale_after_periods * own.period_s
+        self.controller = MpcController(shared, own, solver)
+        self.waiting_steps = 0
+
+    def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        kf, fr, pb, meas = (inputs[p.topic] for p in self.inputs)
+        ctl = self.controller
+        if kf is None or fr is None or pb is None or meas is None:
+            self.waiting_steps += 1  # nothing to act on yet: the plant holds its initial commands
+            return {}
+        if self.stale and ctl.u_applied is not None:
+            out = ctl.stale_step()
+        else:
+            out = ctl.step(MpcInputs(delta_f=fr.delta_f, rocof=fr.rocof, g=kf.g, q=kf.q, q_hr=kf.q_hr, h_st=kf.h_st,
+                                     omega=meas.omega, p_g=meas.p_g, p_pb=pb.p_pb, h_grid=pb.h_grid))
+        return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
+                MPC_DIAGNOSTICS: self._diagnostics_msg(t, out)}
+
+    def _diagnostics_msg(self, t: float, out: MpcOutput) -> Any:
+        ctl = self.controller
+        return m.make(
+            m.MPC_DIAGNOSTICS, t, status=out.status, solver=out.solver, solve_time_ms=out.solve_time_ms,
+            step_time_ms=out.step_time_ms, iterations=out.iterations, cost=_finite(out.cost),
+            slack_q=out.slacks.get("q", 0.0), slack_h_st=out.slacks.get("h_st", 0.0),
+            slack_omega=out.slacks.get("omega", 0.0), omega_ref=_finite(out.omega_ref),
+            failures=ctl.counts["failures"], stale_inputs=ctl.counts["stale"],
+            predicted_omega=out.predicted_omega, predicted_h_st=out.predicted_h_st,
+            predicted_g_ref=out.predicted_g_ref, predicted_p_g_ref=out.predicted_p_g_ref,
+        )
+
+    def hard_limits(self) -> dict[str, float]:
+        """The setpoint limits this controller promises, for the run's violation check."""
+        lim = self.own.limits
+        return {"g_ref_min": lim.g_ref_min, "g_ref_max": lim.g_ref_max,
+                "g_ref_rate_max_per_s": lim.delta_g_ref_max / self.own.period_s,
+                "setpoint_period_s": self.own.period_s}
+
+    def diagnostics(self) -> dict[str, Any]:
+        out = super().diagnostics()
+        out.update(self.controller.diagnostics(), waiting_steps=self.waiting_steps)
+        return out
+
+
+def create(cfg: Any, scenario: Any) -> MpcControllerNode:
+    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    return MpcControllerNode(cfg.shared(), cfg.node(NAME, MpcSettings), tick_s)
