@@ -107,7 +107,13 @@ def test_after_the_unit_loss_the_mpc_opens_faster_and_the_turbine_never_stalls(r
     assert mean_rate(mpc, "g", 0.0, 10.0) > mean_rate(pid, "g", 0.0, 10.0)
     for ts in (mpc, pid):
         assert np.min(ts["omega"]) > 0.8  # far from a stall
+    # Both open at the same 0.2 pu/s rate limit for the first 3 s, the MPC a 200 ms step later
+    # than the 20 ms PID: the first dip is the same within 0.005 (README), and the MPC holds the
+    # speed closer to its optimum over the run (the paper: "less deviation in omega").
     assert np.min(mpc["omega"]) >= np.min(pid["omega"]) - 0.005
+    speed_error = {n: np.trapezoid(np.abs(ts["omega"] - ts["omega_ref"]), ts.t) for n, ts in
+                   (("mpc", mpc), ("pid", pid))}
+    assert speed_error["mpc"] < 0.9 * speed_error["pid"]
 
 
 def test_kalman_estimates_are_close_and_g_nearly_exact(runs):
