@@ -31,9 +31,10 @@ def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "") -> 
     for ax, (cols, label) in zip(axes.T.flat, PANELS, strict=True):
         for i, (name, ts) in enumerate(runs.items()):
             colour = f"C{i}"
+            width = 1.2 + 1.2 * (len(runs) - 1 - i) / max(len(runs) - 1, 1)  # earlier runs wider: overlaps show
             for style, col in zip(STYLES, cols, strict=False):
                 lab = name if style == "-" else None
-                ax.plot(ts.t, ts[col], style, color=colour, lw=1.2 if style == "-" else 0.9, label=lab)
+                ax.plot(ts.t, ts[col], style, color=colour, lw=width if style == "-" else 0.9, label=lab)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
