@@ -94,3 +94,16 @@ def test_params_lists_every_node_with_units():
         assert key in res.stdout
     res = vshp("params", "nope")
     assert res.returncode == 2 and "no parameter section 'nope'" in res.stderr
+
+
+def test_run_paper_draws_the_three_figures_and_the_table(tmp_path):
+    out = tmp_path / "paper"
+    res = vshp("run", "paper", "--out", str(out), "--duration", "2", "-q")
+    assert res.returncode == 0, res.stderr
+    for fig in ("fig6_kalman.png", "fig7_load_steps.png", "fig8_gen_trip.png"):
+        assert (out / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == {"load-step-1pct", "load-step-4pct", "load-step-tight-omega", "gen-trip-mpc",
+                            "gen-trip-pid"}
+    assert summary["load-step-1pct"]["p_g_change_at_2s"] < -0.2
+    assert "| load-step-4pct |" in (out / "summary.md").read_text()

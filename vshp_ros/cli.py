@@ -65,7 +65,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
         out = Path(args.out or "runs/paper")
         run_paper(out, backend=args.backend, clock=args.clock, overrides=_overrides(args.set),
-                  overwrite=args.overwrite, quiet=args.quiet)
+                  overwrite=args.overwrite, quiet=args.quiet, duration_s=args.duration)
         print(f"paper figures and runs written to {out}/")
         return EXIT_OK
     out = Path(args.out or f"runs/{args.scenario}")

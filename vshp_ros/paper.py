@@ -24,7 +24,9 @@ PAPER_SAYS = {
 
 
 def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides: dict[str, Any] | None = None,
-              overwrite: bool = False, quiet: bool = False) -> dict[str, Any]:
+              overwrite: bool = False, quiet: bool = False, duration_s: float | None = None) -> dict[str, Any]:
+    """Run the paper's five cases into out/<scenario>/, draw out/figures/fig6-8 and write
+    out/summary.json and out/summary.md (the numbers beside the paper's)."""
     from .cli import ProgressBar
 
     out.mkdir(parents=True, exist_ok=True)
@@ -32,7 +34,7 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
     for name in [*LOAD_STEPS.values(), *GEN_TRIP.values()]:
         progress = None if quiet else ProgressBar(f"{name} ({backend})")
         req = RunRequest(scenario=name, out=out / name, backend=backend, clock=clock,
-                         overrides=dict(overrides or {}), overwrite=overwrite)
+                         overrides=dict(overrides or {}), overwrite=overwrite, duration_s=duration_s)
         results[name] = run(req, progress)
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
