@@ -1,0 +1,335 @@
+"""The distributed run (`vshp run SCENARIO --backend dds`): every node of the scenario its own
+OS process, started with the single-node command `python -m vshp_ros.cli node NAME --backend
+dds --params-file FILE ...`, plus a recorder process that writes the bag.
+
+Sequence: params.yaml (cfg.dump) and schedule.json into the run folder; start the recorder and
+the nodes (logs in logs/NAME.log); wait until every process reports its peers matched
+(VSHP_READY); send "GO <t0>" to every node; follow the plant's progress; wait for every node
+to finish its ticks; stop the recorder (it drains its readers and closes the bag); gather the
+nodes' reports into the metrics. A node that exits early fails the run with its name and the
+tail of its log. SIGINT or SIGTERM to this process stops every child (STOP, then SIGTERM,
+then SIGKILL), closes the bag and leaves no orphan; children also die with this process
+(PR_SET_PDEATHSIG, and stdin closing).
+
+This module itself loads no DDS library: it only starts and watches processes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import vshp_ros
+
+from ...nodes.registry import create_nodes
+from .schedule import Schedule
+from .stats import summary
+
+READY_TIMEOUT_S = 90.0
+STOP_GRACE_S = 5.0
+
+
+class LaunchError(RuntimeError):
+    """The distributed run failed; the message names the process and quotes its log. (The
+    orchestrator turns it into its RunError: transport may not import the orchestrator.)"""
+
+
+def _run_error(msg: str) -> Exception:
+    return LaunchError(msg)
+
+
+def tail(path: Path, lines: int = 15) -> str:
+    try:
+        text = path.read_text(errors="replace").rstrip().splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join("    " + line for line in text[-lines:]) or "    (empty log)"
+
+
+class Child:
+    """One child process, its log, its status lines and its report."""
+
+    def __init__(self, name: str, cmd: list[str], log_path: Path, report_path: Path, env: dict[str, str]):
+        self.name, self.cmd, self.log_path, self.report_path = name, cmd, log_path, report_path
+        self.ready = threading.Event()
+        self.done = False
+        self.progress = (0, 0)
+        self.status_lines: list[str] = []
+        self._log = open(log_path, "wb")  # noqa: SIM115 - open for the child's lifetime
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
+                                     env=env, start_new_session=True)
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for raw in self.proc.stdout:
+            line = raw.decode(errors="replace").strip()
+            if line.startswith("VSHP_READY"):
+                self.ready.set()
+            elif line.startswith("VSHP_PROGRESS"):
+                _, k, n = line.split()
+                self.progress = (int(k), int(n))
+            elif line.startswith("VSHP_DONE"):
+                self.done = True
+            else:
+                self.status_lines.append(line)
+
+    def send(self, line: str) -> None:
+        try:
+            assert self.proc.stdin is not None
+            self.proc.stdin.write((line + "\n").encode())
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError, ValueError):
+            pass
+
+    @property
+    def returncode(self) -> int | None:
+        return self.proc.poll()
+
+    def failure(self, what: str) -> str:
+        return (f"{self.name} {what} (exit status {self.returncode}); "
+                f"last lines of {self.log_path}:\n{tail(self.log_path)}")
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+        """STOP, then SIGTERM, then SIGKILL to its process group; never leaves it running."""
+        if self.returncode is None:
+            self.send("STOP")
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(grace_s)
+        for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, grace_s)):
+            if self.returncode is not None:
+                break
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(self.proc.pid, sig)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.proc.wait(wait_s)
+        with contextlib.suppress(OSError, ValueError):
+            if self.proc.stdin:
+                self.proc.stdin.close()
+        self._reader.join(1.0)
+        self._log.close()
+
+    def report(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.report_path.read_text())
+        except (OSError, ValueError):
+            return {}
+
+
+def child_env() -> dict[str, str]:
+    env = os.environ.copy()
+    root = str(Path(vshp_ros.__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    # one process per node already: BLAS thread pools in each would only fight for the cores
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
+def node_command(name: str, params: Path, scenario: str, clock: str, rtf: float, duration_s: float,
+                 schedule: Path, report: Path, sync_timeout_s: float | None = None) -> list[str]:
+    """The single-node command (`vshp node ...`) as the launcher runs it."""
+    cmd = [sys.executable, "-m", "vshp_ros.cli", "node", name, "--backend", "dds",
+           "--params-file", str(params), "--scenario", scenario, "--clock", clock, "--rtf", repr(rtf),
+           "--duration", repr(duration_s), "--schedule", str(schedule), "--report", str(report),
+           "--control", "stdin", "--expect-recorder"]
+    if sync_timeout_s is not None:
+        cmd += ["--sync-timeout", repr(sync_timeout_s)]
+    return cmd
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: every child is stopped on the way out."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Any:
+    """SIGTERM raises in the main thread, so the finally clauses stop the children."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: Any) -> None:
+        raise Terminated(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, partial_dir: Path,
+                    progress: Callable[[int, int], None] | None = None,
+                    sync_timeout_s: float | None = None) -> dict[str, Any]:
+    """Run the scenario as separate processes; leave the bag at partial_dir/bag; return the
+    transport's metrics (per node: step times, latency, missed deadlines or sync timeouts,
+    rejected and stale counts; recorder counts against what was sent)."""
+    partial = Path(partial_dir)
+    logs = partial / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    params = partial / "params.yaml"
+    cfg.dump(params)
+    nodes = create_nodes(cfg, scenario)
+    tick_s = nodes[0].tick_s
+    schedule = Schedule.from_nodes(nodes, tick_s)
+    schedule_path = partial / "schedule.json"
+    schedule.write(schedule_path)
+    n_ticks = int(round(duration_s / tick_s))
+    clock = request.clock
+    rtf = float(getattr(request, "realtime_factor", 1.0) or 1.0)
+    env = child_env()
+    children: list[Child] = []
+    recorder: Child | None = None
+    start_wall = time.perf_counter()
+    with _sigterm_raises():
+        try:
+            recorder = Child("recorder",
+                             [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out", str(partial / "bag"),
+                              "--schedule", str(schedule_path), "--control", "stdin",
+                              "--report", str(logs / "recorder.json")],
+                             logs / "recorder.log", logs / "recorder.json", env)
+            for node in nodes:
+                children.append(Child(node.name, node_command(
+                    node.name, params, request.scenario, clock, rtf, duration_s, schedule_path,
+                    logs / f"{node.name}.json", sync_timeout_s), logs / f"{node.name}.log",
+                    logs / f"{node.name}.json", env))
+            everyone = [recorder, *children]
+            (logs / "pids.json").write_text(json.dumps({c.name: c.proc.pid for c in everyone}))
+            _wait_ready(everyone)
+            ready_s = time.perf_counter() - start_wall
+            t0 = time.time() + (0.5 if clock == "realtime" else 0.0)
+            run_start = time.perf_counter()
+            for c in children:
+                c.send(f"GO {t0!r}")
+            (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
+            limit = (duration_s / rtf + 60.0) if clock == "realtime" else (120.0 + 20.0 * duration_s)
+            _follow(children, recorder, n_ticks, progress, limit)
+            run_s = time.perf_counter() - run_start
+            recorder.send("STOP")
+            try:
+                recorder.proc.wait(60.0)
+            except subprocess.TimeoutExpired:
+                raise _run_error(recorder.failure("did not close the bag within 60 s")) from None
+            if recorder.returncode != 0:
+                raise _run_error(recorder.failure("failed"))
+        finally:
+            for c in [*children, *([recorder] if recorder else [])]:
+                c.stop()
+    return _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+
+
+def _wait_ready(everyone: list[Child]) -> None:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while not all(c.ready.is_set() for c in everyone):
+        for c in everyone:
+            if c.returncode is not None:
+                raise _run_error(c.failure("exited during start-up"))
+        if time.monotonic() > deadline:
+            late = [c for c in everyone if not c.ready.is_set()]
+            raise _run_error(f"not ready after {READY_TIMEOUT_S:.0f} s: {', '.join(c.name for c in late)}; "
+                             f"last lines of {late[0].log_path}:\n{tail(late[0].log_path)}")
+        time.sleep(0.02)
+
+
+def _follow(children: list[Child], recorder: Child, n_ticks: int,
+            progress: Callable[[int, int], None] | None, limit_s: float) -> None:
+    """Until every node has finished its ticks; a node that exits early fails the run."""
+    deadline = time.monotonic() + limit_s
+    plant = children[0]
+    shown = -1
+    while True:
+        k, _ = plant.progress
+        if progress is not None and k != shown:
+            shown = k
+            progress(k, n_ticks)
+        finished = 0
+        for c in children:
+            rc = c.returncode
+            if rc is None:
+                continue
+            if rc != 0:
+                raise _run_error(c.failure("died"))
+            c._reader.join(1.0)
+            if not c.done or not c.report().get("completed", False):
+                raise _run_error(c.failure("stopped before the end of the run"))
+            finished += 1
+        if recorder.returncode is not None:
+            raise _run_error(recorder.failure("died"))
+        if finished == len(children):
+            break
+        if time.monotonic() > deadline:
+            raise _run_error(f"the run did not end within {limit_s:.0f} s; still running: "
+                             + ", ".join(c.name for c in children if c.returncode is None))
+        time.sleep(0.02)
+    if progress is not None and shown != n_ticks:
+        progress(n_ticks, n_ticks)
+
+
+def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, clock: str, rtf: float,
+             n_ticks: int, ready_s: float, run_s: float) -> dict[str, Any]:
+    reports = {c.name: c.report() for c in children}
+    rec = recorder.report() if recorder else {}
+    recorded = rec.get("recorded", {})
+    sent: dict[str, int] = {}
+    for r in reports.values():
+        for topic, n in r.get("sent", {}).items():
+            sent[topic] = sent.get(topic, 0) + n
+    nodes: dict[str, Any] = {}
+    for name, r in reports.items():
+        entry = dict(r.get("diagnostics", {}))
+        entry.update(step_time_ms=r.get("step_time_ms"), steps=r.get("steps"), latency_ms=r.get("latency_ms"),
+                     rejected=sum(r.get("rejected", {}).values()), stale_steps=sum(r.get("stale_steps", {}).values()),
+                     sent=r.get("sent"), wall_s=r.get("wall_s"), cpu_s=r.get("cpu_s"))
+        if "sync" in r:
+            entry["sync"] = r["sync"]
+        if "realtime" in r:
+            entry["missed_deadlines"] = r["realtime"]["missed_deadlines"]
+            entry["skipped_ticks"] = r["realtime"]["skipped_ticks"]
+            entry["start_lateness_ms"] = r["realtime"]["start_lateness_ms"]
+        nodes[name] = entry
+    # publish->receive latency per topic and consumer (DDS source timestamp to take)
+    latency: dict[str, Any] = {}
+    for topic, _type, _qos in schedule.topics():
+        per = {n: r["latency_ms"][topic] for n, r in reports.items()
+               if r.get("latency_ms", {}).get(topic, {}).get("n")}
+        if per:
+            latency[topic] = per
+    measurement = list(latency.get("/vshp/plant/measurement", {}).values())
+    transport: dict[str, Any] = {
+        "clock": clock, "processes": len(children) + 1, "ticks": n_ticks,
+        "start_up_s": ready_s, "run_wall_s": run_s,
+        "simulated_per_wall": (n_ticks * schedule.tick_s / run_s) if run_s > 0 else None,
+        "missed_deadlines": {n: e.get("missed_deadlines", 0) for n, e in nodes.items()},
+        "sync_timeouts": {n: e.get("sync", {}).get("timeouts", 0) for n, e in nodes.items()},
+        "rejected": {n: e["rejected"] for n, e in nodes.items()},
+        "stale_steps": {n: e["stale_steps"] for n, e in nodes.items()},
+        "step_time_ms": {n: e["step_time_ms"] for n, e in nodes.items()},
+        "latency_ms": latency,
+        "measurement_latency_ms": {  # the plant measurement, over its consumers
+            "p50_median_consumer": (sorted(s["p50"] for s in measurement)[len(measurement) // 2]
+                                    if measurement else None),
+            "p99_worst_consumer": max(s["p99"] for s in measurement) if measurement else None,
+        },
+        "cpu_s": {**{n: e.get("cpu_s") for n, e in nodes.items()}, "recorder": rec.get("cpu_s")},
+        # lost: sent by the run's nodes but not in the bag; foreign: in the bag from other publishers
+        "recorder": {"recorded": recorded, "sent": sent,
+                     "lost": {t: n - recorded.get(t, 0) for t, n in sent.items() if n > recorded.get(t, 0)},
+                     "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)}},
+    }
+    if clock == "realtime":
+        transport["realtime_factor"] = rtf
+    return {"clock": clock, "nodes": nodes, "transport": transport}
+
+
+__all__ = ["node_command", "run_distributed", "summary"]

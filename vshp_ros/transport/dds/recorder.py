@@ -1,0 +1,130 @@
+"""The recorder process: subscribes to every topic of a run and writes the rosbag2 bag
+(vshp_ros.bag.BagWriter: version 9, MCAP, QoS and message definitions embedded).
+
+Lossless: every reader is KEEP_ALL (reliable where the writer is; /clock is best effort by
+ROS convention), and samples are stored as the CDR bytes that came over the wire. The bag's
+timestamps are the messages' header stamps (simulation time), as `ros2 bag record
+--use-sim-time` would give. The recorder is a ROS node too (`/vshp_recorder` on
+ros_discovery_info).
+
+    python -m vshp_ros.transport.dds.recorder --out RUN/bag --schedule RUN/schedule.json \
+        [--control stdin] [--report RUN/logs/recorder.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from ...bag import BagWriter, stamp_from_cdr
+from ..node_main import _die_with_parent, _status
+from .participant import RawReader, RosParticipant
+from .runner import _cpu_s
+from .schedule import Schedule
+
+NAME = "vshp_recorder"
+log = logging.getLogger("vshp_ros.recorder")
+
+
+class Recorder:
+    def __init__(self, out: Path, schedule: Schedule, participant: RosParticipant | None = None,
+                 batch_s: float = 0.02):
+
+        self.schedule = schedule
+        self.participant = participant or RosParticipant(NAME)
+        self.topics = schedule.topics()
+        self.readers: list[RawReader] = [self.participant.reader(topic, typename, qos, keep_all=True, wait=False)
+                                         for topic, typename, qos in self.topics]
+        self.participant.announce()
+        self.writer = BagWriter(out, [(topic, typename, qos) for topic, typename, qos in self.topics])
+        self.counts = {topic: 0 for topic, _, _ in self.topics}
+        self.stop_event = threading.Event()
+        self.batch_s = batch_s
+        self.closed = False
+
+    def expected(self) -> dict[Any, int]:
+        return {r: len(self.schedule.producers(r.ros_topic)) for r in self.readers
+                if self.schedule.producers(r.ros_topic)}
+
+    def run(self) -> None:
+        """Record until asked to stop; then take what is still waiting."""
+        while not self.stop_event.wait(self.batch_s):  # in batches: waking per sample costs CPU
+            self._record()
+        quiet = 0
+        while quiet < 3:  # the last samples may still be on their way
+            quiet = quiet + 1 if self._record() == 0 else 0
+            time.sleep(0.02)
+
+    def _record(self) -> int:
+        n = 0
+        for r in self.readers:
+            samples = r.take_cdr()
+            for data, _info in samples:
+                self.writer.write(r.ros_topic, stamp_from_cdr(data), data)
+            self.counts[r.ros_topic] += len(samples)
+            n += len(samples)
+        return n
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            self.writer.close()
+            self.participant.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m vshp_ros.transport.dds.recorder")
+    p.add_argument("--out", required=True, help="bag folder to create")
+    p.add_argument("--schedule", required=True, help="schedule JSON (the run's nodes and topics)")
+    p.add_argument("--control", choices=("none", "stdin"), default="none",
+                   help="stdin: stop on 'STOP' or when stdin closes")
+    p.add_argument("--report", help="write per-topic counts as JSON here on exit")
+    p.add_argument("--discovery-timeout", type=float, default=30.0)
+    p.add_argument("--nice", type=int, default=10, help="lower the recorder's CPU priority by this (default 10)")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)
+    if args.control == "stdin":
+        _die_with_parent()
+    if args.nice:
+        with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
+            os.nice(args.nice)
+    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)))
+
+    def stop(*_a: Any) -> None:
+        rec.stop_event.set()
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    if args.control == "stdin":
+        def control() -> None:
+            for line in sys.stdin:
+                if line.strip() == "STOP":
+                    break
+            stop()
+        threading.Thread(target=control, daemon=True).start()
+    try:
+        short = rec.participant.wait_matched(rec.expected(), args.discovery_timeout)
+        if short:
+            log.warning("recording without all producers after %.0f s: %s", args.discovery_timeout, "; ".join(short))
+        _status("VSHP_READY " + json.dumps({"node": NAME, "unmatched": short}))
+        rec.run()
+    finally:
+        rec.close()
+        if args.report:
+            Path(args.report).write_text(json.dumps({"node": NAME, "recorded": rec.counts,
+                                                      "cpu_s": _cpu_s()}, indent=1))
+    _status("VSHP_DONE " + json.dumps({"node": NAME}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,330 @@
+"""One node in one process on DDS: its readers and writers, the sync barrier's and the
+realtime timer's primitives, and what it measured (the report that lands in metrics.json).
+
+Every sample taken from a reader goes through `Node.receive` (NaN, Inf and out-of-limit
+messages are rejected there, counted and logged at most once a second, the last good one is
+kept); `Node.tick` then steps with the newest valid inputs and marks stale ones, which makes
+the node take its safe behaviour. Publish->receive latency is the DDS source timestamp of a
+sample against the wall clock when this process takes it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import resource
+import threading
+import time
+from array import array
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from cyclonedds.core import GuardCondition
+
+from ... import messages as m
+from ...nodes.base import Node, Port
+from .participant import RawReader, RawWriter, RosParticipant
+from .schedule import Schedule, stamp_ns_at
+from .stats import summary
+
+log = logging.getLogger("vshp_ros.dds")
+
+#: stamps closer than this count as equal (ticks are 10 ms apart)
+STAMP_TOL_NS = 1000
+#: reader history in sync mode: the barrier must not lose a sample while the node steps
+SYNC_READER_DEPTH = 1000
+
+
+@dataclass
+class InputChannel:
+    port: Port
+    reader: RawReader
+    upstream: bool | None  # producers before this node / after it / none in the run
+    barrier: bool  # the sync clock waits for it (data QoS with a producer in the run)
+    buffer: deque = field(default_factory=deque)  # (stamp_ns, msg), not yet delivered
+    newest_ns: int = -(1 << 62)  # nothing yet
+    taken: int = 0
+    latency_ms: array = field(default_factory=lambda: array("d"))
+    timeouts: int = 0
+    owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
+
+
+@dataclass
+class OutputChannel:
+    port: Port
+    writer: RawWriter
+
+
+def _cpu_s() -> float:
+    """CPU seconds (user + system) this process used so far."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _cpu_split() -> dict[str, float]:
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {"user": ru.ru_utime, "system": ru.ru_stime, "voluntary_switches": ru.ru_nvcsw,
+            "involuntary_switches": ru.ru_nivcsw}
+
+
+class NodeRunner:
+    """Binds a Node to a RosParticipant. Call `setup()`, `wait_discovery()`, then a clock of
+    clocks.py drives `barrier()`, `deliver()` and `step()`."""
+
+    def __init__(self, node: Node, schedule: Schedule, clock: str = "sync",
+                 participant: RosParticipant | None = None, expect_recorder: bool = False,
+                 sync_timeout_s: float = 10.0):
+        if clock not in ("sync", "realtime"):
+            raise ValueError(f"unknown clock '{clock}'; choose sync or realtime")
+        self.node, self.schedule, self.clock = node, schedule, clock
+        self.tick_s = schedule.tick_s
+        self.participant = participant or RosParticipant(node.name)
+        self.expect_recorder = expect_recorder
+        self.sync_timeout_s = sync_timeout_s
+        self.inputs: list[InputChannel] = []
+        self.outputs: dict[str, OutputChannel] = {}
+        self.stop_event = threading.Event()
+        self.guard = GuardCondition(self.participant.dp)
+        self.participant.waitset.attach(self.guard)
+        self.steps = 0
+        self.last_tick: int | None = None
+        self.completed = False
+        self.wait_s = 0.0
+        self.waits = 0
+        self.missed_deadlines = 0
+        self.skipped_ticks = 0
+        self.missed_at: list[tuple[int, float]] = []  # (tick, ms from due to end of step), the first 50
+        self.lateness_ms = array("d")
+        self.on_step: Callable[[int], None] | None = None
+
+    # -- setup ------------------------------------------------------------------------------
+    def setup(self) -> None:
+        name = self.node.name
+        in_run = any(s.name == name for s in self.schedule.nodes)
+        depth = SYNC_READER_DEPTH if self.clock == "sync" else None
+        for port in self.node.outputs:
+            self.outputs[port.topic] = OutputChannel(port, self.participant.writer(port.topic, port.msg_type, port.qos))
+        for port in self.node.inputs:
+            upstream = self.schedule.is_upstream(name, port.topic) if in_run else None
+            # sync: a reader wakes this process only while the barrier waits for it (arm())
+            reader = self.participant.reader(port.topic, port.msg_type, port.qos, depth=depth,
+                                             wait=self.clock != "sync")
+            me = self.schedule.spec(name) if in_run else None
+            rule = tuple((p.period_ticks, 0 if p.order < me.order else 1)
+                         for p in self.schedule.producers(port.topic)) if me else ()
+            self.inputs.append(InputChannel(port, reader, upstream,
+                                            barrier=upstream is not None and port.qos == "data", owed_rule=rule))
+        # topics another node waits for go out first, those only the recorder reads last
+        waited = {e[0] for s in self.schedule.nodes if s.name != name for e in s.inputs}
+        regular = [t for t, ch in self.outputs.items() if ch.port.qos != "latched"]
+        self._regular_order = [t for t in regular if t in waited] + [t for t in regular if t not in waited]
+        self.participant.announce()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Build rosbags' (de)serializers of every type now, not inside the first steps."""
+        for port in (*self.node.inputs, *self.node.outputs):
+            msg = m.clock(0.0) if port.msg_type == m.CLOCK else m.make(port.msg_type, 0.0)
+            m.stamp_ns(m.deserialize(m.serialize(msg), port.msg_type))
+
+    def expected_matches(self) -> dict[Any, int]:
+        """Peers each endpoint must see before tick 0: every consumer (and the recorder) of
+        each output, every producer of each input."""
+        name = self.node.name
+        expected: dict[Any, int] = {}
+        for topic, ch in self.outputs.items():
+            n = sum(1 for s in self.schedule.consumers(topic) if s.name != name) + int(self.expect_recorder)
+            if n:
+                expected[ch.writer] = n
+        for ch in self.inputs:
+            n = sum(1 for s in self.schedule.producers(ch.port.topic) if s.name != name)
+            if n:
+                expected[ch.reader] = n
+        return expected
+
+    def wait_discovery(self, timeout_s: float) -> list[str]:
+        """Wait until all expected peers matched; what is still missing after the timeout."""
+        deadline = time.monotonic() + timeout_s
+        expected = self.expected_matches()
+        while True:
+            short = self.participant.wait_matched(expected, 0.0)
+            if not short or time.monotonic() >= deadline or self.stop_event.is_set():
+                return short
+            time.sleep(0.01)
+
+    # -- stopping ---------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        """Safe from any thread: the clock loop ends at the next wake-up."""
+        self.stop_event.set()
+        with contextlib.suppress(Exception):  # the participant may be gone already
+            self.guard.set(True)
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    # -- inputs -----------------------------------------------------------------------------
+    def drain(self) -> int:
+        """Take every waiting sample into the input buffers; how many."""
+        n = 0
+        for ch in self.inputs:
+            samples = ch.reader.take_cdr()
+            if not samples:
+                continue
+            now_ns = time.time_ns()
+            for data, info in samples:
+                msg = m.deserialize(data, ch.port.msg_type)
+                stamp = m.stamp_ns(msg)
+                ch.buffer.append((stamp, msg))
+                if stamp > ch.newest_ns:
+                    ch.newest_ns = stamp
+                ch.latency_ms.append((now_ns - info.source_timestamp) * 1e-6)
+            ch.taken += len(samples)
+            n += len(samples)
+        return n
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until a sample (or a stop request) arrives, at most `timeout_s`."""
+        if timeout_s > 0:
+            self.participant.wait(timeout_s)
+
+    def owed(self, k: int) -> list[tuple[InputChannel, int]]:
+        out = []
+        for ch in self.inputs:
+            if ch.barrier:  # as Schedule.owed_ns, precomputed
+                owed = -1
+                for period, after in ch.owed_rule:
+                    j = k - after
+                    if j >= 0:
+                        owed = max(owed, j - j % period)
+                if owed >= 0:
+                    out.append((ch, stamp_ns_at(owed, self.tick_s)))
+        return out
+
+    def barrier(self, k: int) -> bool:
+        """Sync clock: wait until every input holds the message its producer owes at tick k
+        (with a timeout per tick; a miss is counted, logged, and the node steps anyway)."""
+        owed = self.owed(k)
+        self.drain()
+        missing = [(ch, ns) for ch, ns in owed if ch.newest_ns < ns - STAMP_TOL_NS]
+        if not missing:
+            return True
+        start = time.perf_counter()
+        deadline = start + self.sync_timeout_s
+        self.waits += 1
+        while missing and not self.stopping:
+            self._arm([ch for ch, _ in missing])
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                for ch, ns in missing:
+                    ch.timeouts += 1
+                    log.warning("%s: sync timeout at tick %d: no %s stamped %.3f s after %.1f s",
+                                self.node.name, k, ch.port.topic, ns * 1e-9, self.sync_timeout_s)
+                break
+            self.wait(min(left, 0.25))
+            self.drain()
+            missing = [(ch, ns) for ch, ns in missing if ch.newest_ns < ns - STAMP_TOL_NS]
+        self.wait_s += time.perf_counter() - start
+        return not missing
+
+    def _arm(self, channels: list[InputChannel]) -> None:
+        """Let only these readers wake the barrier: samples on the others are not awaited
+        now (they are taken at the next drain; the sync reader history holds them)."""
+        ws = self.participant.waitset
+        want = {id(ch) for ch in channels}
+        for ch in self.inputs:
+            on = ws.is_attached(ch.reader.condition)
+            if id(ch) in want and not on:
+                ws.attach(ch.reader.condition)
+            elif id(ch) not in want and on:
+                ws.detach(ch.reader.condition)
+
+    def deliver(self, k: int | None) -> None:
+        """Hand buffered samples to Node.receive, oldest first: in sync mode (k given) those
+        stamped <= t_k from producers before this node, < t_k from those after it, all from
+        producers outside the run; in realtime mode (k None) all of them."""
+        t_ns = None if k is None else stamp_ns_at(k, self.tick_s)
+        for ch in self.inputs:
+            buf = ch.buffer
+            if not buf:
+                continue
+            if t_ns is None or ch.upstream is None:
+                cutoff = None
+            elif ch.upstream:
+                cutoff = t_ns + STAMP_TOL_NS
+            else:
+                cutoff = t_ns - STAMP_TOL_NS
+            topic, receive = ch.port.topic, self.node.receive
+            while buf and (cutoff is None or buf[0][0] <= cutoff):
+                receive(topic, buf.popleft()[1])
+
+    # -- outputs ----------------------------------------------------------------------------
+    def step(self, k: int) -> None:
+        """Step the node at tick k and publish what it returns: sporadic (latched) outputs
+        first and, in sync mode, acknowledged by every reader before the regular ones go out,
+        so a consumer that holds tick k's regular messages holds its sporadic ones too."""
+        out = self.node.tick(k * self.tick_s)
+        self.last_tick = k
+        self.steps += 1
+        unknown = set(out) - set(self.outputs)
+        if unknown:
+            raise RuntimeError(f"{self.node.name} returned messages for undeclared outputs {sorted(unknown)}")
+        latched = [t for t, ch in self.outputs.items() if ch.port.qos == "latched" and t in out]
+        for topic in latched:
+            self._write(topic, out[topic])
+        if latched and self.clock == "sync":
+            for topic in latched:
+                if not self.outputs[topic].writer.wait_for_acks(self.sync_timeout_s):
+                    log.warning("%s: %s not acknowledged within %.1f s", self.node.name, topic,
+                                self.sync_timeout_s)
+        for topic in self._regular_order:
+            if topic in out:
+                self._write(topic, out[topic])
+        if self.on_step is not None:
+            self.on_step(k)
+
+    def _write(self, topic: str, value: Any) -> None:
+        writer = self.outputs[topic].writer
+        for msg in value if isinstance(value, list) else (value,):
+            writer.publish(msg)
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Wait until every reliable reader acknowledged what this node wrote."""
+        for ch in self.outputs.values():
+            if ch.port.qos != "clock":
+                try:
+                    ch.writer.wait_for_acks(timeout_s)
+                except Exception as err:
+                    log.debug("%s: wait_for_acks on %s: %s", self.node.name, ch.port.topic, err)
+
+    def close(self) -> None:
+        self.participant.close()
+
+    # -- report -----------------------------------------------------------------------------
+    def report(self) -> dict[str, Any]:
+        rep: dict[str, Any] = {
+            "node": self.node.name, "clock": self.clock, "completed": self.completed,
+            "steps": self.steps, "last_tick": self.last_tick,
+            "period_ticks": self.node.period_ticks,
+            "step_time_ms": summary(self.node.step_times_ms),
+            "sent": {t: ch.writer.sent for t, ch in self.outputs.items()},
+            "taken": {ch.port.topic: ch.taken for ch in self.inputs},
+            "latency_ms": {ch.port.topic: summary(ch.latency_ms) for ch in self.inputs},
+            "rejected": {t: s.rejected for t, s in self.node.stats.items()},
+            "stale_steps": {t: s.stale_steps for t, s in self.node.stats.items()},
+            "diagnostics": self.node.diagnostics(),
+            "cpu_s": _cpu_s(),
+            "cpu": _cpu_split(),
+        }
+        if self.clock == "sync":
+            rep["sync"] = {"waits": self.waits, "wait_s": self.wait_s,
+                           "timeouts": sum(ch.timeouts for ch in self.inputs),
+                           "timeouts_by_topic": {ch.port.topic: ch.timeouts for ch in self.inputs if ch.timeouts},
+                           "timeout_s": self.sync_timeout_s}
+        else:
+            rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,
+                               "missed_at": self.missed_at,
+                               "start_lateness_ms": summary(self.lateness_ms)}
+        return rep

@@ -1,0 +1,232 @@
+"""`vshp node NAME --backend dds ...`: run one node in this process (on this host or another).
+
+    vshp node plant_simulator --backend dds --params-file run/params.yaml \
+        --scenario load-step-1pct --clock sync
+
+Parameters come from one ROS 2 parameter file (as `vshp run` writes it into the run folder:
+every section, `/**` included, with the scenario's and --set overrides applied); without
+--params-file the node reads config/ and applies the scenario's overrides. The scenario gives
+the events, the controller (so which nodes are in the loop) and the duration. The node waits
+until its peers are matched (--discovery-timeout), then for "GO <t0>" on stdin if
+--control stdin (the launcher's way), and runs its ticks. SIGINT/SIGTERM (or "STOP", or
+stdin closing) stop it cleanly; it deletes its participant on the way out.
+
+stdout carries status lines for the launcher: `VSHP_READY`, `VSHP_PROGRESS k n`, `VSHP_DONE`;
+logs go to stderr. Exit status 0: done (or stopped on request), 1: the node failed, 2: bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import gc
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+log = logging.getLogger("vshp_ros.node")
+
+
+class UsageError(Exception):
+    pass
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="vshp node", description="Run one vshp node in this process.")
+    p.add_argument("name", help="node name, e.g. plant_simulator")
+    p.add_argument("--backend", default="dds", help="dds (default); rclpy nodes run with `ros2 run vshp_ros NAME`")
+    p.add_argument("--params-file", help="ROS 2 parameter YAML with every section (default: config/)")
+    p.add_argument("--scenario", default="steady", help="scenario name or .yaml path (default: steady)")
+    p.add_argument("--clock", default="sync", choices=("sync", "realtime"))
+    p.add_argument("--rtf", type=float, default=1.0, help="realtime clock: real-time factor (default 1)")
+    p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    p.add_argument("--schedule", help="schedule JSON written by the launcher (default: built from the scenario)")
+    p.add_argument("--report", help="write this node's measurements as JSON here on exit")
+    p.add_argument("--control", choices=("none", "stdin"), default="none",
+                   help="stdin: wait for 'GO <t0_epoch_s>' and obey 'STOP' (the launcher's protocol)")
+    p.add_argument("--expect-recorder", action="store_true",
+                   help="before tick 0, also wait for a recorder to match every output")
+    p.add_argument("--discovery-timeout", type=float, default=30.0, metavar="S",
+                   help="wait at most S seconds for peers before starting anyway (default 30)")
+    p.add_argument("--sync-timeout", type=float, default=10.0, metavar="S",
+                   help="sync clock: longest wait for an owed input before stepping without it (default 10)")
+    p.add_argument("--progress", action="store_true", help="print VSHP_PROGRESS lines (the plant always does)")
+    p.add_argument("--log-level", default="INFO")
+    return p
+
+
+def _die_with_parent() -> None:
+    """Linux: get SIGTERM when the launcher dies, so no node outlives it."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def _status(line: str) -> None:
+    """A status line for the launcher; nobody listening (it is gone) is not an error."""
+    try:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
+    except (BrokenPipeError, OSError, ValueError):
+        pass
+
+
+def _load(args: argparse.Namespace) -> tuple[Any, Any]:
+    from ..config import Config, ConfigError, load_scenario, resolve
+    from ..settings.base import SettingsError
+
+    try:
+        if args.params_file:
+            path = Path(args.params_file)
+            if not path.is_file():
+                raise UsageError(f"--params-file {path}: no such file")
+            scenario = load_scenario(args.scenario)
+            cfg = Config()
+            cfg.add_file(path)
+        else:
+            scenario, cfg = resolve(args.scenario)
+    except (ConfigError, SettingsError) as err:
+        raise UsageError(str(err)) from None
+    return scenario, cfg
+
+
+def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
+    """The node, the run's schedule and the number of ticks."""
+    from ..nodes.registry import ALL_NODES, create_node, node_names
+    from ..settings.base import SettingsError
+    from .dds.schedule import Schedule
+
+    if args.name not in ALL_NODES:
+        raise UsageError(f"unknown node '{args.name}'; known: {', '.join(ALL_NODES)}")
+    scenario, cfg = _load(args)
+    try:
+        node = create_node(args.name, cfg, scenario)
+        if args.schedule:
+            schedule = Schedule.read(Path(args.schedule))
+        else:
+            names = node_names(scenario)
+            others = [node if n == args.name else create_node(n, cfg, scenario) for n in names]
+            schedule = Schedule.from_nodes(others, node.tick_s)
+    except (SettingsError, ValueError) as err:
+        raise UsageError(str(err)) from None
+    if not any(s.name == args.name for s in schedule.nodes):
+        log.warning("%s is not part of scenario '%s' (%s); it runs on its own",
+                    args.name, args.scenario, ", ".join(s.name for s in schedule.nodes))
+    duration = args.duration if args.duration is not None else scenario.duration_s
+    if not duration > 0:
+        raise UsageError(f"--duration must be positive, got {duration}")
+    return node, schedule, int(round(duration / schedule.tick_s))
+
+
+def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
+    for line in sys.stdin:
+        word, _, rest = line.strip().partition(" ")
+        if word == "GO":
+            t0[0] = float(rest) if rest else time.time()
+            go.set()
+        elif word == "STOP":
+            break
+    runner.request_stop()  # STOP or stdin closed (the launcher is gone)
+    go.set()
+
+
+def run_dds(args: argparse.Namespace) -> int:
+    from .dds.clocks import run_realtime, run_sync
+    from .dds.participant import domain_id_from_env
+    from .dds.runner import NodeRunner
+
+    try:
+        domain_id_from_env()
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    if not args.rtf > 0:
+        raise UsageError(f"--rtf must be positive, got {args.rtf}")
+    node, schedule, n_ticks = _build(args)
+    runner = NodeRunner(node, schedule, args.clock, expect_recorder=args.expect_recorder,
+                        sync_timeout_s=args.sync_timeout)
+    report: dict[str, Any] = {}
+    status = EXIT_OK
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        log.info("%s: signal %d, stopping", node.name, signum)
+        runner.request_stop()
+        go.set()
+
+    go = threading.Event()
+    t0 = [0.0]
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    try:
+        runner.setup()
+        gc.freeze()  # start-up objects (numpy, scipy, rosbags) out of the collector's way: no long pauses
+        short = runner.wait_discovery(args.discovery_timeout)
+        if short:
+            log.warning("%s: starting without all peers after %.0f s: %s", node.name,
+                        args.discovery_timeout, "; ".join(short))
+        _status("VSHP_READY " + json.dumps({"node": node.name, "unmatched": short}))
+        if args.control == "stdin":
+            threading.Thread(target=_control_thread, args=(runner, go, t0), daemon=True).start()
+            while not go.wait(0.2):
+                pass
+        else:
+            t0[0] = time.time()
+        if not runner.stopping:
+            every = max(1, n_ticks // 100)
+
+            def progress(k: int) -> None:
+                if k % every == 0 or k == n_ticks:
+                    _status(f"VSHP_PROGRESS {k} {n_ticks}")
+
+            if node.name == "plant_simulator" or args.progress:
+                runner.on_step = progress
+            start = time.perf_counter()
+            if args.clock == "sync":
+                runner.completed = run_sync(runner, n_ticks)
+            else:
+                runner.completed = run_realtime(runner, n_ticks, t0[0], args.rtf)
+            report["wall_s"] = time.perf_counter() - start
+            runner.flush()
+    except Exception as err:  # a failing node says what failed; the launcher shows this log
+        log.error("%s failed: %s\n%s", node.name, err, traceback.format_exc())
+        report["error"] = f"{type(err).__name__}: {err}"
+        status = EXIT_FAILED
+    finally:
+        report.update(runner.report())
+        report["n_ticks"] = n_ticks
+        runner.close()
+        if args.report:
+            Path(args.report).write_text(json.dumps(report, indent=1, default=float))
+    if status == EXIT_OK:
+        _status("VSHP_DONE " + json.dumps({"node": node.name, "completed": runner.completed}))
+    return status
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+                        format=f"[%(levelname)s] {args.name}: %(message)s", stream=sys.stderr,
+                        force=True)
+    try:
+        if args.backend == "rclpy":
+            raise UsageError("rclpy nodes run with `ros2 run vshp_ros NAME --ros-args --params-file FILE`")
+        if args.backend != "dds":
+            raise UsageError(f"unknown backend '{args.backend}'; choose dds")
+        if args.control == "stdin":
+            _die_with_parent()
+        return run_dds(args)
+    except UsageError as err:
+        print(f"vshp node: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
