@@ -53,11 +53,14 @@ class QosSettings:
                    INFINITE, INFINITE, QosLiveliness.AUTOMATIC, INFINITE, False)
 
 
-#: the QoS names of nodes/base.Port: data topics, /clock, and latched (sporadic) topics
+#: the QoS names of nodes/base.Port (data topics, /clock, latched sporadic topics such as the
+#: events, which keep 10 so a burst of events reaches late joiners whole) and ROS 2's discovery
+#: topic; every transport takes its profiles from here
 QOS_PROFILES: dict[str, QosSettings] = {
     "data": QosSettings(reliable=True, transient_local=False, depth=10),
     "clock": QosSettings(reliable=False, transient_local=False, depth=1),
-    "latched": QosSettings(reliable=True, transient_local=True, depth=1),
+    "latched": QosSettings(reliable=True, transient_local=True, depth=10),
+    "discovery": QosSettings(reliable=True, transient_local=True, depth=1),
 }
 
 QosLike = str | QosSettings | Qos

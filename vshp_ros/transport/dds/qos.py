@@ -16,15 +16,12 @@ from __future__ import annotations
 from cyclonedds.qos import Policy, Qos
 from cyclonedds.util import duration
 
-PROFILES = {
-    # name: (reliable, transient_local, depth)
-    "data": (True, False, 10),
-    "clock": (False, False, 1),
-    "latched": (True, True, 10),
-    "discovery": (True, True, 1),
-}
+from ...bag import QOS_PROFILES
+
+#: name: (reliable, transient_local, depth), from the one table of profiles in bag.py
+PROFILES = {name: (q.reliable, q.transient_local, q.depth) for name, q in QOS_PROFILES.items()}
 #: rosbag2's name of each profile's QoS, for the bag metadata
-BAG_PROFILE = {"data": "data", "clock": "clock", "latched": "latched", "discovery": "latched"}
+BAG_PROFILE = {name: name for name in PROFILES}
 
 _XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
 
