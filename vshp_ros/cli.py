@@ -142,6 +142,11 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["node"]:  # everything after `node` belongs to the node's own parser
+        from .transport.node_main import main as node_main
+
+        return node_main(argv[1:])
     args = parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="[%(levelname)s] %(name)s: %(message)s")
