@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from msg_samples import sample
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2 import storage_mcap as mcap
 from rosbags.typesys import get_types_from_msg
@@ -34,26 +35,6 @@ TOPICS = [
     (topics.VSG_COMMAND, m.CONVERTER_COMMAND, "data"),
 ]
 N_TICKS = 7
-
-
-def sample(typename: str, k: int):
-    """A message of `typename` at tick k with every field set to a distinct non-zero value."""
-    t = k * 0.01
-    if typename == m.CLOCK:
-        return m.clock(t)
-    _, fields = m.typestore().fielddefs[typename]
-    values = {}
-    for i, (name, (kind, spec)) in enumerate(fields):
-        if name == "header":
-            continue
-        if kind.name == "BASE":
-            base = spec[0]
-            values[name] = (f"{name}-{k}" if base == "string" else bool(k % 2) if base == "bool"
-                            else k + i if base.startswith(("int", "uint")) else k + i + 0.125)
-        else:
-            size = spec[1] if kind.name == "ARRAY" else 3 + k
-            values[name] = np.arange(size, dtype=np.float64) * 0.5 + k
-    return m.make(typename, t, **values)
 
 
 def write_sample_bag(path: Path) -> dict[str, list[bytes]]:

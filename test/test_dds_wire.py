@@ -12,7 +12,7 @@ from vshp_ros import messages as m
 from vshp_ros.config import resolve
 from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.transport.dds import names
-from vshp_ros.transport.dds.schedule import Schedule, stamp_ns_at
+from vshp_ros.transport.schedule import Schedule, stamp_ns_at
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from msg_samples import sample
 
 from vshp_ros import messages as m
 
@@ -16,19 +17,9 @@ def test_every_design_message_exists():
     assert {n.rsplit("/", 1)[1] for n in NAMES} == expected
 
 
-def _filled(typename: str):
-    values = {}
-    for i, (name, base, size) in enumerate(m._field_specs(typename)):
-        if size is None:
-            values[name] = {"string": f"s{i}", "bool": True}.get(base, i + 0.25 if base.startswith("float") else i)
-        else:
-            values[name] = np.arange(size or 3, dtype=float) + 0.5
-    return values
-
-
 @pytest.mark.parametrize("typename", NAMES)
 def test_cdr_round_trip(typename):
-    msg = m.make(typename, 12.345678901, **_filled(typename))
+    msg = sample(typename, t=12.345678901)
     data = m.serialize(msg)
     assert data[:4] == b"\x00\x01\x00\x00"  # little-endian plain CDR (XCDR1) header
     back = m.deserialize(data, typename)

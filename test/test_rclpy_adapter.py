@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from msg_samples import sample
 
 from vshp_ros import messages as m
 from vshp_ros.config import SHARED, Config, resolve
@@ -211,28 +212,10 @@ def rosidl_like_classes() -> tuple[convert.Resolver, dict[str, type]]:
 TYPES = [m.CLOCK, *m.msg_definitions()]
 
 
-def sample(typename: str):
-    """A message with every field set to a distinct non-zero value."""
-    if typename == m.CLOCK:
-        return m.clock(4.25)
-    _, fields = m.typestore().fielddefs[typename]
-    values = {}
-    for i, (name, (kind, spec)) in enumerate(fields):
-        if name == "header":
-            continue
-        if kind.name == "BASE":
-            base = spec[0]
-            values[name] = (f"{name}!" if base == "string" else True if base == "bool"
-                            else 3 + i if base.startswith(("int", "uint")) else 3.5 + i)
-        else:
-            values[name] = np.arange(spec[1] if kind.name == "ARRAY" else 5, dtype=np.float64) * 0.25 + i
-    return m.make(typename, 4.25, **values)
-
-
 @pytest.mark.parametrize("typename", TYPES)
 def test_field_copy_round_trips_every_message_type(typename):
     resolve, classes = rosidl_like_classes()
-    msg = sample(typename)
+    msg = sample(typename, t=4.25)
     ros = convert.to_ros(msg, resolve)
     assert type(ros) is classes[typename]
     back = convert.from_ros(ros, typename)
@@ -248,7 +231,7 @@ def test_field_copy_of_nested_and_array_fields():
     assert type(ros.header.stamp) is classes["builtin_interfaces/msg/Time"]
     assert (ros.header.stamp.sec, ros.header.stamp.nanosec) == (2, 500_000_000)
     assert ros.g == 0.9 and list(ros.covariance) == list(range(16))
-    diag = convert.from_ros(convert.to_ros(sample(m.MPC_DIAGNOSTICS), resolve), m.MPC_DIAGNOSTICS)
+    diag = convert.from_ros(convert.to_ros(sample(m.MPC_DIAGNOSTICS, t=4.25), resolve), m.MPC_DIAGNOSTICS)
     assert isinstance(diag.predicted_omega, np.ndarray) and diag.predicted_omega.dtype == np.float64
 
 

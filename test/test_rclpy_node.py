@@ -9,12 +9,12 @@ from __future__ import annotations
 import csv
 import time
 
-import numpy as np
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("vshp_msgs")
 
+from msg_samples import sample  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
@@ -29,26 +29,9 @@ from vshp_ros.transport.rclpy_adapter.node import VshpNode, qos_profile  # noqa:
 TYPES = [m.CLOCK, *m.msg_definitions()]
 
 
-def sample(typename: str):
-    if typename == m.CLOCK:
-        return m.clock(7.5)
-    _, fields = m.typestore().fielddefs[typename]
-    values = {}
-    for i, (name, (kind, spec)) in enumerate(fields):
-        if name == "header":
-            continue
-        if kind.name == "BASE":
-            base = spec[0]
-            values[name] = (f"{name}?" if base == "string" else True if base == "bool"
-                            else 2 + i if base.startswith(("int", "uint")) else 0.5 + i)
-        else:
-            values[name] = np.arange(spec[1] if kind.name == "ARRAY" else 4, dtype=np.float64) + i
-    return m.make(typename, 7.5, **values)
-
-
 @pytest.mark.parametrize("typename", TYPES)
 def test_our_cdr_is_rclpys_cdr_and_the_field_copy_agrees(typename):
-    msg = sample(typename)
+    msg = sample(typename, t=7.5)
     ros_cls = convert.ros_class(typename)
     ros = convert.to_ros(msg)
     assert isinstance(ros, ros_cls)

@@ -14,7 +14,15 @@ from vshp_ros.config import resolve
 from vshp_ros.nodes import base as topics
 from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.transport.inproc import LockstepRuntime
-from vshp_ros.transport.rclpy_adapter.sync import Graph, RealtimeStepper, SyncStepper, step_time_stats
+from vshp_ros.transport.rclpy_adapter.sync import (
+    RealtimeStepper,
+    SyncStepper,
+    final_ticks,
+    limit,
+    owed,
+    step_time_stats,
+)
+from vshp_ros.transport.schedule import Schedule
 
 TICK = 0.01
 
@@ -45,7 +53,7 @@ def distributed(scenario_name: str, n: int, seed: int) -> tuple[dict[str, list[b
     tick (the adapter publishes them first)."""
     scenario, cfg = resolve(scenario_name)
     nodes = create_nodes(cfg, scenario)
-    graph = Graph.from_nodes(nodes, TICK)
+    graph = Schedule.from_nodes(nodes, TICK)
     steppers = {node.name: SyncStepper(node, graph, n, timeout_s=1.0, clock=lambda: 0.0) for node in nodes}
     readers = defaultdict(list)
     for node in nodes:
@@ -101,26 +109,26 @@ def test_sync_stepping_equals_lockstep_in_any_arrival_order(scenario, seed):
 
 def test_owed_and_visible_ticks_follow_the_dataflow_order():
     scenario, cfg = resolve("load-step-1pct")
-    graph = Graph.from_nodes(create_nodes(cfg, scenario), TICK)
+    graph = Schedule.from_nodes(create_nodes(cfg, scenario), TICK)
     # the Kalman filter (20 ms) before the MPC (200 ms): setpoints come from the previous MPC step
-    assert graph.owed("kalman_filter", topics.SETPOINTS, 0) is None
-    assert graph.owed("kalman_filter", topics.SETPOINTS, 20) == 0
-    assert graph.owed("kalman_filter", topics.SETPOINTS, 22) == 20
-    assert graph.limit("kalman_filter", topics.SETPOINTS, 20) == 19
+    assert owed(graph, "kalman_filter", topics.SETPOINTS, 0) is None
+    assert owed(graph, "kalman_filter", topics.SETPOINTS, 20) == 0
+    assert owed(graph, "kalman_filter", topics.SETPOINTS, 22) == 20
+    assert limit(graph, "kalman_filter", topics.SETPOINTS, 20) == 19
     # the MPC after the Kalman filter: this tick's estimate
-    assert graph.owed("mpc_controller", topics.KALMAN, 20) == 20
-    assert graph.limit("mpc_controller", topics.KALMAN, 20) == 20
+    assert owed(graph, "mpc_controller", topics.KALMAN, 20) == 20
+    assert limit(graph, "mpc_controller", topics.KALMAN, 20) == 20
     # the plant is owed last tick's commands
-    assert graph.owed("plant_simulator", topics.VSG_COMMAND, 7) == 6
-    assert graph.owed("plant_simulator", topics.SETPOINTS, 7) == 0
-    assert graph.owed("plant_simulator", topics.SETPOINTS, 0) is None
+    assert owed(graph, "plant_simulator", topics.VSG_COMMAND, 7) == 6
+    assert owed(graph, "plant_simulator", topics.SETPOINTS, 7) == 0
+    assert owed(graph, "plant_simulator", topics.SETPOINTS, 0) is None
     # sporadic topics are never owed, but are visible up to this tick
-    assert graph.owed("pll_estimator", topics.EVENTS, 5) is None
-    assert graph.limit("pll_estimator", topics.EVENTS, 5) == 5
-    assert graph.final_ticks(130)[topics.SETPOINTS] == 120
-    assert graph.final_ticks(130)[topics.CLOCK] == 130
-    assert topics.EVENTS not in graph.final_ticks(130)
-    assert graph.topics()[topics.EVENTS] == (m.GRID_EVENT, "latched")
+    assert owed(graph, "pll_estimator", topics.EVENTS, 5) is None
+    assert limit(graph, "pll_estimator", topics.EVENTS, 5) == 5
+    assert final_ticks(graph, 130)[topics.SETPOINTS] == 120
+    assert final_ticks(graph, 130)[topics.CLOCK] == 130
+    assert topics.EVENTS not in final_ticks(graph, 130)
+    assert (topics.EVENTS, m.GRID_EVENT, "latched") in graph.topics()
     assert [s.name for s in graph.consumers(topics.SETPOINTS)] == ["plant_simulator", "kalman_filter",
                                                                    "vsg_controller"]
 
@@ -128,7 +136,7 @@ def test_owed_and_visible_ticks_follow_the_dataflow_order():
 def test_a_missing_input_times_out_and_is_counted():
     scenario, cfg = resolve("load-step-1pct")
     nodes = {n.name: n for n in create_nodes(cfg, scenario)}
-    graph = Graph.from_nodes(nodes.values(), TICK)
+    graph = Schedule.from_nodes(nodes.values(), TICK)
     now = [0.0]
     vsg = SyncStepper(nodes["vsg_controller"], graph, 10, timeout_s=2.0, clock=lambda: now[0])
     assert vsg.poll() == []  # nothing arrived: not even waiting yet
@@ -147,7 +155,7 @@ def test_a_missing_input_times_out_and_is_counted():
 def test_messages_of_later_ticks_wait_for_their_tick():
     scenario, cfg = resolve("load-step-1pct")
     nodes = {n.name: n for n in create_nodes(cfg, scenario)}
-    graph = Graph.from_nodes(nodes.values(), TICK)
+    graph = Schedule.from_nodes(nodes.values(), TICK)
     vsg = SyncStepper(nodes["vsg_controller"], graph, 10, timeout_s=5.0, clock=lambda: 0.0)
     vsg.offer(topics.SETPOINTS, m.make(m.SETPOINTS, 0.0, p_g_ref=0.7))
     vsg.offer(topics.FREQUENCY, m.make(m.FREQUENCY_ESTIMATE, 0.0, delta_f=0.001))
@@ -163,7 +171,7 @@ def test_messages_of_later_ticks_wait_for_their_tick():
 def test_realtime_stepper_uses_the_newest_messages():
     scenario, cfg = resolve("load-step-1pct")
     nodes = {n.name: n for n in create_nodes(cfg, scenario)}
-    graph = Graph.from_nodes(nodes.values(), TICK)
+    graph = Schedule.from_nodes(nodes.values(), TICK)
     vsg = RealtimeStepper(nodes["vsg_controller"], graph)
     for k in range(3):
         vsg.offer(topics.FREQUENCY, m.make(m.FREQUENCY_ESTIMATE, k * TICK, delta_f=0.001 * k))

@@ -93,8 +93,9 @@ def _field_specs(typename: str) -> tuple[tuple[str, str, int | None], ...]:
     return tuple(specs)
 
 
-def _scalar(base: str, value: Any) -> Any:
-    if base == "string":
+def coerce_scalar(base: str, value: Any) -> Any:
+    """`value` as the Python type of the ROS base type `base` (string, bool, float*, integers)."""
+    if base in ("string", "wstring"):
         return str(value)
     if base == "bool":
         return bool(value)
@@ -109,7 +110,7 @@ def make(typename: str, t: float, **fields: Any) -> Any:
     for name, base, size in _field_specs(typename):
         given = fields.pop(name, None)
         if size is None:
-            values[name] = _scalar(base, "" if given is None and base == "string" else given or 0)
+            values[name] = coerce_scalar(base, "" if given is None and base in ("string", "wstring") else given or 0)
         elif given is None:
             values[name] = np.zeros(size, dtype=np.float64)
         else:

@@ -103,7 +103,7 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
     """The node, the run's schedule and the number of ticks."""
     from ..nodes.registry import ALL_NODES, create_node, node_names
     from ..settings.base import SettingsError
-    from .dds.schedule import Schedule
+    from .schedule import Schedule
 
     if args.name not in ALL_NODES:
         raise UsageError(f"unknown node '{args.name}'; known: {', '.join(ALL_NODES)}")

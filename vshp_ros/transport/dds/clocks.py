@@ -3,7 +3,7 @@
 sync:     the plant is the time master: it steps tick k once the commands owed at t_(k-1)
           are in, and publishes /clock and its outputs stamped t_k; every other node steps
           its due ticks in order, each once the messages its producers owe are in (see
-          schedule.py). The result equals the in-process lockstep run; as fast as the
+          transport/schedule.py). The result equals the in-process lockstep run; as fast as the
           processes allow.
 realtime: wall clock times a real-time factor from a common start; each node steps on its
           own free-running timer (with a small phase by dataflow order, see phase_s) with the

@@ -31,7 +31,7 @@ from typing import Any
 import vshp_ros
 
 from ...nodes.registry import create_nodes
-from .schedule import Schedule
+from ..schedule import Schedule
 from .stats import summary
 
 READY_TIMEOUT_S = 90.0

@@ -27,9 +27,9 @@ from typing import Any
 
 from ...bag import BagWriter, stamp_from_cdr
 from ..node_main import _die_with_parent, _status
+from ..schedule import Schedule
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
-from .schedule import Schedule
 
 NAME = "vshp_recorder"
 log = logging.getLogger("vshp_ros.recorder")

@@ -25,8 +25,8 @@ from cyclonedds.core import GuardCondition
 
 from ... import messages as m
 from ...nodes.base import Node, Port
+from ..schedule import Schedule, stamp_ns_at
 from .participant import RawReader, RawWriter, RosParticipant
-from .schedule import Schedule, stamp_ns_at
 from .stats import summary
 
 log = logging.getLogger("vshp_ros.dds")

@@ -38,16 +38,6 @@ def _fields(typename: str) -> list[tuple[str, Any, Any]]:
     return [(name, kind.name, spec) for name, (kind, spec) in fields]
 
 
-def _scalar(base: str, value: Any) -> Any:
-    if base == "string" or base == "wstring":
-        return str(value)
-    if base == "bool":
-        return bool(value)
-    if base.startswith("float"):
-        return float(value)
-    return int(value)
-
-
 def to_ros(msg: Any, resolve: Resolver = ros_class, typename: str | None = None) -> Any:
     """A ROS 2 Python message with the fields of `msg` (a messages.py message)."""
     typename = typename or msg.__msgtype__
@@ -55,7 +45,7 @@ def to_ros(msg: Any, resolve: Resolver = ros_class, typename: str | None = None)
     for name, kind, spec in _fields(typename):
         value = getattr(msg, name)
         if kind == "BASE":
-            setattr(out, name, _scalar(spec[0], value))
+            setattr(out, name, m.coerce_scalar(spec[0], value))
         elif kind == "NAME":
             setattr(out, name, to_ros(value, resolve, spec))
         else:  # ARRAY or SEQUENCE
@@ -63,8 +53,8 @@ def to_ros(msg: Any, resolve: Resolver = ros_class, typename: str | None = None)
             if ekind.name == "NAME":
                 setattr(out, name, [to_ros(v, resolve, espec) for v in value])
             else:
-                setattr(out, name, [_scalar(espec[0], v) for v in (value.tolist() if hasattr(value, "tolist")
-                                                                  else value)])
+                items = value.tolist() if hasattr(value, "tolist") else value
+                setattr(out, name, [m.coerce_scalar(espec[0], v) for v in items])
     return out
 
 
@@ -75,7 +65,7 @@ def from_ros(ros_msg: Any, typename: str) -> Any:
     for name, kind, spec in _fields(typename):
         value = getattr(ros_msg, name)
         if kind == "BASE":
-            values[name] = _scalar(spec[0], value)
+            values[name] = m.coerce_scalar(spec[0], value)
         elif kind == "NAME":
             values[name] = from_ros(value, spec)
         else:
@@ -85,5 +75,5 @@ def from_ros(ros_msg: Any, typename: str) -> Any:
             elif espec[0] in _DTYPES:
                 values[name] = np.array(list(value), dtype=_DTYPES[espec[0]])
             else:
-                values[name] = [_scalar(espec[0], v) for v in value]
+                values[name] = [m.coerce_scalar(espec[0], v) for v in value]
     return m.msg_class(typename)(**values)

@@ -34,9 +34,10 @@ from ...config import ConfigError, load_scenario
 from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
+from ..schedule import Schedule, tick_at_ns
 from .convert import ros_class
 from .params import config_from_parameters
-from .sync import Graph, RealtimeStepper, SyncStepper, step_time_stats
+from .sync import RealtimeStepper, SyncStepper, step_time_stats
 
 log = logging.getLogger("vshp_ros")
 
@@ -75,13 +76,13 @@ class VshpNode(RosNode):
                               f"(its nodes: {', '.join(names)}); set runtime.scenario")
         self.core = create_node(name, cfg, scenario)
         nodes = [self.core if n == name else create_node(n, cfg, scenario) for n in names]
-        self.graph = Graph.from_nodes(nodes, self.core.tick_s)
+        self.schedule = Schedule.from_nodes(nodes, self.core.tick_s)
         duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
         self.n = int(round(duration / self.core.tick_s))
         self.is_plant = name == PLANT
         self.sync = self.runtime.clock == "sync"
-        self.stepper = (SyncStepper(self.core, self.graph, self.n, self.runtime.timeout_s) if self.sync
-                        else RealtimeStepper(self.core, self.graph))
+        self.stepper = (SyncStepper(self.core, self.schedule, self.n, self.runtime.timeout_s) if self.sync
+                        else RealtimeStepper(self.core, self.schedule))
         self.received = 0
         self.interrupted = False
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(ros_class(p.msg_type), p.topic,
@@ -131,8 +132,8 @@ class VshpNode(RosNode):
     def wait_for_graph(self, executor: SingleThreadedExecutor) -> None:
         """The plant starts the run once every node's readers and writers are matched."""
         extra = 1 if self.runtime.expect_recorder else 0
-        need_subs = {t: len(self.graph.consumers(t)) + extra for t in self.graph.topics()}
-        need_pubs = {t: len(self.graph.producers(t)) for s in self.graph.specs.values() for t, _, _ in s.inputs}
+        need_subs = {t: len(self.schedule.consumers(t)) + extra for t, _, _ in self.schedule.topics()}
+        need_pubs = {t: len(self.schedule.producers(t)) for s in self.schedule.nodes for t, _, _ in s.inputs}
         deadline = time.monotonic() + self.runtime.discovery_timeout_s
         while True:
             missing = [f"{t} (subscribers {self.count_subscribers(t)}/{n})" for t, n in need_subs.items()
@@ -201,7 +202,7 @@ class VshpNode(RosNode):
 
     def _on_clock(self, data: bytes) -> None:
         self._clock_seen = time.monotonic()
-        k = round(stamp_from_cdr(data) / self.graph.tick_ns)
+        k = tick_at_ns(stamp_from_cdr(data), self.core.tick_s)
         k -= k % self.core.period_ticks
         if k <= self._last_k or k > self._last_due():
             return

@@ -21,10 +21,11 @@ from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
 from ...nodes.registry import create_nodes
 from ...settings.base import SettingsError
+from ..schedule import Schedule, tick_at_ns
 from .convert import ros_class
 from .node import parameters_of, qos_profile
 from .params import config_from_parameters
-from .sync import Graph
+from .sync import final_ticks
 
 NAME = "vshp_recorder"
 DEPTH = {"data": 1000, "clock": 100, "latched": 10}
@@ -38,18 +39,19 @@ class Recorder(RosNode):
             raise ConfigError("runtime.bag_path: the recorder needs the bag folder to write")
         scenario = load_scenario(self.runtime.scenario)
         nodes = create_nodes(cfg, scenario)
-        self.graph = Graph.from_nodes(nodes, nodes[0].tick_s)
+        self.schedule = Schedule.from_nodes(nodes, nodes[0].tick_s)
         duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
         n = int(round(duration / nodes[0].tick_s))
-        topics = self.graph.topics()
-        self.final = {t: k for t, k in self.graph.final_ticks(n).items() if topics[t][1] == "data"}
+        topics = self.schedule.topics()
+        data = {t for t, _, qos in topics if qos == "data"}
+        self.final = {t: k for t, k in final_ticks(self.schedule, n).items() if t in data}
         self.newest: dict[str, int] = {}
         self.last_arrival: float | None = None
-        self.bag = BagWriter(Path(self.runtime.bag_path), [(t, typ, qos) for t, (typ, qos) in topics.items()],
+        self.bag = BagWriter(Path(self.runtime.bag_path), topics,
                              custom_data={"vshp_ros.scenario": self.runtime.scenario,
                                           "vshp_ros.clock": self.runtime.clock})
         try:
-            for topic, (typename, qos) in topics.items():
+            for topic, typename, qos in topics:
                 self.create_subscription(ros_class(typename), topic, self._writer(topic),
                                          qos_profile(qos, DEPTH[qos]), raw=True)
         except BaseException:
@@ -60,7 +62,7 @@ class Recorder(RosNode):
         def callback(data: bytes) -> None:
             stamp = stamp_from_cdr(data)
             self.bag.write(topic, stamp, data)
-            self.newest[topic] = max(self.newest.get(topic, -1), round(stamp / self.graph.tick_ns))
+            self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
             self.last_arrival = time.monotonic()
         return callback
 

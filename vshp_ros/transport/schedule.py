@@ -1,5 +1,6 @@
 """Who produces and who consumes each topic, each node's period and place in the dataflow
-order (DESIGN.md §4): what the sync clock needs to know which message a node is owed.
+order (DESIGN.md §4): what the sync clock of either transport (dds, rclpy) needs to know which
+message a node is owed. Plain Python: importable in a DDS process and in an rclpy one.
 
 A node due at tick k is owed, on each input with a producer in the run, the message that
 producer published at its last due tick <= k if the producer comes before it in the dataflow
@@ -17,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ...nodes.base import Node
+from ..nodes.base import Node
 
 Endpoint = tuple[str, str, str]  # (topic, ROS type, QoS profile)
 
@@ -26,6 +27,11 @@ def stamp_ns_at(k: int, tick_s: float) -> int:
     """The header stamp (ns) of a message a node publishes at tick k (messages.stamp rounds
     t = k * tick_s the same way)."""
     return round(k * tick_s * 1e9)
+
+
+def tick_at_ns(stamp_ns: int, tick_s: float) -> int:
+    """The tick of a header stamp (ns): the inverse of stamp_ns_at."""
+    return round(stamp_ns / stamp_ns_at(1, tick_s))
 
 
 @dataclass(frozen=True)
@@ -82,8 +88,9 @@ class Schedule:
                 return s
         raise KeyError(f"node '{name}' is not in this run ({', '.join(s.name for s in self.nodes)})")
 
-    def producers(self, topic: str) -> list[NodeSpec]:
-        return [s for s in self.nodes if any(e[0] == topic for e in s.outputs)]
+    def producers(self, topic: str, qos: str | None = None) -> list[NodeSpec]:
+        """The nodes that publish `topic` (with QoS profile `qos`, if given)."""
+        return [s for s in self.nodes if any(e[0] == topic and (qos is None or e[2] == qos) for e in s.outputs)]
 
     def consumers(self, topic: str) -> list[NodeSpec]:
         return [s for s in self.nodes if any(e[0] == topic for e in s.inputs)]
@@ -96,17 +103,23 @@ class Schedule:
                 seen.setdefault(e[0], e)
         return list(seen.values())
 
+    def owed_tick(self, consumer: str, topic: str, k: int, qos: str | None = None) -> int | None:
+        """The tick of the newest message on `topic` that `consumer` due at tick k must have
+        before it steps (None: nothing owed); only producers that publish `topic` with QoS
+        profile `qos` count, if given."""
+        me = self.spec(consumer)
+        owed = None
+        for p in self.producers(topic, qos):
+            j = p.last_due(k if p.order < me.order else k - 1)
+            if j is not None:
+                owed = j if owed is None else max(owed, j)
+        return owed
+
     def owed_ns(self, consumer: str, topic: str, k: int) -> int | None:
         """The stamp (ns) of the newest message on `topic` that `consumer` due at tick k must
         have before it steps (None: nothing owed)."""
-        me = self.spec(consumer)
-        owed = None
-        for p in self.producers(topic):
-            j = p.last_due(k if p.order < me.order else k - 1)
-            if j is not None:
-                ns = stamp_ns_at(j, self.tick_s)
-                owed = ns if owed is None else max(owed, ns)
-        return owed
+        j = self.owed_tick(consumer, topic, k)
+        return None if j is None else stamp_ns_at(j, self.tick_s)
 
     def is_upstream(self, consumer: str, topic: str) -> bool | None:
         """True if every producer of `topic` comes before `consumer` in the order, False if
