@@ -136,7 +136,7 @@ def test_node_starts_in_steady_state_and_takes_the_tso_inertia_from_events():
     assert out[FREQUENCY].delta_f == 0.0 and out[FREQUENCY].rocof == 0.0
     assert out[POWER_BALANCE].p_pb == pytest.approx(-0.8)
     assert out[POWER_BALANCE].h_grid == pytest.approx(shared.h_grid_v)
-    node.receive(EVENTS, m.make(m.GRID_EVENT, 0.01, kind="unit_trip", target="G2", value_mw=350.0,
+    node.receive(EVENTS, m.make(m.GRID_EVENT, 0.01, kind="unit_trip", target="G2", value=350.0,
                                 fraction=0.5, h_grid=50.0))
     node.receive(VOLTAGE, m.make(m.VOLTAGE_PHASOR, 0.01, magnitude=1.0, angle=0.0))
     out = node.tick(0.01)

@@ -93,7 +93,7 @@ class PlantSimulator(Node):
             else:
                 net.trip(e.target, e.value_mw, e.fraction)
             h_grid = net.h_sys() * self.shared.grid.s_sys_mva / self.shared.plant.rating.s_v_mva
-            fired.append(m.make(m.GRID_EVENT, t, kind=e.kind, target=e.target, value_mw=e.value_mw,
+            fired.append(m.make(m.GRID_EVENT, t, kind=e.kind, target=e.target, value=e.value_mw,
                                 fraction=e.fraction, h_grid=h_grid))
         return fired
 
