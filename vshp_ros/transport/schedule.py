@@ -103,6 +103,16 @@ class Schedule:
                 seen.setdefault(e[0], e)
         return list(seen.values())
 
+    def publish_order(self, producer: str, outputs: Iterable[Endpoint] | None = None) -> list[str]:
+        """The order in which `producer` publishes its regular (not latched) outputs of a
+        tick (`outputs`: its endpoints, by default its NodeSpec's): topics another node waits
+        for first, those only the recorder reads last. The dds runner writes in this order;
+        its sync barrier uses it to wake only on the last of a producer's owed topics."""
+        waited = {e[0] for s in self.nodes if s.name != producer for e in s.inputs}
+        ends = self.spec(producer).outputs if outputs is None else outputs
+        regular = [e[0] for e in ends if e[2] != "latched"]
+        return [t for t in regular if t in waited] + [t for t in regular if t not in waited]
+
     def owed_tick(self, consumer: str, topic: str, k: int, qos: str | None = None) -> int | None:
         """The tick of the newest message on `topic` that `consumer` due at tick k must have
         before it steps (None: nothing owed); only producers that publish `topic` with QoS

@@ -46,6 +46,9 @@ class InputChannel:
     buffer: deque = field(default_factory=deque)  # (stamp_ns, msg), not yet delivered
     newest_ns: int = -(1 << 62)  # nothing yet
     taken: int = 0
+    # (producer's place in the dataflow order, topic's place in its publish order) if one
+    # node of the run produces it: with the owed stamp, when it comes in the sync sequence
+    wake_key: tuple[int, int] | None = None
     latency_ms: array = field(default_factory=lambda: array("d"))
     timeouts: int = 0
     owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
@@ -93,11 +96,13 @@ class NodeRunner:
         self.completed = False
         self.wait_s = 0.0
         self.waits = 0
+        self.wakeups = 0  # sync: waitset wake-ups (or timeouts) inside the barrier
         self.missed_deadlines = 0
         self.skipped_ticks = 0
         self.missed_at: list[tuple[int, float]] = []  # (tick, ms from due to end of step), the first 50
         self.lateness_ms = array("d")
         self.on_step: Callable[[int], None] | None = None
+        self._armed: set[int] = set()  # id() of the inputs whose reader is attached to the waitset (sync)
 
     # -- setup ------------------------------------------------------------------------------
     def setup(self) -> None:
@@ -116,12 +121,23 @@ class NodeRunner:
                          for p in self.schedule.producers(port.topic)) if me else ()
             self.inputs.append(InputChannel(port, reader, upstream,
                                             barrier=upstream is not None and port.qos == "data", owed_rule=rule))
+            if self.clock != "sync":  # attached for good (see participant.reader)
+                self._armed.add(id(self.inputs[-1]))
         # topics another node waits for go out first, those only the recorder reads last
-        waited = {e[0] for s in self.schedule.nodes if s.name != name for e in s.inputs}
-        regular = [t for t, ch in self.outputs.items() if ch.port.qos != "latched"]
-        self._regular_order = [t for t in regular if t in waited] + [t for t in regular if t not in waited]
+        self._regular_order = self.schedule.publish_order(
+            name, [(p.topic, p.msg_type, p.qos) for p in self.node.outputs])
+        self._set_wake_keys()
         self.participant.announce()
         self._warm_up()
+
+    def _set_wake_keys(self) -> None:
+        """Each barrier input's wake_key, when one node of the run produces it (see _arm)."""
+        for ch in self.inputs:
+            producers = self.schedule.producers(ch.port.topic)
+            if ch.barrier and len(producers) == 1:
+                order = self.schedule.publish_order(producers[0].name)
+                if ch.port.topic in order:
+                    ch.wake_key = (producers[0].order, order.index(ch.port.topic))
 
     def _warm_up(self) -> None:
         """Build rosbags' (de)serializers of every type now, not inside the first steps."""
@@ -215,7 +231,7 @@ class NodeRunner:
         deadline = start + self.sync_timeout_s
         self.waits += 1
         while missing and not self.stopping:
-            self._arm([ch for ch, _ in missing])
+            self._arm(missing)
             left = deadline - time.perf_counter()
             if left <= 0:
                 for ch, ns in missing:
@@ -224,22 +240,36 @@ class NodeRunner:
                                 self.node.name, k, ch.port.topic, ns * 1e-9, self.sync_timeout_s)
                 break
             self.wait(min(left, 0.25))
+            self.wakeups += 1
             self.drain()
             missing = [(ch, ns) for ch, ns in missing if ch.newest_ns < ns - STAMP_TOL_NS]
         self.wait_s += time.perf_counter() - start
         return not missing
 
-    def _arm(self, channels: list[InputChannel]) -> None:
-        """Let only these readers wake the barrier: samples on the others are not awaited
-        now (they are taken at the next drain; the sync reader history holds them)."""
-        ws = self.participant.waitset
-        want = {id(ch) for ch in channels}
+    def _arm(self, missing: list[tuple[InputChannel, int]]) -> None:
+        """Let only the reader of the missing message that comes last wake the barrier.
+        In the sync sequence, messages go out in the order of their stamp, then of their
+        producer's place in the dataflow order, then of the topic's place in the producer's
+        publish order (wake_key): when the last one is in, the others most likely are too.
+        Should one still be missing, the barrier arms it on its next round, so a wrong guess
+        costs a wake-up, never a message. Samples on readers not armed are taken at the
+        next drain (the sync reader history holds them). Inputs with several producers in
+        the run have no wake_key and are always armed while missing."""
+        want = [ch for ch, _ in missing if ch.wake_key is None]
+        keyed = [(ns, ch.wake_key, i) for i, (ch, ns) in enumerate(missing) if ch.wake_key is not None]
+        if keyed:
+            want.append(missing[max(keyed)[2]][0])
+        wanted = {id(ch) for ch in want}
+        ws, armed = self.participant.waitset, self._armed
         for ch in self.inputs:
-            on = ws.is_attached(ch.reader.condition)
-            if id(ch) in want and not on:
-                ws.attach(ch.reader.condition)
-            elif id(ch) not in want and on:
+            on = id(ch) in armed
+            if id(ch) in wanted:
+                if not on:
+                    ws.attach(ch.reader.condition)
+                    armed.add(id(ch))
+            elif on:
                 ws.detach(ch.reader.condition)
+                armed.discard(id(ch))
 
     def deliver(self, k: int | None) -> None:
         """Hand buffered samples to Node.receive, oldest first: in sync mode (k given) those
@@ -319,7 +349,7 @@ class NodeRunner:
             "cpu": _cpu_split(),
         }
         if self.clock == "sync":
-            rep["sync"] = {"waits": self.waits, "wait_s": self.wait_s,
+            rep["sync"] = {"waits": self.waits, "wakeups": self.wakeups, "wait_s": self.wait_s,
                            "timeouts": sum(ch.timeouts for ch in self.inputs),
                            "timeouts_by_topic": {ch.port.topic: ch.timeouts for ch in self.inputs if ch.timeouts},
                            "timeout_s": self.sync_timeout_s}
