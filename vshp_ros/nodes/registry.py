@@ -26,17 +26,7 @@ def node_names(scenario: ScenarioSettings) -> list[str]:
 def create_node(name: str, cfg: Config, scenario: ScenarioSettings) -> Node:
     if name not in ALL_NODES:
         raise ValueError(f"unknown node '{name}'; known: {', '.join(ALL_NODES)}")
-    module = importlib.import_module(f"{__package__}.{name}")
-    node = module.create(cfg, scenario)
-    tick = cfg.node("plant_simulator", _plant_settings()).period_s
-    node.tick_s = tick
-    return node
-
-
-def _plant_settings() -> type:
-    from ..settings.nodes import PlantSimulatorSettings
-
-    return PlantSimulatorSettings
+    return importlib.import_module(f"{__package__}.{name}").create(cfg, scenario)
 
 
 def create_nodes(cfg: Config, scenario: ScenarioSettings) -> list[Node]:
