@@ -31,6 +31,7 @@ from typing import Any
 import vshp_ros
 
 from ...nodes.registry import create_nodes
+from ..logs import log_tail
 from ..schedule import Schedule
 from .stats import summary
 
@@ -45,14 +46,6 @@ class LaunchError(RuntimeError):
 
 def _run_error(msg: str) -> Exception:
     return LaunchError(msg)
-
-
-def tail(path: Path, lines: int = 15) -> str:
-    try:
-        text = path.read_text(errors="replace").rstrip().splitlines()
-    except OSError:
-        return "(no log)"
-    return "\n".join("    " + line for line in text[-lines:]) or "    (empty log)"
 
 
 class Child:
@@ -98,7 +91,7 @@ class Child:
 
     def failure(self, what: str) -> str:
         return (f"{self.name} {what} (exit status {self.returncode}); "
-                f"last lines of {self.log_path}:\n{tail(self.log_path)}")
+                f"last lines of {self.log_path}:\n{log_tail(self.log_path)}")
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
         """STOP, then SIGTERM, then SIGKILL to its process group; never leaves it running."""
@@ -238,7 +231,7 @@ def _wait_ready(everyone: list[Child]) -> None:
         if time.monotonic() > deadline:
             late = [c for c in everyone if not c.ready.is_set()]
             raise _run_error(f"not ready after {READY_TIMEOUT_S:.0f} s: {', '.join(c.name for c in late)}; "
-                             f"last lines of {late[0].log_path}:\n{tail(late[0].log_path)}")
+                             f"last lines of {late[0].log_path}:\n{log_tail(late[0].log_path)}")
         time.sleep(0.02)
 
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from ...nodes.registry import node_names
+from ..logs import log_tail
 
 STOP_GRACE_S = 5.0
 FINISH_GRACE_S = 30.0
@@ -56,14 +57,6 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-def _tail(path: Path, lines: int = 15) -> str:
-    try:
-        text = path.read_text(errors="replace").rstrip().splitlines()
-    except OSError:
-        return "    (no log)"
-    return "\n".join("    " + line for line in text[-lines:]) or "    (empty log)"
-
-
 class _Child:
     def __init__(self, name: str, cmd: list[str], log_path: Path, env: dict[str, str], capture: bool):
         self.name, self.log_path = name, log_path
@@ -77,7 +70,7 @@ class _Child:
         return self.proc.poll()
 
     def failure(self, what: str) -> str:
-        return f"{self.name} {what} (exit status {self.rc}); last lines of {self.log_path}:\n{_tail(self.log_path)}"
+        return f"{self.name} {what} (exit status {self.rc}); last lines of {self.log_path}:\n{log_tail(self.log_path)}"
 
     def stop(self) -> None:
         if self.rc is None:
