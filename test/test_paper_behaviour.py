@@ -121,3 +121,12 @@ def test_kalman_estimates_are_close_and_g_nearly_exact(runs):
     assert rmse["g"] < 1e-4
     for state in ("q", "q_hr", "h_st"):
         assert rmse[state] < 5e-3, state
+
+
+def test_the_closed_loop_holds_the_stationary_point(tmp_path):
+    """No disturbance: MPC, KF, PLL and VSG leave the plant where it started."""
+    res = run(RunRequest(scenario="steady", out=tmp_path / "steady", plots=False, duration_s=20.0))
+    for name, e in res.metrics["extremes"].items():
+        if name in ("delta_f", "g", "q", "q_hr", "h_st", "omega", "p_g", "p_m"):
+            assert e["max"] - e["min"] < 1e-6, name
+    assert res.metrics["mpc"]["failures"] == 0
