@@ -19,6 +19,7 @@ import numpy as np
 
 from . import messages as m
 from .nodes import base as topics
+from .stats import summary
 
 # PlantState fields written to timeseries.csv, in this order, after t.
 STATE_COLUMNS = ("delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega",
@@ -146,14 +147,6 @@ def _fmt(v: Any) -> str:
     return repr(v)
 
 
-def _percentiles(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {"count": 0}
-    a = np.asarray(values)
-    return {"count": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
-
-
 def compute_metrics(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, Any]:
     """Extremes, the paper's numbers, hard-constraint violations, slack use, KF errors and
     MPC timing. `limits`: g_ref_min, g_ref_max, g_ref_rate_max_per_s, p_g_min, p_g_max."""
@@ -185,8 +178,8 @@ def compute_metrics(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) 
             "steps": len(diag),
             "failures": sum(1 for s in statuses if s != "solved"),
             "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
-            "solve_time_ms": _percentiles([f["solve_time_ms"] for _, f in diag]),
-            "step_time_ms": _percentiles([f["step_time_ms"] for _, f in diag]),
+            "solve_time_ms": summary([f["solve_time_ms"] for _, f in diag]),
+            "step_time_ms": summary([f["step_time_ms"] for _, f in diag]),
             "iterations_max": int(max(f["iterations"] for _, f in diag)),
             "slack_max": {k: float(max(f[f"slack_{k}"] for _, f in diag)) for k in ("q", "h_st", "omega")},
         }

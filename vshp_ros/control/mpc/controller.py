@@ -14,6 +14,7 @@ import numpy as np
 from ...models.optimal_speed import optimal_speed
 from ...settings.mpc import MpcSettings
 from ...settings.plant import SharedSettings
+from ...stats import summary
 from .discretise import METHODS
 from .model import G_REF, H_ST, P_REF, MpcModel, W
 from .qp import EPS_H_ST, EPS_OMEGA, EPS_P_G, EPS_Q, Layout, StepData, expand
@@ -186,12 +187,6 @@ class MpcController:
 
     # -- metrics ------------------------------------------------------------------------------
     def diagnostics(self) -> dict:
-        def pct(values: list[float]) -> dict[str, float]:
-            if not values:
-                return {}
-            v = np.asarray(values)
-            return {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(v.max())}
-
         return {
             "solver": self.path.name,
             "counts": dict(self.counts),
@@ -199,8 +194,8 @@ class MpcController:
             "failures": self.counts["failures"],
             "late": self.counts["late"],
             "stale": self.counts["stale"],
-            "solve_ms": pct(self.solve_ms),
-            "step_ms": pct(self.step_ms),
+            "solve_ms": summary(self.solve_ms),
+            "step_ms": summary(self.step_ms),
             "iterations_max": int(max(self.iterations, default=0)),
         }
 

@@ -31,9 +31,9 @@ from typing import Any
 import vshp_ros
 
 from ...nodes.registry import create_nodes
+from ...stats import summary
 from ..logs import log_tail
 from ..schedule import Schedule
-from .stats import summary
 
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 5.0

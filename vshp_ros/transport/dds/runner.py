@@ -25,9 +25,9 @@ from cyclonedds.core import GuardCondition
 
 from ... import messages as m
 from ...nodes.base import Node, Port
+from ...stats import summary
 from ..schedule import Schedule, stamp_ns_at
 from .participant import RawReader, RawWriter, RosParticipant
-from .stats import summary
 
 log = logging.getLogger("vshp_ros.dds")
 

@@ -1,4 +1,4 @@
-"""Small summaries of measured values for the reports and metrics.json."""
+"""Summaries of measured values (step and solve times, latencies) for metrics.json and reports."""
 
 from __future__ import annotations
 
