@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .. import messages as m
+from ..stats import Samples
 
 log = logging.getLogger("vshp_ros")
 
@@ -93,7 +94,7 @@ class Node:
         self.stats: dict[str, InputStats] = {p.topic: InputStats() for p in self.inputs}
         self._ports = {p.topic: p for p in self.inputs}
         self.stale: set[str] = set()
-        self.step_times_ms: list[float] = []
+        self.step_times_ms = Samples()
 
     @property
     def period_s(self) -> float:

@@ -14,7 +14,7 @@ import numpy as np
 from ...models.optimal_speed import optimal_speed
 from ...settings.mpc import MpcSettings
 from ...settings.plant import SharedSettings
-from ...stats import summary
+from ...stats import Samples, summary
 from .discretise import METHODS
 from .model import G_REF, H_ST, P_REF, MpcModel, W
 from .qp import EPS_H_ST, EPS_OMEGA, EPS_P_G, EPS_Q, Layout, StepData, expand
@@ -78,9 +78,9 @@ class MpcController:
         self.pred: np.ndarray | None = None  # predicted states (N × 6)
         self.last_data: StepData | None = None
         self.counts: Counter[str] = Counter()
-        self.solve_ms: list[float] = []
-        self.step_ms: list[float] = []
-        self.iterations: list[int] = []
+        self.solve_ms = Samples()
+        self.step_ms = Samples()
+        self.iterations = Samples()
         self._last_log = -1e9
 
     # -- one step -----------------------------------------------------------------------------

@@ -15,7 +15,6 @@ import logging
 import resource
 import threading
 import time
-from array import array
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,7 +24,7 @@ from cyclonedds.core import GuardCondition
 
 from ... import messages as m
 from ...nodes.base import Node, Port
-from ...stats import summary
+from ...stats import Samples, summary
 from ..schedule import Schedule, stamp_ns_at
 from .participant import RawReader, RawWriter, RosParticipant
 
@@ -49,7 +48,7 @@ class InputChannel:
     # (producer's place in the dataflow order, topic's place in its publish order) if one
     # node of the run produces it: with the owed stamp, when it comes in the sync sequence
     wake_key: tuple[int, int] | None = None
-    latency_ms: array = field(default_factory=lambda: array("d"))
+    latency_ms: Samples = field(default_factory=Samples)
     timeouts: int = 0
     owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
 
@@ -100,7 +99,7 @@ class NodeRunner:
         self.missed_deadlines = 0
         self.skipped_ticks = 0
         self.missed_at: list[tuple[int, float]] = []  # (tick, ms from due to end of step), the first 50
-        self.lateness_ms = array("d")
+        self.lateness_ms = Samples()
         self.on_step: Callable[[int], None] | None = None
         self._armed: set[int] = set()  # id() of the inputs whose reader is attached to the waitset (sync)
 
