@@ -137,7 +137,7 @@ def main() -> int:
     print(f"  whole step {pct(ctl.step_ms)}   (controller.step: linearise + build + solve + apply)")
     print(f"  node tick  {pct(mpc.step_times_ms)}   (with message handling)")
     it = np.asarray(ctl.iterations)
-    print(f"  iterations p50 {np.percentile(it, 50):.0f}  max {it.max()}; failures {ctl.counts['failures']}, "
+    print(f"  iterations p50 {np.percentile(it, 50):.0f}  max {it.max():.0f}; failures {ctl.counts['failures']}, "
           f"late {ctl.counts['late']}, statuses {dict((k, v) for k, v in ctl.counts.items() if k != 'solves')}")
 
     paths, qps = resolve_all(ctl, rec, settings)
