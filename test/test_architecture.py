@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -13,11 +12,15 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_import_layers_hold():
-    exe = shutil.which("lint-imports")
-    if exe is None:
+    # The console script sits beside sys.executable in a venv that need not be activated (so not
+    # on PATH); running import-linter's CLI as a module needs neither.
+    try:
+        import importlinter  # noqa: F401
+    except ImportError:
         pytest.fail("import-linter is not installed: pip install -e '.[test]'")
-    res = subprocess.run([exe, "--config", str(ROOT / ".importlinter")], capture_output=True, text=True,
-                         cwd=ROOT, timeout=300)
+    code = "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+    res = subprocess.run([sys.executable, "-c", code, "--config", str(ROOT / ".importlinter")],
+                         capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert res.returncode == 0, res.stdout + res.stderr
     assert "0 broken" in res.stdout
 
