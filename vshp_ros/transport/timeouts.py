@@ -1,0 +1,42 @@
+"""Timeouts of the process-based transports (dds, rclpy), in one place, each with its source.
+
+The supervisor (`transport/supervisor.py`) reads the first group. The second group is the one
+value proposed for each default that `transport/node_main.py` (`--discovery-timeout`,
+`--sync-timeout`) and `transport/rclpy_adapter/params.py` (`RuntimeSettings.timeout_s`,
+`discovery_timeout_s`) still set on their own, and set differently (30 s / 10 s against
+60 s / 5 s); see docs/supervisor-migration.md.
+"""
+
+from __future__ import annotations
+
+# -- stopping a child (ros2/launch `ExecuteLocal`: SIGINT, then SIGTERM after `sigterm_timeout`,
+#    then SIGKILL after `sigkill_timeout`; both launch configurations default to 5 s) ----------
+#: polite request (STOP line or SIGINT) -> SIGTERM. ros2/launch `sigterm_timeout` default.
+SIGTERM_TIMEOUT_S = 5.0
+#: SIGTERM -> SIGKILL. ros2/launch `sigkill_timeout` default.
+SIGKILL_TIMEOUT_S = 5.0
+#: SIGKILL -> giving up on a process that still has not gone (a process in uninterruptible
+#: sleep); SIGKILL cannot be caught, so this is only waited in a broken kernel state.
+#: Proposed: the same as sigkill_timeout.
+KILL_REAP_TIMEOUT_S = 5.0
+
+# -- watching children ----------------------------------------------------------------------------
+#: start-up until every child says VSHP_READY: Python start-up, imports and DDS discovery of
+#: ~7 processes on 2 loaded cores. The dds launcher's value (launcher.py READY_TIMEOUT_S).
+READY_TIMEOUT_S = 90.0
+#: rclpy: after the plant's last tick, until every other process has exited by itself. The rclpy
+#: launcher's value (launcher.py FINISH_GRACE_S).
+FINISH_GRACE_S = 30.0
+#: how often the supervisor looks at its children (the dds launcher's 20 ms; rclpy used 50 ms).
+POLL_S = 0.02
+
+# -- proposed single values for the node-side defaults that disagree today ------------------------
+#: a node's wait for its peers before it starts anyway (node_main 30 s, rclpy params 60 s).
+#: 60 s: discovery of ~7 processes on 2 loaded cores can take tens of seconds, and a node must
+#: give up (and say so in its log) before the launcher's READY_TIMEOUT_S fails the run.
+DISCOVERY_TIMEOUT_S = 60.0
+#: sync clock: the longest wait for an owed input before stepping without it, counted (node_main
+#: 10 s, rclpy params 5 s). 10 s: a miss breaks lockstep equality, and a dead peer is caught by
+#: the launcher within POLL_S anyway, so the timeout only has to outlast scheduling stalls on a
+#: loaded machine; the larger value.
+SYNC_INPUT_TIMEOUT_S = 10.0
