@@ -345,3 +345,37 @@ def test_stop_timeouts_default_to_ros2_launch_and_are_validated(tmp_path):
     assert (c.sigterm_timeout_s, c.sigkill_timeout_s) == (sv.SIGTERM_TIMEOUT_S, sv.SIGKILL_TIMEOUT_S) == (5.0, 5.0)
     with pytest.raises(ValueError, match="node: stop timeouts must be >= 0"):
         ChildProcess("node", [PY, "-c", "pass"], tmp_path / "n.log", sigterm_timeout_s=-1.0)
+
+
+# -- with a real dds node (`vshp node ... --control stdin`), as the dds launcher will run it ----------
+def dds_node(sup: Supervisor, tmp_path: Path, clock: str) -> ChildProcess:
+    from test_dds_support import dds_env
+
+    report = tmp_path / "plant_simulator.json"
+    return sup.start("plant_simulator", [PY, "-m", "vshp_ros.cli", "node", "plant_simulator", "--backend", "dds",
+                                         "--scenario", "steady-open-loop", "--clock", clock, "--duration", "2",
+                                         "--discovery-timeout", "0", "--control", "stdin", "--report", str(report)],
+                     tmp_path / "plant_simulator.log", child_env(dds_env()), protocol=True, stop_request="STOP",
+                     expect_exit=Exit.AFTER_DONE, report_path=report)
+
+
+def test_a_dds_node_runs_to_its_end_under_the_supervisor(tmp_path):
+    seen: list[tuple[int, int]] = []
+    with Supervisor() as sup:
+        plant = dds_node(sup, tmp_path, "sync")
+        sup.wait_ready()
+        plant.send(f"GO {time.time()!r}")
+        sup.follow(plant.finished, limit_s=120.0, progress=lambda k, n: seen.append((k, n)), source=plant)
+    assert plant.returncode == 0 and plant.done and plant.report()["completed"] is True
+    k, n = seen[-1]
+    assert k == n > 0  # the last tick's progress is relayed
+
+
+def test_a_dds_node_stops_cleanly_on_stop_mid_run(tmp_path):
+    with Supervisor() as sup:
+        plant = dds_node(sup, tmp_path, "realtime")
+        sup.wait_ready()
+        plant.send(f"GO {time.time()!r}")
+        wait_until(lambda: plant.progress[0] > 0, what="the first ticks")
+    assert plant.returncode == 0  # the STOP line, not a signal, ended it
+    assert plant.report()["completed"] is False

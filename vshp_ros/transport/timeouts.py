@@ -1,10 +1,11 @@
 """Timeouts of the process-based transports (dds, rclpy), in one place, each with its source.
 
-The supervisor (`transport/supervisor.py`) reads the first group. The second group is the one
-value proposed for each default that `transport/node_main.py` (`--discovery-timeout`,
-`--sync-timeout`) and `transport/rclpy_adapter/params.py` (`RuntimeSettings.timeout_s`,
-`discovery_timeout_s`) still set on their own, and set differently (30 s / 10 s against
-60 s / 5 s); see docs/supervisor-migration.md.
+The supervisor (`transport/supervisor.py`) reads the stop timeouts and READY_TIMEOUT_S; the
+launchers (once migrated onto it, see docs/supervisor-migration.md) read the rest of the second
+group. The last group is the one value proposed for each default that `transport/node_main.py`
+(`--discovery-timeout`, `--sync-timeout`) and `transport/rclpy_adapter/params.py`
+(`RuntimeSettings.discovery_timeout_s`, `timeout_s`) still set on their own, and set
+differently (30 s / 10 s against 60 s / 5 s).
 """
 
 from __future__ import annotations
@@ -27,6 +28,18 @@ READY_TIMEOUT_S = 90.0
 #: rclpy: after the plant's last tick, until every other process has exited by itself. The rclpy
 #: launcher's value (launcher.py FINISH_GRACE_S).
 FINISH_GRACE_S = 30.0
+#: realtime clock: t0 is this far after GO is sent, so every node can take its first tick on time
+#: (the dds launcher's value, launcher.py:204).
+REALTIME_START_DELAY_S = 0.5
+#: the recorder's longest time to drain its readers and close the bag after STOP (launcher.py:214).
+RECORDER_CLOSE_TIMEOUT_S = 60.0
+#: the run's longest wall time (`run_limit_s`): realtime: its wall duration plus this margin ...
+RUN_LIMIT_REALTIME_MARGIN_S = 60.0
+#: ... sync: this much plus RUN_LIMIT_SYNC_PER_SIM_S per simulated second (launcher.py:209). Generous
+#: on purpose: a sync run takes ~0.12 s per simulated second (8.5-8.8x real time); the limit only
+#: catches a run that hangs.
+RUN_LIMIT_SYNC_BASE_S = 120.0
+RUN_LIMIT_SYNC_PER_SIM_S = 20.0
 #: how often the supervisor looks at its children (the dds launcher's 20 ms; rclpy used 50 ms).
 POLL_S = 0.02
 
@@ -40,3 +53,11 @@ DISCOVERY_TIMEOUT_S = 60.0
 #: the launcher within POLL_S anyway, so the timeout only has to outlast scheduling stalls on a
 #: loaded machine; the larger value.
 SYNC_INPUT_TIMEOUT_S = 10.0
+
+
+def run_limit_s(clock: str, duration_s: float, rtf: float = 1.0) -> float:
+    """The longest wall time a run of `duration_s` simulated seconds may take before the launcher
+    fails it ("did not end"): the same rule for the dds and the rclpy launcher."""
+    if clock == "realtime":
+        return duration_s / rtf + RUN_LIMIT_REALTIME_MARGIN_S
+    return RUN_LIMIT_SYNC_BASE_S + RUN_LIMIT_SYNC_PER_SIM_S * duration_s
