@@ -297,6 +297,25 @@ def test_sigterm_inside_the_context_manager_stops_every_child(tmp_path):
     assert signal.getsignal(signal.SIGTERM) == before
 
 
+def test_an_interrupt_while_stopping_sigkills_at_once(tmp_path):
+    c = start(tmp_path, "node", STUBBORN, sigterm_timeout_s=120.0, sigkill_timeout_s=120.0)
+    c.ready.wait(60)
+
+    def second_ctrl_c(_signum, _frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGALRM, second_ctrl_c)
+    try:
+        signal.setitimer(signal.ITIMER_REAL, 0.5)  # while stop() waits for the polite request
+        with pytest.raises(KeyboardInterrupt):
+            c.stop()
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+    assert c.returncode == -signal.SIGKILL
+    assert not alive(c.pid) and c.closed
+
+
 def test_stop_all_stops_every_child_of_a_mixed_set(tmp_path):
     sup = Supervisor(**FAST)
     sup.start("recorder", [PY, "-c", OBEYS_STOP], tmp_path / "r.log", protocol=True, stop_request="STOP")

@@ -346,38 +346,49 @@ def stop_together(children: Sequence[ChildProcess]) -> dict[str, list[int]]:
     todo = [c for c in children if not c.closed]
     left: dict[str, list[int]] = {}
     try:
-        stage: dict[int, int] = {}
-        deadline: dict[int, float] = {}
-        now = time.monotonic()
+        _escalate(todo)
+    except BaseException:  # a second Ctrl-C or SIGTERM while stopping: SIGKILL now, never leave one running
         for c in todo:
-            polite = c.stop_request is not None and c.proc.poll() is None
-            c.request_stop()
-            stage[id(c)], deadline[id(c)] = 0, now + (c.sigterm_timeout_s if polite else 0.0)
-        while True:
-            live = [c for c in todo if stage[id(c)] < 3 and not c.gone()]
-            if not live:
-                break
-            now = time.monotonic()
-            for c in live:
-                if now < deadline[id(c)]:
-                    continue
-                stage[id(c)] += 1
-                if stage[id(c)] == 1:
-                    c.signal_group(signal.SIGTERM)
-                    deadline[id(c)] = now + c.sigkill_timeout_s
-                elif stage[id(c)] == 2:
-                    c.signal_group(signal.SIGKILL)
-                    deadline[id(c)] = now + KILL_REAP_TIMEOUT_S
-            time.sleep(POLL_S)
+            c.signal_group(signal.SIGKILL)
         for c in todo:
-            if not c.gone():
+            c.wait(KILL_REAP_TIMEOUT_S)
+        raise
+    finally:
+        for c in todo:
+            if not c.closed and not c.gone():
                 c.left_running = _group_pids(c.pid)
                 left[c.name] = c.left_running
                 log.warning("%s: process group %d still running after SIGKILL: %s", c.name, c.pid, c.left_running)
-    finally:
-        for c in todo:
             c._close()
     return left
+
+
+def _escalate(todo: Sequence[ChildProcess]) -> None:
+    """The polite request to each, then SIGTERM, SIGKILL to the group of each past its timeouts,
+    until nothing of them runs (or even SIGKILL has not helped within KILL_REAP_TIMEOUT_S)."""
+    stage: dict[int, int] = {}
+    deadline: dict[int, float] = {}
+    now = time.monotonic()
+    for c in todo:
+        polite = c.stop_request is not None and c.proc.poll() is None
+        c.request_stop()
+        stage[id(c)], deadline[id(c)] = 0, now + (c.sigterm_timeout_s if polite else 0.0)
+    while True:
+        live = [c for c in todo if stage[id(c)] < 3 and not c.gone()]
+        if not live:
+            break
+        now = time.monotonic()
+        for c in live:
+            if now < deadline[id(c)]:
+                continue
+            stage[id(c)] += 1
+            if stage[id(c)] == 1:
+                c.signal_group(signal.SIGTERM)
+                deadline[id(c)] = now + c.sigkill_timeout_s
+            elif stage[id(c)] == 2:
+                c.signal_group(signal.SIGKILL)
+                deadline[id(c)] = now + KILL_REAP_TIMEOUT_S
+        time.sleep(POLL_S)
 
 
 @contextlib.contextmanager
