@@ -327,12 +327,19 @@ def test_stop_all_stops_every_child_of_a_mixed_set(tmp_path):
     assert not any(alive(p) for p in sup.pids().values())
 
 
-def test_a_child_dies_with_its_supervisor_when_that_is_sigkilled(tmp_path):
-    # the sleeper reads no stdin: only PR_SET_PDEATHSIG can end it
+# reads no stdin: only PR_SET_PDEATHSIG can end it
+SLEEPER = "import time; print('VSHP_READY', flush=True); time.sleep(120)"
+# ignores SIGTERM, the death signal: only its stdin closing can end it
+READS_STDIN = ("import signal, sys; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('VSHP_READY', flush=True); "
+               "sys.stdin.read()")
+
+
+@pytest.mark.parametrize("orphan", [SLEEPER, READS_STDIN], ids=["pdeathsig", "stdin-closing"])
+def test_a_child_dies_with_its_supervisor_when_that_is_sigkilled(tmp_path, orphan):
     script = ("import sys, time\nfrom pathlib import Path\nfrom vshp_ros.transport.supervisor import ChildProcess\n"
-              "c = ChildProcess('sleeper', [sys.executable, '-c', 'import time; time.sleep(120)'], Path(sys.argv[1]))\n"
-              "print(c.pid, flush=True)\ntime.sleep(120)\n")
-    boss = subprocess.Popen([PY, "-c", script, str(tmp_path / "sleeper.log")], stdout=subprocess.PIPE,
+              "c = ChildProcess('orphan', [sys.executable, '-c', sys.argv[2]], Path(sys.argv[1]), protocol=True)\n"
+              "assert c.ready.wait(60)\nprint(c.pid, flush=True)\ntime.sleep(120)\n")
+    boss = subprocess.Popen([PY, "-c", script, str(tmp_path / "orphan.log"), orphan], stdout=subprocess.PIPE,
                             env=child_env())
     try:
         pid = int(boss.stdout.readline())

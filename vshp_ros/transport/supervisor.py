@@ -11,10 +11,11 @@ log, its stdout either in the log too or read as the launcher's line protocol:
     anything else        a status line                             -> .status_lines and the log
 
 `stop()` ends it as ros2/launch ends a process (`ExecuteLocal._shutdown_process`): a polite
-request first (a STOP line on stdin or SIGINT to the process, configurable), SIGTERM to
-the whole process group after `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more;
-it returns once nothing of the group is left (or, for a process that even SIGKILL does not end,
-says so), and closes the log.
+request first (a STOP line on stdin or SIGINT to the process, configurable), SIGTERM after
+`sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more. Unlike ros2/launch, which signals
+the process alone, SIGTERM and SIGKILL go to the whole process group, so grandchildren end too.
+It returns once nothing of the group is left (or, for a process that even SIGKILL does not end,
+says so), and closes the log. A second interrupt while stopping SIGKILLs at once.
 
 `Supervisor` holds a run's children: start, wait until all are ready (naming who is not),
 follow the run (relaying progress, failing on the first child that exits early, with its name
@@ -48,7 +49,6 @@ import vshp_ros
 
 from .logs import log_tail
 from .timeouts import (
-    FINISH_GRACE_S,
     KILL_REAP_TIMEOUT_S,
     POLL_S,
     READY_TIMEOUT_S,
@@ -59,14 +59,15 @@ from .timeouts import (
 log = logging.getLogger("vshp_ros.supervisor")
 
 READY, PROGRESS, DONE = "VSHP_READY", "VSHP_PROGRESS", "VSHP_DONE"
+#: the polite request of a dds process (`vshp node --control stdin`, the dds recorder)
 STOP_LINE = "STOP"
 #: status lines kept in memory per child (all of them also go to its log)
 STATUS_LINES_KEPT = 1000
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 __all__ = [
-    "FINISH_GRACE_S", "READY_TIMEOUT_S", "ChildProcess", "Exit", "LaunchError", "Supervisor", "Terminated",
-    "child_env", "sigterm_raises",
+    "STOP_LINE", "ChildProcess", "Exit", "LaunchError", "Supervisor", "Terminated", "child_env", "sigterm_raises",
+    "stop_together",
 ]
 
 
@@ -164,7 +165,7 @@ class ChildProcess:
     cmd, env: the command and its environment (`child_env()` by default).
     log_path: the log (stderr, and stdout unless `protocol`); truncated at start.
     protocol: read stdout as the line protocol (see the module's docstring).
-    stop_request: the polite request: a line for stdin (str: "STOP" for dds processes), or a
+    stop_request: the polite request: a line for stdin (str: STOP_LINE for dds processes), or a
         signal to the process (SIGINT, the default, as ros2/launch sends), or None: stop()
         starts with SIGTERM.
     sigterm_timeout_s, sigkill_timeout_s: polite request -> SIGTERM -> SIGKILL (ros2/launch's
