@@ -29,15 +29,16 @@ READY_TIMEOUT_S = 90.0
 #: launcher's value (launcher.py FINISH_GRACE_S).
 FINISH_GRACE_S = 30.0
 #: realtime clock: t0 is this far after GO is sent, so every node can take its first tick on time
-#: (the dds launcher's value, launcher.py:204).
+#: (the dds launcher's value until now).
 REALTIME_START_DELAY_S = 0.5
-#: the recorder's longest time to drain its readers and close the bag after STOP (launcher.py:214).
+#: the recorder's longest time to drain its readers and close the bag after STOP (the dds
+#: launcher's value until now).
 RECORDER_CLOSE_TIMEOUT_S = 60.0
 #: the run's longest wall time (`run_limit_s`): realtime: its wall duration plus this margin ...
 RUN_LIMIT_REALTIME_MARGIN_S = 60.0
-#: ... sync: this much plus RUN_LIMIT_SYNC_PER_SIM_S per simulated second (launcher.py:209). Generous
-#: on purpose: a sync run takes ~0.12 s per simulated second (8.5-8.8x real time); the limit only
-#: catches a run that hangs.
+#: ... sync: this much plus RUN_LIMIT_SYNC_PER_SIM_S per simulated second (the dds launcher's
+#: rule). Generous on purpose: a sync run takes ~0.12 s per simulated second (8.5-8.8x real
+#: time); the limit only catches a run that hangs.
 RUN_LIMIT_SYNC_BASE_S = 120.0
 RUN_LIMIT_SYNC_PER_SIM_S = 20.0
 #: how often the supervisor looks at its children (the dds launcher's 20 ms; rclpy used 50 ms).
