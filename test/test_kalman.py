@@ -10,7 +10,9 @@ from scipy.signal import cont2discrete
 from vshp_ros import messages as m
 from vshp_ros.config import resolve
 from vshp_ros.control import kalman_model as km
+from vshp_ros.control.discretise import zoh
 from vshp_ros.control.kalman import HydraulicKalmanFilter, KalmanOptions, steady_state_gain
+from vshp_ros.models import hydraulics as hyd
 from vshp_ros.models.optimal_speed import optimal_speed
 from vshp_ros.models.plant import H_ST, OMEGA, Q_HR, G, PlantModel, Q
 from vshp_ros.models.steady_state import hydraulic_steady_state
@@ -43,7 +45,7 @@ def options(kfs, **changes) -> KalmanOptions:
 
 def finite_differences(x, u, plant, eps=1e-6):
     jac = {}
-    for name, fun, arg, n in (("a", km.rates, 0, 4), ("b", km.rates, 1, 2), ("c", km.outputs, 0, 4),
+    for name, fun, arg, n in (("a", hyd.rates, 0, 4), ("b", hyd.rates, 1, 2), ("c", km.outputs, 0, 4),
                               ("d", km.outputs, 1, 2)):
         cols = []
         for i in range(n):
@@ -58,7 +60,7 @@ def finite_differences(x, u, plant, eps=1e-6):
 
 def test_stationary_point_is_stationary_and_outputs_match(shared, point):
     x0, u0 = point
-    assert np.abs(km.rates(x0, u0, shared.plant)).max() < 1e-12
+    assert np.abs(hyd.rates(x0, u0, shared.plant)).max() < 1e-12
     y0 = km.outputs(x0, u0, shared.plant)
     assert y0[3] == pytest.approx(shared.plant.rating.p_g0, abs=1e-12)  # P_m = P_g0 (D = 0)
     assert y0[0] == x0[0] and y0[1] == x0[3]
@@ -81,7 +83,7 @@ def test_jacobians_match_finite_differences_of_the_nonlinear_model(shared, point
 
 def test_zoh_discretisation_matches_scipy(shared, point):
     lin = km.jacobians(*point, shared.plant)
-    f, g = km.discretise_zoh(lin.a, lin.b, PERIOD)
+    f, g, _ = zoh(lin.a, lin.b, None, PERIOD)
     fd, gd, *_ = cont2discrete((lin.a, lin.b, lin.c, lin.d), PERIOD, method="zoh")
     assert f == pytest.approx(fd, abs=1e-13)
     assert g == pytest.approx(gd, abs=1e-13)
@@ -91,11 +93,11 @@ def test_linear_model_predicts_a_small_step_of_the_nonlinear_model(shared, point
     """The discrete linear model against the RK4 nonlinear model for a small g* step (1 s)."""
     x0, u0 = point
     lin = km.jacobians(x0, u0, shared.plant)
-    f, g = km.discretise_zoh(lin.a, lin.b, PERIOD)
+    f, g, _ = zoh(lin.a, lin.b, None, PERIOD)
     du = np.array([-0.01, 0.002])
     x_nl, dx = x0.copy(), np.zeros(4)
     for _ in range(50):
-        x_nl = km.integrate(x_nl, u0 + du, PERIOD, 4, shared.plant)
+        x_nl = hyd.integrate(x_nl, u0 + du, PERIOD, 4, shared.plant)
         dx = f @ dx + g @ du
     assert np.abs(x_nl - x0 - dx).max() < 1e-4  # 3e-5 measured: second order in a 1 % step
     assert np.abs(dx).max() > 5e-3  # and the step did move the state

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 
-from vshp_ros.control.mpc.discretise import euler, expm_small, zoh
+from vshp_ros.control.discretise import euler, zoh
 from vshp_ros.control.mpc.model import DF, NX, MpcModel
 from vshp_ros.models.grid import frequency_rate
 from vshp_ros.models.steady_state import hydraulic_steady_state
@@ -111,14 +110,6 @@ def test_saturated_vsg_gives_constant_power(model, shared):
     assert np.all(b[:, 0] == 0)  # P_g* has no effect while the converter is clipped
     op = model.operating_point(-1.5, 0.8, 1.09, delta_f=-0.02)
     assert op.clipped and op.p_g == shared.plant.converter.p_max and op.x[DF] == -0.02
-
-
-def test_expm_small_matches_scipy():
-    rng = np.random.default_rng(3)
-    for scale in (0.01, 0.5, 2.0, 8.0):
-        m = rng.normal(size=(9, 9)) * scale
-        ref = expm(m)
-        assert np.abs(expm_small(m) - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max())
 
 
 def test_zoh_exact_for_affine_system_and_euler_first_order(model):

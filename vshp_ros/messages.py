@@ -65,10 +65,6 @@ def header(t: float, frame_id: str = "") -> Any:
     return msg_class("std_msgs/msg/Header")(stamp=stamp(t), frame_id=frame_id)
 
 
-def stamp_to_sec(time_msg: Any) -> float:
-    return time_msg.sec + time_msg.nanosec * 1e-9
-
-
 def stamp_ns(msg: Any) -> int:
     """Nanoseconds of a message's header stamp (or of a Clock message's clock)."""
     t = msg.header.stamp if hasattr(msg, "header") else msg.clock

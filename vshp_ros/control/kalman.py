@@ -23,8 +23,10 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import solve_discrete_are
 
+from ..models import hydraulics as hyd
 from ..settings.plant import PlantSettings
 from . import kalman_model as km
+from .discretise import zoh
 
 G_MIN = 1e-3  # the turbine model divides by g: evaluate it no closer to a closed vane
 
@@ -57,7 +59,7 @@ class HydraulicKalmanFilter:
         self.x_0, self.u_0 = np.asarray(x_0, float), np.asarray(u_0, float)
         self.y_0 = km.outputs(self.x_0, self.u_0, plant)
         self.lin_0 = km.jacobians(self.x_0, self.u_0, plant)
-        f, g = km.discretise_zoh(self.lin_0.a, self.lin_0.b, opts.period_s)
+        f, g, _ = zoh(self.lin_0.a, self.lin_0.b, None, opts.period_s)
         kf = KalmanFilter(dim_x=4, dim_z=4, dim_u=2)
         kf.x = np.zeros(4)
         kf.F, kf.B, kf.H = f, g, self.lin_0.c.copy()
@@ -104,8 +106,8 @@ class HydraulicKalmanFilter:
             return
         x = self._safe(self.x)
         lin = km.jacobians(x, u, self.plant)
-        f, _ = km.discretise_zoh(lin.a, lin.b, opts.period_s)
-        x_next = km.integrate(x, u, opts.period_s, opts.substeps, self.plant)
+        f, _, _ = zoh(lin.a, lin.b, None, opts.period_s)
+        x_next = hyd.integrate(x, u, opts.period_s, opts.substeps, self.plant)
         if self.steady:
             kf.F = f
         else:

@@ -1,6 +1,8 @@
-"""The paper's comparison controller: a PI speed governor of the guide vane (after Reigstad &
-Uhlen 2019, "Variable speed hydropower conversion and control"), on the speed error
-e = omega - omega*(P_g) with omega* of eq. (8), the VSG's power reference held."""
+"""The paper's comparison controller, its "PID governor": here a PI speed governor of the guide
+vane (proportional and integral terms, no derivative; after Reigstad & Uhlen 2019, "Variable
+speed hydropower conversion and control"), on the speed error e = omega - omega*(P_g) with
+omega* of eq. (8), the VSG's power reference held. The node keeps the paper's name,
+pid_governor."""
 
 from __future__ import annotations
 
@@ -9,6 +11,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class PidOutput:
+    """One period of the PI governor."""
+
     g_ref: float  # guide vane reference g*, after rate and range limits
     error: float  # omega - omega*(P_g)
     omega_ref: float
@@ -18,7 +22,8 @@ class PidOutput:
 
 
 class PidGovernor:
-    """g* = g_0 - (K_p e + K_i integral(e)): overspeed (e > 0) closes the vane. g* is range
+    """A PI governor (the class keeps the node's name): g* = g_0 - (K_p e + K_i integral(e)),
+    no derivative term. Overspeed (e > 0) closes the vane. g* is range
     limited to [g_min, g_max] and rate limited to rate_max per second; while a limit is active
     and the error would push further into it, the integral is held (conditional-integration
     anti-windup). Bumpless: the integral starts at zero and g_0 is the stationary opening."""

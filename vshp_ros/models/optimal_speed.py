@@ -17,13 +17,3 @@ def optimal_speed(p_g: float, p: OptimalSpeedSettings) -> float:
             return y0 + (y1 - y0) * (p_g - x0) / (x1 - x0)
     return ys[-1] + p.slope_above * (p_g - xs[-1])
 
-
-def optimal_speed_slope(p_g: float, p: OptimalSpeedSettings) -> float:
-    """d omega*/d P_g of eq. (8) (right derivative at a knot)."""
-    xs, ys = p.knots_p_g, p.knots_omega
-    if p_g < xs[0]:
-        return p.slope_below
-    for x0, x1, y0, y1 in zip(xs, xs[1:], ys, ys[1:], strict=False):
-        if p_g < x1:
-            return (y1 - y0) / (x1 - x0)
-    return p.slope_above

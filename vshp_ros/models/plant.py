@@ -11,18 +11,17 @@ import math
 from dataclasses import dataclass
 
 from ..settings.plant import SharedSettings
+from . import hydraulics as hyd
 from .converter import clip_command, converter_power
 from .generator import speed_rate
 from .grid import GOVERNOR_STATES, GridNetwork, frequency_rate, governor_rates
 from .optimal_speed import optimal_speed
-from .servo import guide_vane_rate
 from .steady_state import hydraulic_steady_state
-from .turbine import flow_rate, mechanical_power
-from .waterway import headrace_flow_rate, surge_tank_rate, turbine_head
 
-G, Q, Q_HR, H_ST, OMEGA, DELTA_F, ANGLE = range(7)
-N_PLANT = 7
-STATE_NAMES = ("g", "q", "q_hr", "h_st", "omega", "delta_f", "angle")
+# the hydraulic block of models.hydraulics first, then the rotor and the grid
+G, Q, Q_HR, H_ST = hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST
+OMEGA, DELTA_F, ANGLE = range(hyd.N_STATES, hyd.N_STATES + 3)
+N_PLANT = hyd.N_STATES + 3
 
 
 @dataclass
@@ -54,7 +53,8 @@ class PlantModel:
         p_g = self.p_g0 if p_g is None else p_g
         omega = optimal_speed(p_g, self.s.plant.optimal_speed)
         hp = hydraulic_steady_state(p_g, omega, self.s.plant)
-        x = [hp.g, hp.q, hp.q_hr, hp.h_st, omega, 0.0, 0.0] + [0.0] * (GOVERNOR_STATES * self.n_units)
+        x = [0.0] * (N_PLANT + GOVERNOR_STATES * self.n_units)
+        x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA] = hp.g, hp.q, hp.q_hr, hp.h_st, omega
         return x, p_g
 
     # -- dynamics --------------------------------------------------------------------------
@@ -62,15 +62,12 @@ class PlantModel:
         """dx/dt at state x with converter power p_g and guide vane reference g_ref:
         eqs. (1)-(4) for the plant, the centre-of-inertia grid and the unit governors."""
         s = self.s.plant
-        g, q, q_hr, h_st, omega, delta_f = x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA], x[DELTA_F]
-        h = turbine_head(h_st, q, q_hr, s.waterway)
-        p_m = mechanical_power(q, g, omega, s)
+        omega, delta_f = x[OMEGA], x[DELTA_F]
+        h = hyd.head(x, s)
+        p_m = hyd.power(x, omega, s)
         omega_ref = optimal_speed(p_g, s.optimal_speed)
         dx = [
-            guide_vane_rate(g, g_ref, s.servo.t_g_s),
-            flow_rate(q, g, h, omega, s),
-            headrace_flow_rate(h_st, q, q_hr, s.waterway),
-            surge_tank_rate(q, q_hr, s.waterway.c_s_s),
+            *hyd.derivatives(x[G], x[Q], x[Q_HR], x[H_ST], g_ref, omega, s),
             speed_rate(omega, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d),
             0.0,
             self.two_pi_f0 * delta_f,
@@ -90,22 +87,15 @@ class PlantModel:
     def advance(self, x: list[float], p_g: float, g_ref: float, p_g_cmd: float,
                 dt: float, substeps: int) -> tuple[list[float], float]:
         """Integrate [t, t + dt) holding g_ref and the converter command (zero-order hold):
-        classical RK4 on x, the exact lag solution for P_g. Returns (x, P_g) at t + dt."""
+        classical RK4 on x (models.hydraulics.rk4_step), the exact lag solution for P_g at each
+        stage. Returns (x, P_g) at t + dt."""
         c = self.s.plant.converter
         cmd = clip_command(p_g_cmd, c.p_min, c.p_max)
         h = dt / substeps
-        n = len(x)
         pg = p_g
         for _ in range(substeps):
-            pg_mid = converter_power(pg, cmd, 0.5 * h, c.t_c_s)
-            pg_end = converter_power(pg, cmd, h, c.t_c_s)
-            k1, _ = self.rates(x, pg, g_ref)
-            x2 = [x[i] + 0.5 * h * k1[i] for i in range(n)]
-            k2, _ = self.rates(x2, pg_mid, g_ref)
-            x3 = [x[i] + 0.5 * h * k2[i] for i in range(n)]
-            k3, _ = self.rates(x3, pg_mid, g_ref)
-            x4 = [x[i] + h * k3[i] for i in range(n)]
-            k4, _ = self.rates(x4, pg_end, g_ref)
-            x = [x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(n)]
-            pg = pg_end
+            stage_pg = {0.0: pg, 0.5: converter_power(pg, cmd, 0.5 * h, c.t_c_s),
+                        1.0: converter_power(pg, cmd, h, c.t_c_s)}
+            x = hyd.rk4_step(lambda z, frac, stage_pg=stage_pg: self.rates(z, stage_pg[frac], g_ref)[0], x, h)
+            pg = stage_pg[1.0]
         return x, pg

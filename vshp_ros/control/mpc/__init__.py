@@ -1,8 +1,10 @@
 """The MPC of DESIGN.md §9 (paper Sections II-III), split as do-mpc splits model and controller:
 
 - `model`: the continuous model f(x, u, d), x = [Δf, g, q, q_hr, h_st, ω], u = [P_g*, g*],
-  d = P_pb, its analytic Jacobians and the linearisation point;
-- `discretise`: zero-order hold (default) or forward Euler (the paper's eq. (dis));
+  d = P_pb, its analytic Jacobians and the linearisation point (the hydraulic block is the
+  shared models.hydraulics);
+- discretisation: control.discretise (shared with the Kalman filter), zero-order hold (default)
+  or forward Euler (the paper's eq. (dis));
 - `qp`: the QP's layout (blocks, weights, limits) and one step's data; `condensed` (states
   eliminated, 46 variables) and `sparse` (states kept, for OSQP) build it;
 - `solvers`: DAQP on the condensed QP (default) and OSQP on the sparse QP;

@@ -1,4 +1,4 @@
-"""Condensed QP: the states eliminated, x_t = c_t + Γ_t U, over z = [U, ε] (45 variables)."""
+"""Condensed QP: the states eliminated, x_t = c_t + Γ_t U, over z = [U, ε] (46 variables: 2 × 21 blocks + 4 slacks)."""
 
 from __future__ import annotations
 

@@ -15,7 +15,7 @@ from ...models.optimal_speed import optimal_speed
 from ...settings.mpc import MpcSettings
 from ...settings.plant import SharedSettings
 from ...stats import Samples, summary
-from .discretise import METHODS
+from ..discretise import METHODS
 from .model import G_REF, H_ST, P_REF, MpcModel, W
 from .qp import EPS_H_ST, EPS_OMEGA, EPS_P_G, EPS_Q, Layout, StepData, expand
 from .solvers import PATHS, SolveResult

@@ -1,28 +1,29 @@
 """Continuous-time MPC model (paper Section III, DESIGN.md §7 sign convention Δf = f − f*).
 
 x = [Δf, g, q, q_hr, h_st, ω], u = [P_g*, g*], d = P_pb (measured, held over the horizon).
-The physics come from vshp_ros.models; this module adds the VSG/grid algebraic loop and the
-analytic Jacobians.
+The hydraulics (rates, Jacobians, stationary point) are the shared models.hydraulics and
+models.steady_state; this module adds the VSG/grid algebraic loop and the rotor row.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from ...models import hydraulics as hyd
 from ...models.generator import speed_rate
-from ...models.servo import guide_vane_rate
 from ...models.steady_state import hydraulic_steady_state
-from ...models.turbine import flow_rate, inlet_angle, mechanical_power
-from ...models.waterway import headrace_flow_rate, surge_tank_rate, turbine_head
 from ...settings.plant import SharedSettings
 
-DF, G, Q, Q_HR, H_ST, W = range(6)
+# x = [delta_f, the hydraulic block of models.hydraulics, omega]
+DF = 0
+HYD = slice(1, 1 + hyd.N_STATES)
+G, Q, Q_HR, H_ST = (1 + i for i in (hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST))
+W = 1 + hyd.N_STATES
+NX = W + 1
 P_REF, G_REF = range(2)
-NX, NU = 6, 2
-STATE_NAMES = ("delta_f", "g", "q", "q_hr", "h_st", "omega")
+NU = 2
 
 
 @dataclass(frozen=True)
@@ -42,9 +43,6 @@ class MpcModel:
     `p_g_saturated` every step: None while the VSG works in its range, else the converter limit
     it is clipped to (the converter clip linearised at the current point: P_g is then that
     constant and the VSG no longer acts on Δf)."""
-
-    NEWTON_ITERATIONS = 8
-    NEWTON_TOL = 1e-13  # residual in P_m (pu)
 
     def __init__(self, shared: SharedSettings, p_g_min: float, p_g_max: float):
         self.s = shared.plant
@@ -88,71 +86,45 @@ class MpcModel:
 
     # -- full right-hand side ------------------------------------------------------------------
     def rhs(self, x: np.ndarray, u: np.ndarray, d: float, omega_ref: float) -> np.ndarray:
-        """ẋ = f(x, u, d): eqs. (1)-(6) (turbine without the paper's trailing 1/h)."""
+        """ẋ = f(x, u, d): eqs. (1)-(6) (turbine without the paper's trailing 1/h); the hydraulic
+        rows are models.hydraulics.rates."""
         s = self.s
-        df, g, q, q_hr, h_st, w = (float(v) for v in x)
+        df, w = float(x[DF]), float(x[W])
         p_ref, g_ref = float(u[P_REF]), float(u[G_REF])
-        h = turbine_head(h_st, q, q_hr, s.waterway)
-        p_m = mechanical_power(q, g, w, s)
+        xh = x[HYD]
+        p_m = hyd.power(xh, w, s)
         p_g = self.p_g(df, p_ref, d)
-        return np.array([
-            self.rocof(df, p_ref, d),
-            guide_vane_rate(g, g_ref, s.servo.t_g_s),
-            flow_rate(q, g, h, w, s),
-            headrace_flow_rate(h_st, q, q_hr, s.waterway),
-            surge_tank_rate(q, q_hr, s.waterway.c_s_s),
-            speed_rate(w, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d),
-        ])
+        out = np.empty(NX)
+        out[DF] = self.rocof(df, p_ref, d)
+        out[HYD] = hyd.derivatives(float(xh[hyd.G]), float(xh[hyd.Q]), float(xh[hyd.Q_HR]), float(xh[hyd.H_ST]),
+                                   g_ref, w, s)
+        out[W] = speed_rate(w, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d)
+        return out
 
     def jacobians(self, x: np.ndarray, u: np.ndarray, d: float, omega_ref: float) -> tuple[np.ndarray, np.ndarray]:
-        """Analytic A = ∂f/∂x and B = ∂f/∂u of `rhs` (eq. (lin))."""
+        """Analytic A = ∂f/∂x and B = ∂f/∂u of `rhs` (eq. (lin)): the hydraulic block from
+        models.hydraulics.jacobians, the grid row of the solved VSG loop, the rotor row of eq. (4)."""
         s = self.s
-        ww, tb = s.waterway, s.turbine
-        df, g, q, q_hr, _, w = (float(v) for v in x)
+        df, w = float(x[DF]), float(x[W])
+        xh = x[HYD]
+        jac = hyd.jacobians(xh, (float(u[G_REF]), w), s)
         A = np.zeros((NX, NX))
         B = np.zeros((NX, NU))
         a_df, a_u, _, _ = self.grid_coefficients()
         c_df, c_u, _, _ = self.p_g_coefficients()
         A[DF, DF], B[DF, P_REF] = a_df, a_u
-        A[G, G], B[G, G_REF] = -1.0 / s.servo.t_g_s, 1.0 / s.servo.t_g_s
-        # eq. (2): heads and their slopes
-        dq = q_hr - q
-        dh_dq = -2.0 * ww.f_0 * abs(dq) - 2.0 * ww.f_p1 * abs(q)
-        dh_dqhr = 2.0 * ww.f_0 * abs(dq)
-        # eq. (3): turbine flow
-        r = tb.q_r_over_q_rt
-        kq = 1.0 / (tb.t_w1_s * r)
-        hr = s.h_r_over_h_rt
-        A[Q, G] = kq * 2.0 * q * q / g**3
-        A[Q, Q] = kq * (hr * dh_dq - 2.0 * q / (g * g))
-        A[Q, Q_HR] = kq * hr * dh_dqhr
-        A[Q, H_ST] = kq * hr
-        A[Q, W] = -kq * 2.0 * tb.sigma * w
-        # eq. (2): headrace tunnel and surge tank
-        A[Q_HR, Q] = 2.0 * ww.f_0 * abs(dq) / ww.t_w2_s
-        A[Q_HR, Q_HR] = (-2.0 * ww.f_0 * abs(dq) - 2.0 * ww.f_p2 * abs(q_hr)) / ww.t_w2_s
-        A[Q_HR, H_ST] = -1.0 / ww.t_w2_s
-        A[H_ST, Q], A[H_ST, Q_HR] = -1.0 / ww.c_s_s, 1.0 / ww.c_s_s
-        # eq. (3): mechanical power slopes
-        a1 = inlet_angle(g, s)
-        tan_r, sin_r = math.tan(tb.alpha_1r), math.sin(tb.alpha_1r)
-        t_g = tan_r * math.sin(a1) + math.cos(a1)
-        da1_dg = r * sin_r / math.cos(a1)
-        dt_dg = (tan_r * math.cos(a1) - math.sin(a1)) * da1_dg
-        ratio = q / g
-        dpm_dq = r * w * (2.0 * tb.xi * ratio * t_g - tb.psi * w)
-        dpm_dg = r * q * w * tb.xi * q * (dt_dg * g - t_g) / (g * g)
-        dpm_dw = r * q * (tb.xi * ratio * t_g - 2.0 * tb.psi * w)
+        A[HYD, HYD] = jac.a
+        A[HYD, W] = jac.b[:, hyd.OMEGA]
+        B[HYD, G_REF] = jac.b[:, hyd.G_REF]
         # eq. (4): rotor
         gen = s.generator
-        p_m = mechanical_power(q, g, w, s)
+        p_m = hyd.power(xh, w, s)
         p_g = self.p_g(df, float(u[P_REF]), d)
         inv = 1.0 / (2.0 * gen.h_s * w)
         num = p_m - p_g - gen.d * (w - omega_ref) * w
         A[W, DF] = -c_df * inv
-        A[W, G] = dpm_dg * inv
-        A[W, Q] = dpm_dq * inv
-        A[W, W] = (dpm_dw - gen.d * (2.0 * w - omega_ref)) * inv - num * inv / w
+        A[W, HYD] = jac.dpm_dx * inv
+        A[W, W] = (jac.dpm_domega - gen.d * (2.0 * w - omega_ref)) * inv - num * inv / w
         B[W, P_REF] = -c_u * inv
         return A, B
 
@@ -174,33 +146,13 @@ class MpcModel:
                 c_df, c_u, c_d, _ = self.p_g_coefficients()
                 df = (p_g - c_u * p_g_ref_prev - c_d * p_pb) / c_df
         g, q, h_st = self.hydraulic_point(p_g, omega)
-        x = np.array([df, g, q, q, h_st, omega])
+        x = np.empty(NX)
+        x[DF], x[G], x[Q], x[Q_HR], x[H_ST], x[W] = df, g, q, q, h_st, omega
         return OperatingPoint(x=x, u=np.array([p_g_ref_prev, g]), d=p_pb, p_g=p_g, clipped=clipped)
 
     def hydraulic_point(self, p_m: float, omega: float) -> tuple[float, float, float]:
-        """(g, q, h_st) where eqs. (1)-(3) are stationary with output p_m at speed omega: Newton
-        steps on q from the previous point (the relations of models.steady_state), falling back
-        to `hydraulic_steady_state` when there is no previous point or Newton does not converge."""
-        s, ww = self.s, self.s.waterway
-
-        def point(q: float) -> tuple[float, float]:
-            h_st = 1.0 - ww.f_p2 * q * q
-            h = h_st - ww.f_p1 * q * q
-            return q / math.sqrt(h * s.h_r_over_h_rt - s.turbine.sigma * (omega * omega - 1.0)), h_st
-
-        q = self._q_prev
-        for _ in range(self.NEWTON_ITERATIONS if q is not None else 0):
-            eps = 1e-7
-            r0 = mechanical_power(q, point(q)[0], omega, s) - p_m
-            slope = (mechanical_power(q + eps, point(q + eps)[0], omega, s)
-                     - mechanical_power(q - eps, point(q - eps)[0], omega, s)) / (2 * eps)
-            if slope <= 0:  # past the power maximum: not the operating branch
-                break
-            q -= r0 / slope
-            if abs(r0) < self.NEWTON_TOL:
-                self._q_prev = q
-                g, h_st = point(q)
-                return g, q, h_st
-        hp = hydraulic_steady_state(p_m, omega, s)
+        """(g, q, h_st) where eqs. (1)-(3) are stationary with output p_m at speed omega
+        (models.steady_state, Newton from the previous step's flow)."""
+        hp = hydraulic_steady_state(p_m, omega, self.s, q_start=self._q_prev)
         self._q_prev = hp.q
         return hp.g, hp.q, hp.h_st

@@ -19,7 +19,7 @@ import numpy as np
 
 from ...settings.mpc import MpcSettings
 from ...settings.plant import SharedSettings
-from .model import DF, G_REF, H_ST, NU, NX, P_REF, Q, W
+from .model import G_REF, H_ST, NU, NX, P_REF, Q, W
 
 SOFT_STATES = (Q, H_ST, W)
 EPS_Q, EPS_H_ST, EPS_OMEGA, EPS_P_G = range(4)
@@ -162,14 +162,6 @@ class StepData:
 def expand(layout: Layout, z: np.ndarray) -> np.ndarray:
     """Per-step inputs (N × 2) from the block inputs in z."""
     return z[: layout.n_u].reshape(layout.n_blocks, NU)[layout.step_block]
-
-
-def p_g_path(layout: Layout, data: StepData, z: np.ndarray) -> np.ndarray:
-    """P_g at t = 0..N−1 predicted by the linear model (eq. (5))."""
-    c_df, c_u, c_d, c_0 = data.pg_coef
-    x = data.simulate(layout, z)
-    df = np.concatenate(([data.x0[DF]], x[:-1, DF]))
-    return c_df * df + c_u * expand(layout, z)[:, P_REF] + c_d * data.d + c_0
 
 
 def violations(layout: Layout, data: StepData, z: np.ndarray) -> dict[str, float]:

@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .model import DF, NU, NX, P_REF, W
-from .qp import N_EPS, SOFT_STATES, Layout, StepData
+from .qp import EPS_P_G, N_EPS, SOFT_STATES, Layout, StepData
 
 
 class SparseQp:
@@ -47,8 +47,8 @@ class SparseQp:
         for side in range(2):
             tt = np.arange(n)
             add(r + side * n + tt, self._iu[tt] + P_REF, 0.0)
-        add(r + np.arange(n), self._ie + 3, 1.0)
-        add(r + n + np.arange(n), self._ie + 3, -1.0)
+        add(r + np.arange(n), self._ie + EPS_P_G, 1.0)
+        add(r + n + np.arange(n), self._ie + EPS_P_G, -1.0)
         r += 2 * n
         # rate rows
         rate, _, _ = layout.rate_rows(np.zeros(NU))

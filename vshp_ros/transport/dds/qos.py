@@ -20,8 +20,6 @@ from ...bag import QOS_PROFILES
 
 #: name: (reliable, transient_local, depth), from the one table of profiles in bag.py
 PROFILES = {name: (q.reliable, q.transient_local, q.depth) for name, q in QOS_PROFILES.items()}
-#: rosbag2's name of each profile's QoS, for the bag metadata
-BAG_PROFILE = {name: name for name in PROFILES}
 
 _XCDR1 = Policy.DataRepresentation(use_cdrv0_representation=True)
 

@@ -1,0 +1,206 @@
+"""The hydraulic system of eqs. (1)-(3), written once for the plant, the Kalman filter and the MPC.
+
+State x = [g, q, q_hr, h_st] (guide vane opening, turbine flow, headrace flow, surge tank head),
+input u = [g*, omega] (guide vane reference, turbine speed), algebraic outputs the turbine head h
+(eq. (2)) and the mechanical power P_m (eq. (3)). The plant (models.plant), the KF
+(control.kalman_model) and the MPC (control.mpc.model) put this block first in their own state
+(the MPC after delta_f) and read its indices from here, so a new hydraulic state is added in this
+module, its stationary value in models.steady_state, and the layouts follow.
+
+The component equations are the small functions of models.servo, models.waterway and
+models.turbine; this module composes them and adds their analytic Jacobians and one RK4 step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..settings.plant import PlantSettings
+from .servo import guide_vane_rate
+from .turbine import flow_rate, inlet_angle, mechanical_power
+from .waterway import headrace_flow_rate, surge_tank_rate, turbine_head
+
+STATES = ("g", "q", "q_hr", "h_st")
+G, Q, Q_HR, H_ST = range(len(STATES))
+N_STATES = len(STATES)
+INPUTS = ("g_ref", "omega")
+G_REF, OMEGA = range(len(INPUTS))
+
+
+def derivatives(g: float, q: float, q_hr: float, h_st: float, g_ref: float, omega: float,
+                p: PlantSettings) -> tuple[float, float, float, float]:
+    """Eqs. (1)-(3) on scalars: (dg/dt, dq/dt, dq_hr/dt, dh_st/dt) (the plant's inner loop).
+
+    Parameters
+    ----------
+    g, q, q_hr, h_st : float
+        The hydraulic state (pu).
+    g_ref, omega : float
+        Guide vane reference g* and turbine speed omega (pu).
+    p : PlantSettings
+        Servo, waterway and turbine parameters.
+
+    Returns
+    -------
+    tuple of float
+        The four time derivatives (pu/s).
+    """
+    h = turbine_head(h_st, q, q_hr, p.waterway)
+    return (guide_vane_rate(g, g_ref, p.servo.t_g_s),
+            flow_rate(q, g, h, omega, p),
+            headrace_flow_rate(h_st, q, q_hr, p.waterway),
+            surge_tank_rate(q, q_hr, p.waterway.c_s_s))
+
+
+def rates(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> np.ndarray:
+    """dx/dt = f(x, u) of eqs. (1)-(3): servo, turbine flow, headrace flow, surge tank.
+
+    Parameters
+    ----------
+    x : sequence of float, length N_STATES
+        [g, q, q_hr, h_st] (pu).
+    u : sequence of float, length 2
+        [g*, omega] (pu).
+    p : PlantSettings
+
+    Returns
+    -------
+    numpy.ndarray, shape (N_STATES,)
+        dx/dt (pu/s).
+    """
+    return np.array(derivatives(x[G], x[Q], x[Q_HR], x[H_ST], u[G_REF], u[OMEGA], p))
+
+
+def head(x: Sequence[float], p: PlantSettings) -> float:
+    """Eq. (2): the head over the turbine h = h_st + f_0 dq|dq| - f_p1 q|q| at state x (pu)."""
+    return turbine_head(x[H_ST], x[Q], x[Q_HR], p.waterway)
+
+
+def power(x: Sequence[float], omega: float, p: PlantSettings) -> float:
+    """Eq. (3) (without the paper's trailing 1/h): the mechanical power P_m at state x and speed
+    omega (pu)."""
+    return mechanical_power(x[Q], x[G], omega, p)
+
+
+def power_slopes(q: float, g: float, omega: float, p: PlantSettings) -> tuple[float, float, float]:
+    """Partial derivatives (dP_m/dq, dP_m/dg, dP_m/domega) of eq. (3),
+    P_m = r q omega (xi (q/g) T(g) - psi omega), T = tan(a_R) sin(a_1) + cos(a_1),
+    a_1 = asin(r g sin a_R), r = Q_R/Q_Rt."""
+    tb = p.turbine
+    r, xi, psi = tb.q_r_over_q_rt, tb.xi, tb.psi
+    a1 = inlet_angle(g, p)
+    tan_r, sin_r = math.tan(tb.alpha_1r), math.sin(tb.alpha_1r)
+    t_g = tan_r * math.sin(a1) + math.cos(a1)
+    da1_dg = r * sin_r / math.cos(a1)
+    dt_dg = (tan_r * math.cos(a1) - math.sin(a1)) * da1_dg
+    ratio = q / g
+    dpm_dq = r * omega * (2.0 * xi * ratio * t_g - psi * omega)
+    dpm_dg = r * q * omega * xi * q * (dt_dg * g - t_g) / (g * g)
+    dpm_domega = r * q * (xi * ratio * t_g - 2.0 * psi * omega)
+    return dpm_dq, dpm_dg, dpm_domega
+
+
+@dataclass(frozen=True)
+class Jacobians:
+    """Analytic first derivatives of eqs. (1)-(3) at one point (x, u)."""
+
+    a: np.ndarray  # d(dx/dt)/dx, N_STATES x N_STATES
+    b: np.ndarray  # d(dx/dt)/du, N_STATES x 2, u = [g*, omega]
+    dh_dx: np.ndarray  # dh/dx of eq. (2), N_STATES
+    dpm_dx: np.ndarray  # dP_m/dx of eq. (3), N_STATES
+    dpm_domega: float  # dP_m/domega of eq. (3)
+
+
+def jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> Jacobians:
+    """Analytic Jacobians of eqs. (1)-(3) and of the outputs h and P_m at (x, u) (eq. (lin)).
+
+    Valid away from the stationary point too: the throttle term f_0 dq|dq| contributes
+    2 f_0 |dq|. Checked against central finite differences of `rates`, `head` and `power` in
+    test/test_hydraulics.py.
+
+    Parameters
+    ----------
+    x : sequence of float, length N_STATES
+        [g, q, q_hr, h_st] (pu); g > 0.
+    u : sequence of float, length 2
+        [g*, omega] (pu).
+    p : PlantSettings
+
+    Returns
+    -------
+    Jacobians
+    """
+    g, q, q_hr = float(x[G]), float(x[Q]), float(x[Q_HR])
+    omega = float(u[OMEGA])
+    ww, tb = p.waterway, p.turbine
+    throttle = 2.0 * ww.f_0 * abs(q_hr - q)  # d(f_0 dq|dq|)/d(dq)
+    dh = np.zeros(N_STATES)
+    dh[Q], dh[Q_HR], dh[H_ST] = -throttle - 2.0 * ww.f_p1 * abs(q), throttle, 1.0
+    kq = 1.0 / (tb.t_w1_s * tb.q_r_over_q_rt)
+    hr = p.h_r_over_h_rt
+    a = np.zeros((N_STATES, N_STATES))
+    a[G, G] = -1.0 / p.servo.t_g_s
+    a[Q] = kq * hr * dh
+    a[Q, G] += kq * 2.0 * q * q / g**3
+    a[Q, Q] -= kq * 2.0 * q / g**2
+    a[Q_HR, Q] = throttle / ww.t_w2_s
+    a[Q_HR, Q_HR] = (-throttle - 2.0 * ww.f_p2 * abs(q_hr)) / ww.t_w2_s
+    a[Q_HR, H_ST] = -1.0 / ww.t_w2_s
+    a[H_ST, Q] = -1.0 / ww.c_s_s
+    a[H_ST, Q_HR] = 1.0 / ww.c_s_s
+    b = np.zeros((N_STATES, len(INPUTS)))
+    b[G, G_REF] = 1.0 / p.servo.t_g_s
+    b[Q, OMEGA] = -kq * 2.0 * tb.sigma * omega
+    dpm_dq, dpm_dg, dpm_domega = power_slopes(q, g, omega, p)
+    dpm = np.zeros(N_STATES)
+    dpm[G], dpm[Q] = dpm_dg, dpm_dq
+    return Jacobians(a=a, b=b, dh_dx=dh, dpm_dx=dpm, dpm_domega=dpm_domega)
+
+
+def rk4_step(f: Callable[[list[float], float], Sequence[float]], x: Sequence[float], h: float) -> list[float]:
+    """One classical Runge-Kutta step of dx/dt = f(x, c) over h, where c in {0, 1/2, 1} is the
+    stage's fraction of the step (for inputs known in closed form over the step, as the
+    converter lag of models.plant). Plain floats: the plant's 19 states are faster as a list."""
+    n = len(x)
+    k1 = f(x, 0.0)
+    k2 = f([x[i] + 0.5 * h * k1[i] for i in range(n)], 0.5)
+    k3 = f([x[i] + 0.5 * h * k2[i] for i in range(n)], 0.5)
+    k4 = f([x[i] + h * k3[i] for i in range(n)], 1.0)
+    return [x[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) for i in range(n)]
+
+
+def integrate(x: Sequence[float], u: Sequence[float], period_s: float, substeps: int,
+              p: PlantSettings) -> np.ndarray:
+    """The nonlinear eqs. (1)-(3) over `period_s` with u held: `substeps` classical RK4 steps.
+
+    Parameters
+    ----------
+    x : sequence of float, length N_STATES
+        Initial [g, q, q_hr, h_st] (pu).
+    u : sequence of float, length 2
+        [g*, omega], held over the period (pu).
+    period_s : float
+        Integration interval (s).
+    substeps : int
+        RK4 steps in the interval.
+    p : PlantSettings
+
+    Returns
+    -------
+    numpy.ndarray, shape (N_STATES,)
+        The state at the end of the period.
+    """
+    g_ref, omega = float(u[G_REF]), float(u[OMEGA])
+
+    def f(z: list[float], _c: float) -> tuple[float, float, float, float]:
+        return derivatives(z[G], z[Q], z[Q_HR], z[H_ST], g_ref, omega, p)
+
+    h = period_s / substeps
+    z = [float(v) for v in x]
+    for _ in range(substeps):
+        z = rk4_step(f, z, h)
+    return np.array(z)
