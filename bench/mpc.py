@@ -9,6 +9,10 @@
    and updated, warm-started), quadprog and PIQP (condensed, through qpsolvers), checks that the
    solutions agree with the default path's and meet every hard constraint, and prints each
    path's solve time as a ratio to the default's.
+3. Discretisation: scipy.linalg.expm (the package's control.discretise.zoh) against the
+   hand-written Taylor series with scaling and squaring the MPC used before, per call on the
+   recorded step matrices and for the whole step (the closed loop run again with the Taylor
+   discretiser swapped in).
 
 Importing vshp_ros sets OPENBLAS_NUM_THREADS=1 unless the environment sets it (multithreaded
 OpenBLAS makes small scipy.linalg calls cost milliseconds on 2-core machines); the figure is
@@ -20,11 +24,13 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import math
 import os
 import sys
 import time
 
 import numpy as np
+from scipy.linalg import expm
 
 from vshp_ros.config import resolve
 from vshp_ros.control.mpc.condensed import CondensedQp
@@ -44,21 +50,65 @@ def pct(values) -> str:
     return f"p50 {np.percentile(v, 50):7.3f}  p99 {np.percentile(v, 99):7.3f}  max {v.max():7.3f}"
 
 
-def run_closed_loop():
+TAYLOR_ORDER = 14
+
+
+def expm_taylor(m: np.ndarray) -> np.ndarray:
+    """The MPC's former matrix exponential, kept here for the comparison: scaling and squaring
+    with a Taylor series (‖m/2^s‖₁ ≤ 1/2, order 14), numpy only."""
+    norm = float(np.abs(m).sum(axis=0).max())
+    s = max(0, math.ceil(math.log2(norm / 0.5))) if norm > 0.5 else 0
+    a = m / 2.0**s
+    term = np.eye(m.shape[0])
+    out = term.copy()
+    for k in range(1, TAYLOR_ORDER + 1):
+        term = term @ a / k
+        out += term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
+def augmented(a, b, c, dt):
+    nx, nu = b.shape
+    m = np.zeros((nx + nu + 1, nx + nu + 1))
+    m[:nx, :nx], m[:nx, nx:nx + nu], m[:nx, -1] = a, b, c
+    return m * dt
+
+
+def zoh_taylor(a, b, c, dt):
+    """Zero-order hold through `expm_taylor` (the former control/mpc/discretise.zoh)."""
+    nx, nu = b.shape
+    e = expm_taylor(augmented(a, b, c, dt))
+    return e[:nx, :nx], e[:nx, nx:nx + nu], e[:nx, -1]
+
+
+def run_closed_loop(discretise=None):
     overrides = {"mpc_controller.solver.name": ARGS.solver} if ARGS.solver else {}
     scenario, cfg = resolve(ARGS.scenario, overrides)
     nodes = create_nodes(cfg, scenario)
     mpc = next(n for n in nodes if n.name == "mpc_controller")
     ctl = mpc.controller
-    rec = {"linearise_ms": [], "build_ms": [], "data": [], "results": []}
-    linearise, solve = ctl.linearise, ctl.path.solve
+    if discretise is not None:
+        ctl.discretise = discretise
+    rec = {"linearise_ms": [], "build_ms": [], "data": [], "results": [], "continuous": [],
+           "discretiser": ctl.discretise}
+    linearise, solve, disc, step = ctl.linearise, ctl.path.solve, ctl.discretise, ctl.step
+
+    def recorded_discretise(a, b, c, dt):
+        rec["continuous"].append((a.copy(), b.copy(), c.copy(), dt))
+        return disc(a, b, c, dt)
 
     def timed_linearise(inp, omega_ref):
         t0 = time.perf_counter()
         data = linearise(inp, omega_ref)
         rec["linearise_ms"].append((time.perf_counter() - t0) * 1e3)
-        rec["data"].append(copy.deepcopy(data))
         return data
+
+    def recorded_step(inp):  # the copy is made after controller.step has taken its time
+        out = step(inp)
+        rec["data"].append(copy.deepcopy(ctl.last_data))
+        return out
 
     def recorded_solve(data):
         res = solve(data)
@@ -66,7 +116,8 @@ def run_closed_loop():
         rec["results"].append(res)
         return res
 
-    ctl.linearise, ctl.path.solve = timed_linearise, recorded_solve
+    ctl.linearise, ctl.path.solve, ctl.discretise = timed_linearise, recorded_solve, recorded_discretise
+    ctl.step = recorded_step
     tick = 0.01
     t0 = time.perf_counter()
     LockstepRuntime(nodes, tick, None).run(int(round(scenario.duration_s / tick)))
@@ -125,6 +176,30 @@ def resolve_all(ctl, rec, settings):
     return out, qps
 
 
+def compare_discretisations(ctl, rec) -> None:
+    """scipy expm against the Taylor series: per call on the recorded matrices, and the whole
+    step of a second closed-loop run with the Taylor discretiser."""
+    mats = [augmented(*args) for args in rec["continuous"]]
+    per_call = {}
+    for label, fun in (("scipy.linalg.expm", expm), ("Taylor (numpy)", expm_taylor)):
+        times = []
+        for m in mats:
+            t0 = time.perf_counter()
+            fun(m)
+            times.append((time.perf_counter() - t0) * 1e3)
+        per_call[label] = times
+    diff = max(float(np.abs(expm(m) - expm_taylor(m)).max()) for m in mats)
+    _, ctl_t, _, _ = run_closed_loop(discretise=zoh_taylor)
+    print(f"\ndiscretisation of the {len(mats)} recorded {mats[0].shape[0]}x{mats[0].shape[0]} augmented "
+          f"matrices (ms): max |expm - Taylor| {diff:.1e}")
+    for label, times in per_call.items():
+        print(f"  {label:38s} per call   {pct(times)}")
+    disc = rec["discretiser"]
+    print(f"  {'configured (' + disc.__module__ + '.' + disc.__name__ + ')':38s} whole step "
+          f"{pct(ctl.step_ms)}   (the run above)")
+    print(f"  {'Taylor (numpy)':38s} whole step {pct(ctl_t.step_ms)}   (second closed-loop run)")
+
+
 def main() -> int:
     mpc, ctl, rec, wall = run_closed_loop()
     settings = ctl.s.solver
@@ -166,8 +241,15 @@ def main() -> int:
     print("  (x p50, x p99: solve time over the default path's; |dU|, cost: against the default path's solution;\n"
           "   hard viol.: g* range and rate, P_g* range, slack sign; row viol.: every QP row;\n"
           f"   fail: no solution (OSQP: its {settings.time_limit_ms:g} ms time limit), left out of the comparison)")
+    compare_discretisations(ctl, rec)
     target = np.percentile(ctl.step_ms, 99)
-    print(f"\ntarget p99 < 5 ms for the whole default MPC step: {target:.3f} ms -> {'met' if target < 5 else 'MISSED'}")
+    load = os.getloadavg()
+    print(f"\nwhole default MPC step p99 {target:.3f} ms: target < 5 ms {'met' if target < 5 else 'MISSED'}; "
+          f"stretch <= 1 ms (idle machine) {'met' if target <= 1 else 'missed'}; "
+          f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
+    applied = max((max(violations(lay, d, r.z).values()) for d, r in zip(rec["data"], rec["results"], strict=True)
+                   if r.ok), default=0.0)
+    print(f"default path, every step: largest hard-constraint violation {applied:.1e}")
     print(f"every path's solutions agree (|dU| <= 1e-2) and meet the hard constraints (<= 1e-5): "
           f"{'yes' if ok else 'NO'}")
     return 0 if ok else 1

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vshp_ros.control.mpc.condensed import CondensedQp
+from vshp_ros.control.mpc.condensed import CondensedQp, input_powers
 from vshp_ros.control.mpc.controller import MpcController, MpcInputs
 from vshp_ros.control.mpc.model import DF, H_ST, NX, Q_HR, G, Q, W
 from vshp_ros.control.mpc.qp import expand
@@ -110,3 +110,16 @@ def test_condensed_and_sparse_forms_predict_the_same(shared, settings):
     n_eq = NX * ctl.layout.n_steps
     np.testing.assert_allclose((a @ full)[:n_eq], lo[:n_eq], atol=1e-12)
     np.testing.assert_array_equal(lo[:n_eq], hi[:n_eq])
+
+
+def test_built_qp_carries_the_predicted_states(shared, settings):
+    """The states the DAQP path reports (c + Γ U of the built QP) are the step-by-step linear
+    model's, and the doubling powers are A_d^m M."""
+    ctl, data, z = perturbed_case(shared, settings)
+    qp = CondensedQp(ctl.layout).build(data)
+    np.testing.assert_allclose(qp.states(z), data.simulate(ctl.layout, z), atol=1e-12)
+    m = np.column_stack((data.bd, data.cd))
+    p = input_powers(data.ad, m, 13)
+    assert p.shape == (14, NX, 3)
+    for k in (0, 1, 2, 7, 13):
+        np.testing.assert_allclose(p[k], np.linalg.matrix_power(data.ad, k) @ m, atol=1e-14)

@@ -121,7 +121,7 @@ class MpcController:
         self.iterations.append(res.iterations)
         if res.ok:
             self.plan = expand(self.layout, res.z)
-            self.pred = data.simulate(self.layout, res.z)
+            self.pred = res.states if res.states is not None else data.simulate(self.layout, res.z)
             out = self._apply(res.status, omega_ref)
             out.slacks = {name: float(res.z[self.layout.n_u + k]) for name, k in
                           (("q", EPS_Q), ("h_st", EPS_H_ST), ("omega", EPS_OMEGA), ("p_g", EPS_P_G))}

@@ -14,6 +14,7 @@ saturated, the converter limit).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -88,38 +89,64 @@ class Layout:
         hi = np.concatenate((np.tile([self.p_ref_hi, self.g_hi], self.n_blocks), np.full(N_EPS, np.inf)))
         return lo, hi
 
-    def input_cost(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        """(H, f, constant) of the input, input-rate and slack terms over [U, ε]."""
+    @cached_property
+    def input_hessian(self) -> np.ndarray:
+        """H of the input, input-rate and slack terms over [U, ε] (constant for a run; read-only)."""
         nb, nu = self.n_blocks, self.n_u
         h = np.zeros((nu + N_EPS, nu + N_EPS))
-        f = np.zeros(nu + N_EPS)
         lengths = np.asarray(self.blocks, dtype=float)
         ip = np.arange(nb) * NU + P_REF
         h[ip, ip] += self.w_p_ref * lengths
-        f[ip] -= self.w_p_ref * lengths * self.p_g0
-        const = 0.5 * self.w_p_ref * lengths.sum() * self.p_g0**2
         diff = np.eye(nb) - np.eye(nb, k=-1)
         for k, w in ((P_REF, self.w_dp), (G_REF, self.w_dg)):
             idx = np.arange(nb) * NU + k
             h[np.ix_(idx, idx)] += w * diff.T @ diff
-            f[idx[0]] -= w * u_prev[k]
-            const += 0.5 * w * u_prev[k] ** 2
         e = nu + np.arange(N_EPS)
         h[e, e] = self.soft_cost
-        return h, f, const
+        h.flags.writeable = False
+        return h
 
-    def rate_rows(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """|g*_j − g*_{j−1}| ≤ δ, with g*_{−1} the applied g*: rows over [U, ε] and bounds."""
+    def input_linear(self, u_prev: np.ndarray) -> tuple[np.ndarray, float]:
+        """(f, constant) of the input, input-rate and slack terms over [U, ε]."""
+        nb, nu = self.n_blocks, self.n_u
+        f = np.zeros(nu + N_EPS)
+        lengths = np.asarray(self.blocks, dtype=float)
+        ip = np.arange(nb) * NU + P_REF
+        f[ip] -= self.w_p_ref * lengths * self.p_g0
+        const = 0.5 * self.w_p_ref * lengths.sum() * self.p_g0**2
+        for k, w in ((P_REF, self.w_dp), (G_REF, self.w_dg)):
+            f[k] -= w * u_prev[k]  # block 0's entry
+            const += 0.5 * w * u_prev[k] ** 2
+        return f, const
+
+    def input_cost(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """(H, f, constant) of the input, input-rate and slack terms over [U, ε]."""
+        f, const = self.input_linear(u_prev)
+        return self.input_hessian.copy(), f, const
+
+    @cached_property
+    def rate_matrix(self) -> np.ndarray:
+        """Rows g*_j − g*_{j−1} over [U, ε] (g*_{−1} enters the bounds; constant; read-only)."""
         nb = self.n_blocks
         a = np.zeros((nb, self.n_u + N_EPS))
         idx = np.arange(nb) * NU + G_REF
         a[np.arange(nb), idx] = 1.0
         a[np.arange(1, nb), idx[:-1]] = -1.0
+        a.flags.writeable = False
+        return a
+
+    def rate_bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of `rate_matrix`: |g*_j − g*_{j−1}| ≤ δ, with g*_{−1} the applied g*."""
+        nb = self.n_blocks
         lo = np.full(nb, -self.dg_max)
         hi = np.full(nb, self.dg_max)
         lo[0] += u_prev[G_REF]
         hi[0] += u_prev[G_REF]
-        return a, lo, hi
+        return lo, hi
+
+    def rate_rows(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """|g*_j − g*_{j−1}| ≤ δ, with g*_{−1} the applied g*: rows over [U, ε] and bounds."""
+        return (self.rate_matrix.copy(), *self.rate_bounds(u_prev))
 
 
 @dataclass

@@ -18,7 +18,8 @@ from .sparse import SparseQp
 
 @dataclass
 class SolveResult:
-    """`status`: solved | solved_inaccurate | infeasible | failed | late."""
+    """`status`: solved | solved_inaccurate | infeasible | failed | late. `states`: the predicted
+    x_1..x_N (N × 6) when the path has them from building the QP, else None."""
 
     z: np.ndarray | None
     status: str
@@ -26,6 +27,7 @@ class SolveResult:
     solve_ms: float
     build_ms: float
     cost: float
+    states: np.ndarray | None = None
 
     @property
     def ok(self) -> bool:
@@ -83,7 +85,7 @@ class DaqpPath:
             status = _DAQP_STATUS.get(exitflag, "failed")
             return SolveResult(None, status, int(info["iterations"]), solve_ms, build_ms, float("nan"))
         z = np.array(z)
-        return SolveResult(z, "solved", int(info["iterations"]), solve_ms, build_ms, qp.objective(z))
+        return SolveResult(z, "solved", int(info["iterations"]), solve_ms, build_ms, qp.objective(z), qp.states(z))
 
 
 # OSQP status_val (osqp.SolverStatus) -> our status
