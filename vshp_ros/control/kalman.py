@@ -60,8 +60,8 @@ class HydraulicKalmanFilter:
         self.y_0 = km.outputs(self.x_0, self.u_0, plant)
         self.lin_0 = km.jacobians(self.x_0, self.u_0, plant)
         f, g, _ = zoh(self.lin_0.a, self.lin_0.b, None, opts.period_s)
-        kf = KalmanFilter(dim_x=4, dim_z=4, dim_u=2)
-        kf.x = np.zeros(4)
+        kf = KalmanFilter(dim_x=hyd.N_STATES, dim_z=4, dim_u=2)
+        kf.x = np.zeros(hyd.N_STATES)
         kf.F, kf.B, kf.H = f, g, self.lin_0.c.copy()
         # the paper's filter is continuous-time: Q is an intensity, Q_d = Q T per period
         kf.Q, kf.R = np.diag(opts.q_diag_per_s) * opts.period_s, np.diag(opts.r_diag)
@@ -82,7 +82,7 @@ class HydraulicKalmanFilter:
         """Error covariance of the estimate (posterior; the Riccati prior's posterior in
         steady-state mode)."""
         if self.steady:
-            i_kh = np.eye(4) - self.kf.K @ self.kf.H
+            i_kh = np.eye(hyd.N_STATES) - self.kf.K @ self.kf.H
             return i_kh @ self.kf.P
         return self.kf.P
 

@@ -54,7 +54,8 @@ class PlantModel:
         omega = optimal_speed(p_g, self.s.plant.optimal_speed)
         hp = hydraulic_steady_state(p_g, omega, self.s.plant)
         x = [0.0] * (N_PLANT + GOVERNOR_STATES * self.n_units)
-        x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA] = hp.g, hp.q, hp.q_hr, hp.h_st, omega
+        x[:hyd.N_STATES] = hp.state().tolist()
+        x[OMEGA] = omega
         return x, p_g
 
     # -- dynamics --------------------------------------------------------------------------

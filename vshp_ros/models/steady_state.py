@@ -7,9 +7,11 @@ import itertools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 from scipy.optimize import brentq
 
 from ..settings.plant import PlantSettings
+from . import hydraulics as hyd
 from .hydraulics import power_slopes
 from .turbine import mechanical_power
 
@@ -35,6 +37,12 @@ class HydraulicPoint:
     h: float
     omega: float
     p_m: float
+
+    def state(self) -> np.ndarray:
+        """The hydraulic state in the layout of models.hydraulics ([g, q, q_hr, h_st])."""
+        x = np.empty(hyd.N_STATES)
+        x[hyd.G], x[hyd.Q], x[hyd.Q_HR], x[hyd.H_ST] = self.g, self.q, self.q_hr, self.h_st
+        return x
 
 
 def _relations(q: float, omega: float, p: PlantSettings) -> tuple[float, float, float, float]:

@@ -36,7 +36,8 @@ class DenseQp:
 
     def states(self, z: np.ndarray) -> np.ndarray:
         """Predicted states x_1..x_N (N × 6) for the solution z: c + Γ U."""
-        return self.c + self.gam @ z[: self.gam.shape[2]]
+        n, nx, nu = self.gam.shape
+        return self.c + (self.gam.reshape(n * nx, nu) @ z[:nu]).reshape(n, nx)
 
 
 def input_powers(ad: np.ndarray, m: np.ndarray, n: int) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 
 from ...models import hydraulics as hyd
 from ...models.generator import speed_rate
-from ...models.steady_state import hydraulic_steady_state
+from ...models.steady_state import HydraulicPoint, hydraulic_steady_state
 from ...settings.plant import SharedSettings
 
 # x = [delta_f, the hydraulic block of models.hydraulics, omega]
@@ -145,14 +145,14 @@ class MpcModel:
                 p_g = min(self.p_g_max, max(self.p_g_min, p_g))
                 c_df, c_u, c_d, _ = self.p_g_coefficients()
                 df = (p_g - c_u * p_g_ref_prev - c_d * p_pb) / c_df
-        g, q, h_st = self.hydraulic_point(p_g, omega)
+        hp = self.hydraulic_point(p_g, omega)
         x = np.empty(NX)
-        x[DF], x[G], x[Q], x[Q_HR], x[H_ST], x[W] = df, g, q, q, h_st, omega
-        return OperatingPoint(x=x, u=np.array([p_g_ref_prev, g]), d=p_pb, p_g=p_g, clipped=clipped)
+        x[DF], x[HYD], x[W] = df, hp.state(), omega
+        return OperatingPoint(x=x, u=np.array([p_g_ref_prev, hp.g]), d=p_pb, p_g=p_g, clipped=clipped)
 
-    def hydraulic_point(self, p_m: float, omega: float) -> tuple[float, float, float]:
-        """(g, q, h_st) where eqs. (1)-(3) are stationary with output p_m at speed omega
+    def hydraulic_point(self, p_m: float, omega: float) -> HydraulicPoint:
+        """The point where eqs. (1)-(3) are stationary with output p_m at speed omega
         (models.steady_state, Newton from the previous step's flow)."""
         hp = hydraulic_steady_state(p_m, omega, self.s, q_start=self._q_prev)
         self._q_prev = hp.q
-        return hp.g, hp.q, hp.h_st
+        return hp
