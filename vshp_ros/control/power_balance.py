@@ -7,15 +7,18 @@ from dataclasses import dataclass
 
 
 class FirstOrderLowPass:
-    """w/(s + w), discretised exactly for an input held over each period, using the input of
-    the current step: y_k = a y_(k-1) + (1 - a) u_k, a = exp(-w T)."""
+    """w/(s + w), discretised exactly for an input held over each step, using the input of
+    the current step: y_k = a y_(k-1) + (1 - a) u_k, a = exp(-w dt_k), dt_k the elapsed time
+    since the previous sample (default: the nominal period T)."""
 
     def __init__(self, omega_rad_s: float, period_s: float, initial: float = 0.0):
+        self.omega, self.period_s = omega_rad_s, period_s
         self.a = math.exp(-omega_rad_s * period_s)
         self.y = initial
 
-    def step(self, u: float) -> float:
-        self.y = self.a * self.y + (1.0 - self.a) * u
+    def step(self, u: float, dt_s: float | None = None) -> float:
+        a = self.a if dt_s is None or abs(dt_s - self.period_s) <= 1e-12 else math.exp(-self.omega * dt_s)
+        self.y = a * self.y + (1.0 - a) * u
         return self.y
 
 
@@ -42,8 +45,9 @@ class PowerBalanceEstimator:
         """New grid inertia (VSHP base) as the TSO reports it after an event."""
         self.h_grid = h_grid_v
 
-    def step(self, p_g: float, delta_f: float, rocof: float) -> PowerBalanceOutput:
-        df = self.lpf_f.step(delta_f)
-        dfdot = self.lpf_fdot.step(rocof)
+    def step(self, p_g: float, delta_f: float, rocof: float, dt_s: float | None = None) -> PowerBalanceOutput:
+        """One sample, `dt_s` after the previous one (default: the nominal period)."""
+        df = self.lpf_f.step(delta_f, dt_s)
+        dfdot = self.lpf_fdot.step(rocof, dt_s)
         p_pb = -p_g + 2.0 * self.h_grid * dfdot + self.d_m * df
         return PowerBalanceOutput(p_pb=p_pb, delta_f_filtered=df, rocof_filtered=dfdot, h_grid=self.h_grid)

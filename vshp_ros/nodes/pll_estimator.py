@@ -1,5 +1,11 @@
 """pll_estimator: grid frequency and ROCOF from the voltage angle (type-2 PLL), and the grid
-power balance of eq. (7) for the MPC."""
+power balance of eq. (7) for the MPC.
+
+Each step uses the newest voltage sample; the PLL and the filters of eq. (7) advance over the
+time between its stamp and that of the sample used before (never an assumed period). A step
+without a newer sample (late, repeated or out of order) holds the estimates; samples skipped
+in between only lengthen the next step. Both are counted, as are relocks after a gap longer
+than the staleness window (docs/architecture.md §4, realtime rules)."""
 
 from __future__ import annotations
 
@@ -8,7 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from .. import messages as m
-from ..control.pll import TypeTwoPll, pll_gains
+from ..control.pll import TypeTwoPll
 from ..control.power_balance import PowerBalanceEstimator
 from ..settings.estimator import PllEstimatorSettings
 from ..settings.nodes import PlantSimulatorSettings
@@ -35,15 +41,18 @@ class PllEstimator(Node):
         self.tick_s = tick_s
         self.period_ticks = period_ticks(own.period_s, tick_s)
         self.stale_after_s = own.stale_after_periods * own.period_s
-        gains = pll_gains(own.pll.bandwidth_rad_s, own.pll.damping, own.period_s)
-        self.pll = TypeTwoPll(gains, own.period_s, shared.plant.rating.f_nominal_hz)
+        self.pll = TypeTwoPll.designed(own.pll.bandwidth_rad_s, own.pll.damping, own.period_s,
+                                       shared.plant.rating.f_nominal_hz, max_gap_s=self.stale_after_s)
         pb = own.power_balance
         self.balance = PowerBalanceEstimator(shared.h_grid_v, shared.tso.d_m, pb.omega_f_rad_s,
                                              pb.omega_fdot_rad_s, own.period_s)
         self._last_voltage_ns: int | None = None
         self._last_event_ns: int | None = None
         self._last: tuple[Any, Any] | None = None
-        self.held_steps = 0
+        self.held_steps = 0  # steps without a newer voltage sample: estimates held
+        self.old_samples = 0  # of those, the newest sample was older than the one used before
+        self.skipped_samples = 0  # nominal periods between consecutive samples used, minus one
+        self.longest_gap_s = 0.0
         self.h_grid_updates = 0
 
     def _take_event(self, event: Any) -> None:
@@ -61,27 +70,37 @@ class PllEstimator(Node):
             return {}
         self._take_event(inputs[EVENTS])
         ns = m.stamp_ns(voltage)
-        if self.stale or ns == self._last_voltage_ns:
-            # no new angle sample (or stale inputs): hold the last estimates rather than read a
+        last = self._last_voltage_ns
+        if self.stale or (last is not None and ns <= last):
+            # no newer angle sample (or stale inputs): hold the last estimates rather than read a
             # frozen angle as a frequency drop
             self.held_steps += 1
+            self.old_samples += last is not None and ns < last
             if self._last is None:
                 return {}
-            f, b = self._last
-            return {FREQUENCY: m.make(m.FREQUENCY_ESTIMATE, t, delta_f=f.delta_f, rocof=f.rocof),
-                    POWER_BALANCE: m.make(m.POWER_BALANCE, t, p_pb=b.p_pb, delta_f_filtered=b.delta_f_filtered,
-                                          rocof_filtered=b.rocof_filtered, h_grid=b.h_grid)}
+            return self._messages(t, *self._last)
+        dt = None
+        if last is not None:
+            dt = (ns - last) * 1e-9
+            self.skipped_samples += max(0, round(dt / self.own.period_s) - 1)
+            self.longest_gap_s = max(self.longest_gap_s, dt)
         self._last_voltage_ns = ns
-        f = self.pll.step(voltage.angle)
-        b = self.balance.step(meas.p_g, f.delta_f, f.rocof)
+        f = self.pll.step(voltage.angle, dt)
+        b = self.balance.step(meas.p_g, f.delta_f, f.rocof, dt)
         self._last = (f, b)
+        return self._messages(t, f, b)
+
+    @staticmethod
+    def _messages(t: float, f: Any, b: Any) -> dict[str, Any]:
         return {FREQUENCY: m.make(m.FREQUENCY_ESTIMATE, t, delta_f=f.delta_f, rocof=f.rocof),
                 POWER_BALANCE: m.make(m.POWER_BALANCE, t, p_pb=b.p_pb, delta_f_filtered=b.delta_f_filtered,
                                       rocof_filtered=b.rocof_filtered, h_grid=b.h_grid)}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
-        out.update(held_steps=self.held_steps, h_grid_updates=self.h_grid_updates, h_grid=self.balance.h_grid,
+        out.update(held_steps=self.held_steps, old_samples=self.old_samples,
+                   skipped_samples=self.skipped_samples, relocks=self.pll.relocks,
+                   longest_gap_s=self.longest_gap_s, h_grid_updates=self.h_grid_updates, h_grid=self.balance.h_grid,
                    pll_gains={"k_p": self.pll.gains.k_p, "k_i": self.pll.gains.k_i})
         return out
 

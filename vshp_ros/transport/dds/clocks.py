@@ -44,15 +44,27 @@ def _wait_until(r: NodeRunner, wall: float) -> None:
     r.drain()
 
 
+#: realtime timer phases, as fractions of a tick: the plant (first in the dataflow order) at 0,
+#: the others spread from FIRST_PHASE to LAST_PHASE in dataflow order. The fast loop
+#: plant -> pll_estimator -> vsg_controller -> plant has three hops per tick; these fractions
+#: give each about a third of the tick (3, 3 and 4 ms at 10 ms), where the earlier phases
+#: (1 ms for the first hop) let the estimator miss the plant's sample of the tick at ordinary
+#: DDS latencies under load (p99 about 4 ms on a loaded 2-core machine).
+FIRST_PHASE, LAST_PHASE = 0.3, 0.6
+
+
 def phase_s(r: NodeRunner) -> float:
-    """A node's timer phase in the realtime clock: its place in the dataflow order times half
-    a tick over the number of nodes (plant 0, pll 1 ms, ... with 5 nodes and a 10 ms tick),
-    so nodes due at the same tick do not all wake at once and a consumer tends to find its
-    producer's message of the same tick. Still free-running: nobody waits for anybody."""
+    """A node's timer phase in the realtime clock (see FIRST_PHASE): nodes due at the same tick
+    do not all wake at once, and a consumer tends to find its producer's message of the same
+    tick. Still free-running: nobody waits for anybody."""
     names = [s.name for s in r.schedule.nodes]
     if r.node.name not in names:
         return 0.0
-    return names.index(r.node.name) * r.tick_s / (2 * len(names))
+    i, n = names.index(r.node.name), len(names)
+    if i == 0:
+        return 0.0
+    frac = FIRST_PHASE if n <= 2 else FIRST_PHASE + (LAST_PHASE - FIRST_PHASE) * (i - 1) / (n - 2)
+    return frac * r.tick_s
 
 
 def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
