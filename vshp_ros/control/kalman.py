@@ -11,6 +11,8 @@ deviations from the initial stationary point x_0 (models.steady_state at P_g0, o
   to below 0.3) the fixed model's P_m and h are biased and so are q and q_hr.
 - Q is a continuous-time intensity (the paper's filter is continuous-time), Q_d = Q T per
   period; R is the covariance of one sample.
+- Each prediction covers the elapsed time between the measurements it joins (the difference of
+  their stamps), in steps of at most the filter period: F, G and Q_d at that step length.
 - gain "covariance": the time-varying KF gain; "steady_state": the paper's gain from the
   discrete algebraic Riccati equation (scipy solve_discrete_are) of the current linear model.
 """
@@ -18,6 +20,8 @@ deviations from the initial stationary point x_0 (models.steady_state at P_g0, o
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import math
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -69,6 +73,7 @@ class HydraulicKalmanFilter:
         if self.steady:
             kf.K, kf.P = steady_state_gain(f, kf.H, kf.Q, kf.R)
         self.u_prev: np.ndarray | None = None
+        self._zoh_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {round(opts.period_s * 1e6): (f, g)}
 
     @property
     def x(self) -> np.ndarray:
@@ -92,26 +97,75 @@ class HydraulicKalmanFilter:
         x[km.G] = max(x[km.G], G_MIN)
         return x
 
-    def predict(self, u: np.ndarray) -> None:
-        """Propagate the estimate over one period with u = [g*, omega] held."""
+    def _zoh(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """F, G of the fixed linear model at step length dt_s (cached per microsecond)."""
+        key = round(dt_s * 1e6)
+        fg = self._zoh_cache.get(key)
+        if fg is None:
+            fg = self._zoh_cache[key] = km.discretise_zoh(self.lin_0.a, self.lin_0.b, key * 1e-6)
+        return fg
+
+    def _chunks(self, dt_s: float | None) -> list[float]:
+        """dt_s (default: one period) as equal steps of at most one period."""
+        period = self.opts.period_s
+        if dt_s is None or abs(dt_s - period) <= 1e-12:
+            return [period]
+        if not dt_s > 0:
+            return []
+        n = max(1, math.ceil(dt_s / period - 1e-9))
+        return [dt_s / n] * n
+
+    def predict(self, u: np.ndarray, dt_s: float | None = None) -> None:
+        """Propagate the estimate over dt_s (default: one period) with u = [g*, omega] held,
+        in steps of at most one filter period."""
+        for h in self._chunks(dt_s):
+            self._predict_once(np.asarray(u, float), h)
+
+    def _predict_once(self, u: np.ndarray, h: float) -> None:
         kf, opts = self.kf, self.opts
+        nominal = abs(h - opts.period_s) <= 1e-12
+        q = kf.Q if nominal else np.diag(opts.q_diag_per_s) * h
         if opts.linearisation == "fixed":
             du = u - self.u_0
+            if nominal:
+                if self.steady:
+                    kf.predict_steadystate(u=du)
+                else:
+                    kf.predict(u=du)
+                return
+            f, g = self._zoh(h)
             if self.steady:
-                kf.predict_steadystate(u=du)
+                kf.x = f @ kf.x + g @ du
             else:
-                kf.predict(u=du)
+                kf.predict(u=du, B=g, F=f, Q=q)
             return
         x = self._safe(self.x)
         lin = km.jacobians(x, u, self.plant)
-        f, _ = km.discretise_zoh(lin.a, lin.b, opts.period_s)
-        x_next = km.integrate(x, u, opts.period_s, opts.substeps, self.plant)
+        f, _ = km.discretise_zoh(lin.a, lin.b, h)
+        x_next = km.integrate(x, u, h, opts.substeps, self.plant)
         if self.steady:
             kf.F = f
         else:
-            kf.predict(F=f)
+            kf.predict(F=f, Q=q)
         kf.x = x_next - self.x_0
         kf.x_prior = kf.x.copy()
+
+    def predicted(self, u: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(estimate, covariance) dt_s ahead with u held, leaving the filter as it is: what a
+        consumer should see at a time later than the newest measurement."""
+        x, p = self.x.copy(), self.covariance.copy()
+        u = np.asarray(u, float)
+        for h in self._chunks(dt_s):
+            if self.opts.linearisation == "fixed":
+                f, g = self._zoh(h)
+                x = self.x_0 + f @ (x - self.x_0) + g @ (u - self.u_0)
+            else:
+                xs = self._safe(x)
+                lin = km.jacobians(xs, u, self.plant)
+                f, _ = km.discretise_zoh(lin.a, lin.b, h)
+                x = km.integrate(xs, u, h, self.opts.substeps, self.plant)
+            p = f @ p @ f.T + np.diag(self.opts.q_diag_per_s) * h
+        return x, p
 
     def update(self, y: np.ndarray, u: np.ndarray) -> None:
         """Correct with the measurement y = [g, h_st, h, P_m] taken with u = [g*, omega]."""

@@ -21,22 +21,27 @@ class PidGovernor:
     """g* = g_0 - (K_p e + K_i integral(e)): overspeed (e > 0) closes the vane. g* is range
     limited to [g_min, g_max] and rate limited to rate_max per second; while a limit is active
     and the error would push further into it, the integral is held (conditional-integration
-    anti-windup). Bumpless: the integral starts at zero and g_0 is the stationary opening."""
+    anti-windup). Bumpless: the integral starts at zero and g_0 is the stationary opening.
+    Integral and rate limit use the elapsed time dt between the measurements of consecutive
+    steps (default: the period); a gap longer than `max_gap_s` counts as one period (the error
+    over the gap is unknown, so it is not integrated)."""
 
     def __init__(self, k_p: float, k_i_per_s: float, g_min: float, g_max: float,
-                 rate_max_per_s: float, period_s: float, g_0: float):
+                 rate_max_per_s: float, period_s: float, g_0: float, max_gap_s: float = float("inf")):
         self.k_p, self.k_i = k_p, k_i_per_s
         self.g_min, self.g_max, self.rate_max = g_min, g_max, rate_max_per_s
-        self.period_s, self.g_0 = period_s, g_0
+        self.period_s, self.g_0, self.max_gap_s = period_s, g_0, max_gap_s
         self.integral = 0.0
         self.g_ref = g_0
 
-    def step(self, omega: float, omega_ref: float) -> PidOutput:
-        """One period with measured speed `omega` and optimal speed omega*(P_g) `omega_ref`."""
+    def step(self, omega: float, omega_ref: float, dt_s: float | None = None) -> PidOutput:
+        """One step with measured speed `omega` and optimal speed omega*(P_g) `omega_ref`, `dt_s`
+        after the previous step's measurement (default: the period)."""
+        dt = self.period_s if dt_s is None or not 0 < dt_s <= self.max_gap_s else dt_s
         e = omega - omega_ref
-        trial = self.integral + e * self.period_s
+        trial = self.integral + e * dt
         raw = self.g_0 - (self.k_p * e + self.k_i * trial)
-        step_max = self.rate_max * self.period_s
+        step_max = self.rate_max * dt
         lo = max(self.g_min, self.g_ref - step_max)
         hi = min(self.g_max, self.g_ref + step_max)
         g_ref = min(hi, max(lo, raw))

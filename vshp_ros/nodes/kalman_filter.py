@@ -1,4 +1,10 @@
-"""kalman_filter: estimates of the hydraulic states [g, q, q_hr, h_st] for the MPC."""
+"""kalman_filter: estimates of the hydraulic states [g, q, q_hr, h_st] for the MPC.
+
+The filter's time base is the stamps of the measurements it uses: each update predicts over
+the time since the previous measurement used (never an assumed period). A step without a newer
+measurement (late, repeated, out of order, or stale) updates nothing and is counted; what the
+node publishes at its time t is the newest posterior, predicted from that measurement's stamp
+to t when t is later."""
 
 from __future__ import annotations
 
@@ -49,7 +55,9 @@ class KalmanFilterNode(Node):
         self._omega_prev = omega_0
         self._g_in_force = hp.g  # g* the plant had at the previous step
         self.updates = 0
-        self.predict_only_steps = 0
+        self.predict_only_steps = 0  # steps without a newer measurement
+        self.old_samples = 0  # of those, the newest measurement was older than the one used
+        self.predicted_steps = 0  # steps publishing the estimate predicted past its measurement
 
     def _interval_g_ref(self, t: float, sp: Any) -> tuple[float, float]:
         """(g* averaged over the period just ended, g* in force at t): the newest setpoint
@@ -70,25 +78,34 @@ class KalmanFilterNode(Node):
         meas, sp = inputs[MEASUREMENT], inputs[SETPOINTS]
         if meas is None:
             return {}
-        g_mean, g_now = self._interval_g_ref(t, sp)
-        fresh = not self.stale and m.stamp_ns(meas) != self._last_meas_ns
-        omega = meas.omega if fresh else self._omega_prev
-        if self._t_prev is not None:
-            self.filter.predict(np.array([g_mean, 0.5 * (self._omega_prev + omega)]))
-        if fresh:
-            self._last_meas_ns = m.stamp_ns(meas)
-            self.filter.update(np.array([meas.g, meas.h_st, meas.h, meas.p_m]), np.array([g_now, omega]))
+        ns = m.stamp_ns(meas)
+        last = self._last_meas_ns
+        if not self.stale and (last is None or ns > last):
+            t_meas = ns * 1e-9
+            g_mean, g_now = self._interval_g_ref(t_meas, sp)
+            if self._t_prev is not None:
+                self.filter.predict(np.array([g_mean, 0.5 * (self._omega_prev + meas.omega)]), t_meas - self._t_prev)
+            self._last_meas_ns = ns
+            self.filter.update(np.array([meas.g, meas.h_st, meas.h, meas.p_m]), np.array([g_now, meas.omega]))
             self.updates += 1
-        else:  # no new measurement: predict only
+            self._t_prev, self._omega_prev, self._g_in_force = t_meas, meas.omega, g_now
+        else:  # no newer measurement: nothing to correct with
             self.predict_only_steps += 1
-        self._t_prev, self._omega_prev, self._g_in_force = t, omega, g_now
-        x = self.filter.x
+            self.old_samples += last is not None and ns < last
+        ahead = t - self._t_prev if self._t_prev is not None else 0.0
+        if ahead > 1e-9:  # the newest measurement is older than t: predict the estimate to t
+            g_mean, _ = self._interval_g_ref(t, sp)
+            x, cov = self.filter.predicted(np.array([g_mean, self._omega_prev]), ahead)
+            self.predicted_steps += 1
+        else:
+            x, cov = self.filter.x, self.filter.covariance
         return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, g=x[0], q=x[1], q_hr=x[2], h_st=x[3],
-                               covariance=self.filter.covariance.reshape(16))}
+                               covariance=cov.reshape(16))}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
         out.update(updates=self.updates, predict_only_steps=self.predict_only_steps,
+                   old_samples=self.old_samples, predicted_steps=self.predicted_steps,
                    linearisation=self.filter.opts.linearisation, gain=self.filter.opts.gain)
         return out
 

@@ -35,17 +35,22 @@ class PidGovernorNode(Node):
         self.p_g_ref = plant.rating.p_g0
         g_0 = hydraulic_steady_state(self.p_g_ref, optimal_speed(self.p_g_ref, self.speed_curve), plant).g
         self.governor = PidGovernor(own.k_p, own.k_i_per_s, own.g_ref_min, own.g_ref_max,
-                                    own.rate_max_per_s, own.period_s, g_0)
+                                    own.rate_max_per_s, own.period_s, g_0, max_gap_s=self.stale_after_s)
+        self._last_meas_ns: int | None = None
         self.rate_limited_steps = 0
         self.range_limited_steps = 0
         self.held_steps = 0
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         meas = inputs[MEASUREMENT]
-        if meas is None or self.stale:  # no (fresh) speed: hold g*
+        ns = m.stamp_ns(meas) if meas is not None else None
+        last = self._last_meas_ns
+        if meas is None or self.stale or (last is not None and ns <= last):  # no newer speed: hold g*
             self.held_steps += meas is not None
         else:
-            out = self.governor.step(meas.omega, optimal_speed(meas.p_g, self.speed_curve))
+            dt = None if last is None else (ns - last) * 1e-9  # elapsed time between the samples used
+            self._last_meas_ns = ns
+            out = self.governor.step(meas.omega, optimal_speed(meas.p_g, self.speed_curve), dt)
             self.rate_limited_steps += out.rate_limited
             self.range_limited_steps += out.range_limited
         return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=self.p_g_ref, g_ref=self.governor.g_ref, source="pid")}
