@@ -11,6 +11,10 @@
         f_nominal_hz: 50.0
       servo:
         t_g_s: 0.2            # eq. (1)
+        g_ref_min: 0.1        # end stops of the applied g*, whatever arrives (paper, Table I)
+        g_ref_max: 1.3
+        rate_max_per_s: 0.2   # rate limit of the applied g*: 0.04 per 0.2 s (paper)
+        rate_window_s: 0.2
       waterway:               # eq. (2)
         t_w2_s: 2.5
         c_s_s: 25.0           # Thoma: must exceed t_w2_s / (2 f_p2) = 17.9 s

@@ -71,7 +71,7 @@ def summary_table(summary: dict[str, dict[str, Any]]) -> str:
             "hard violations | paper says |",
             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, s in summary.items():
-        worst = max(float(x) for k, x in s["violations"].items() if k != "max_abs_dg_ref")
+        worst = max(float(x) for k, x in s["violations"].items() if k != "max_abs_dg_ref" and not isinstance(x, dict))
         rows.append(f"| {name} | {s['peak_abs_delta_f_pct']:.3f} | {s['p_g_change_at_2s']:+.3f} | "
                     f"{s['h_st_max']:.4f} | {s['omega_min']:.4f} | {s['omega_max']:.4f} | {s['g_min']:.3f} | "
                     f"{s['g_max']:.3f} | {worst:.1e} | {PAPER_SAYS.get(name, '')} |")

@@ -201,8 +201,16 @@ def kalman_rmse(rec: Recorder) -> dict[str, float]:
     return {s: float(np.sqrt(np.mean([(e[s] - x[s]) ** 2 for e, x in pairs]))) for s in KF_STATES}
 
 
-def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, float]:
-    """Amount by which each hard constraint was exceeded (0 = never)."""
+def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, Any]:
+    """Amount by which each hard constraint was exceeded (0 = never), twice: `commanded`, from
+    the /vshp/setpoints messages the controllers sent (whether or not the plant took them), and
+    `applied`, from what the plant applied (PlantState: g_ref, p_g_ref, p_g_cmd, p_g). The
+    commanded figures are also kept at the top level, as before."""
+    commanded = _commanded_violations(ts, rec, limits)
+    return {**commanded, "commanded": dict(commanded), "applied": _applied_violations(ts, limits)}
+
+
+def _commanded_violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, float]:
     sp = rec.topics.get(topics.SETPOINTS, [])
     g_ref = np.array([f["g_ref"] for _, f in sp]) if sp else np.array([])
     p_g_ref = np.array([f["p_g_ref"] for _, f in sp]) if sp else np.array([])
@@ -210,19 +218,52 @@ def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> d
     v = {
         "g_ref_range": 0.0,
         "g_ref_rate_per_s": 0.0,
-        "p_g_range": float(max(0.0, np.max(ts["p_g"]) - limits["p_g_max"], limits["p_g_min"] - np.min(ts["p_g"]))),
+        "p_g_range": _range_excess(ts["p_g"], limits["p_g_min"], limits["p_g_max"]),
         "p_g_ref_range": 0.0,
     }
     if g_ref.size:
-        v["g_ref_range"] = float(max(0.0, g_ref.max() - limits["g_ref_max"], limits["g_ref_min"] - g_ref.min()))
-        v["p_g_ref_range"] = float(max(0.0, p_g_ref.max() - limits["p_g_max"], limits["p_g_min"] - p_g_ref.min()))
+        v["g_ref_range"] = _range_excess(g_ref, limits["g_ref_min"], limits["g_ref_max"])
+        v["p_g_ref_range"] = _range_excess(p_g_ref, limits["p_g_min"], limits["p_g_max"])
         # the first setpoint moves from the plant's stationary g
         prev = np.concatenate(([ts["g"][0]], g_ref[:-1]))
         dt = np.diff(np.concatenate(([t_sp[0] - limits["setpoint_period_s"]], t_sp)))
-        rate = np.abs(g_ref - prev) / dt
+        with np.errstate(divide="ignore", invalid="ignore"):  # two setpoints with one stamp
+            rate = np.where(dt > 0, np.abs(g_ref - prev) / np.where(dt > 0, dt, 1.0),
+                            np.where(g_ref == prev, 0.0, np.inf))
         v["g_ref_rate_per_s"] = float(max(0.0, rate.max() - limits["g_ref_rate_max_per_s"] * (1 + 1e-9)))
         v["max_abs_dg_ref"] = float(np.abs(g_ref - prev).max())
     return v
+
+
+def _applied_violations(ts: Timeseries, limits: Mapping[str, float]) -> dict[str, float]:
+    """Against the plant's own limits (the servo's end stops and rate limit: any two applied g*
+    less than the window apart differ by at most rate x window; the converter's range), which
+    the plant enforces, so all are 0 by construction."""
+    g_lo = limits.get("servo_g_ref_min", limits["g_ref_min"])
+    g_hi = limits.get("servo_g_ref_max", limits["g_ref_max"])
+    window = limits.get("servo_rate_window_s", limits["setpoint_period_s"])
+    rate_max = limits.get("servo_rate_max_per_s", limits["g_ref_rate_max_per_s"])
+    t, g = np.asarray(ts.t, float), np.asarray(ts["g_ref"], float)
+    worst = 0.0  # largest change of the applied g* within one window
+    for lag in range(1, len(t)):
+        close = t[lag:] - t[:-lag] <= window + 1e-9
+        if not close.any():
+            break
+        worst = max(worst, float(np.abs(g[lag:] - g[:-lag])[close].max()))
+    dg_max = rate_max * window
+    return {
+        "g_ref_range": _range_excess(g, g_lo, g_hi),
+        "g_ref_rate_per_s": float(max(0.0, worst - dg_max * (1 + 1e-9)) / window) if math.isfinite(dg_max) else 0.0,
+        "max_abs_dg_ref_per_window": worst,
+        "p_g_range": _range_excess(ts["p_g"], limits["p_g_min"], limits["p_g_max"]),
+        "p_g_ref_range": _range_excess(ts["p_g_ref"], limits["p_g_min"], limits["p_g_max"]),
+        "p_g_cmd_range": _range_excess(ts["p_g_cmd"], limits["p_g_min"], limits["p_g_max"]),
+    }
+
+
+def _range_excess(x: Any, lo: float, hi: float) -> float:
+    x = np.asarray(x, float)
+    return float(max(0.0, np.max(x) - hi, lo - np.min(x))) if x.size else 0.0
 
 
 def write_metrics(metrics: Mapping[str, Any], path: Path) -> None:

@@ -19,9 +19,8 @@ deviations from the initial stationary point x_0 (models.steady_state at P_g0, o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter

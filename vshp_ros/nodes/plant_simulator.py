@@ -2,10 +2,21 @@
 
 At tick k it integrates [t_(k-1), t_k) holding the newest commands (zero-order hold), applies
 the scenario's events due by t_k, and publishes /clock and the plant topics stamped t_k.
+
+The plant guards its actuators as a real servo and converter do, whatever arrives: the applied
+g* stays within the servo's end stops and rate limit (models/servo.py, `plant.servo` in
+config/plant.yaml), the converter's power command and P_g* within [p_min, p_max]. What it
+applies is in PlantState (g_ref, p_g_ref, p_g_cmd).
+
+After a stall (the process stopped, or a realtime step late by more than a tick) it catches
+up tick by tick: the gap is integrated in steps of one tick with the commands held, events
+applied when due, so no integration step is ever longer than a tick; each catch-up is logged
+and counted (`catch_ups`, `caught_up_ticks` in the node's diagnostics).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -13,8 +24,10 @@ from typing import Any
 import numpy as np
 
 from .. import messages as m
+from ..models.converter import clip_command
 from ..models.optimal_speed import optimal_speed
 from ..models.plant import ANGLE, DELTA_F, H_ST, OMEGA, Q_HR, G, PlantModel, Q
+from ..models.servo import ServoReferenceGuard
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from ..settings.scenario import EventSettings
@@ -31,6 +44,7 @@ from .base import (
 )
 
 NAME = "plant_simulator"
+log = logging.getLogger("vshp_ros")
 
 
 def period_ticks(period_s: float, tick_s: float) -> int:
@@ -64,9 +78,19 @@ class PlantSimulator(Node):
         self.stale_after_s = own.stale_after_periods * own.period_s
         self.model = PlantModel(shared)
         self.x, self.p_g = self.model.stationary_state()
-        self.g_ref = self.x[G]
+        servo = shared.plant.servo
+        self.servo = ServoReferenceGuard(servo.g_ref_min, servo.g_ref_max, servo.rate_max_per_s,
+                                         servo.rate_window_s, self.x[G])
+        self.g_ref_wanted = self.x[G]  # the newest g* request
+        self.g_ref = self.servo.g_ref  # the g* the servo applies
         self.p_g_cmd = self.p_g
         self.p_g_ref = self.p_g
+        self.p_g_clipped = 0  # commands (P_g* or the VSG's) outside the converter limits
+        self._last_cmd_ns: int | None = None
+        self.held_command_steps = 0  # steps without a newer converter command
+        self.catch_ups = 0
+        self.caught_up_ticks = 0
+        self.longest_catch_up_s = 0.0
         self.pending = list(events)
         for e in self.pending:
             if e.kind == "unit_trip":
@@ -78,10 +102,18 @@ class PlantSimulator(Node):
         if self.stale:  # hold the last commands: a stale setpoint is not trusted as new
             return
         sp, cmd = inputs.get(SETPOINTS), inputs.get(VSG_COMMAND)
+        c = self.shared.plant.converter
         if sp is not None:
-            self.g_ref, self.p_g_ref = sp.g_ref, sp.p_g_ref
+            self.g_ref_wanted = sp.g_ref
+            self.p_g_ref = clip_command(sp.p_g_ref, c.p_min, c.p_max)
+            self.p_g_clipped += self.p_g_ref != sp.p_g_ref
         if cmd is not None:
-            self.p_g_cmd = cmd.p_g_cmd
+            ns = m.stamp_ns(cmd)
+            if self._last_cmd_ns is not None and ns <= self._last_cmd_ns:
+                self.held_command_steps += 1
+            self._last_cmd_ns = ns
+            self.p_g_cmd = clip_command(cmd.p_g_cmd, c.p_min, c.p_max)
+            self.p_g_clipped += self.p_g_cmd != cmd.p_g_cmd
 
     def _apply_events(self, t: float) -> list[Any]:
         fired = []
@@ -98,17 +130,50 @@ class PlantSimulator(Node):
         return fired
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
+        fired: list[Any] = []
         if self.t_last is not None:
-            self.x, self.p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
-                                                  t - self.t_last, self.own.substeps)
+            gap = t - self.t_last
+            n = max(1, round(gap / self.tick_s))
+            if n > 1:
+                self._log_catch_up(t, gap, n)
+            h = gap / n
+            for j in range(1, n + 1):  # never an integration step longer than a tick
+                self.x, self.p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
+                                                      h, self.own.substeps)
+                if j < n:  # inside the gap: events when due, the servo on its held request
+                    t_j = self.t_last + j * h
+                    fired += self._apply_events(t_j)
+                    self.g_ref = self.servo.apply(t_j, self.g_ref_wanted)
         self.t_last = t
-        fired = self._apply_events(t)
+        fired += self._apply_events(t)
         self._apply_commands(inputs)
+        self.g_ref = self.servo.apply(t, self.g_ref_wanted)
         return self.publish(t, fired)
+
+    def _log_catch_up(self, t: float, gap: float, n: int) -> None:
+        self.catch_ups += 1
+        self.caught_up_ticks += n - 1
+        self.longest_catch_up_s = max(self.longest_catch_up_s, gap)
+        log.warning("%s: %.3f s since the last step (stalled or late): integrated %d ticks with the "
+                    "commands held, up to t = %.3f s (%d catch-ups, %d ticks so far)",
+                    self.name, gap, n, t, self.catch_ups, self.caught_up_ticks)
+
+    def hard_limits(self) -> dict[str, float]:
+        """The limits the plant enforces on what it applies, for the run's `applied` violations."""
+        servo = self.shared.plant.servo
+        return {"servo_g_ref_min": servo.g_ref_min, "servo_g_ref_max": servo.g_ref_max,
+                "servo_rate_max_per_s": servo.rate_max_per_s, "servo_rate_window_s": servo.rate_window_s}
+
+    def diagnostics(self) -> dict[str, Any]:
+        out = super().diagnostics()
+        out.update(catch_ups=self.catch_ups, caught_up_ticks=self.caught_up_ticks,
+                   longest_catch_up_s=self.longest_catch_up_s, held_command_steps=self.held_command_steps,
+                   servo_range_limited=self.servo.range_limited, servo_rate_limited=self.servo.rate_limited,
+                   converter_clipped=self.p_g_clipped)
+        return out
 
     def publish(self, t: float, fired: list[Any]) -> dict[str, Any]:
         x, p = self.x, self.shared.plant
-        c = p.converter
         _, out = self.model.rates(x, self.p_g, self.g_ref)
         truth = dict(g=x[G], h_st=x[H_ST], h=out.h, p_m=out.p_m, omega=x[OMEGA], p_g=self.p_g)
         meas = dict(truth)
@@ -128,7 +193,7 @@ class PlantSimulator(Node):
             STATE: m.make(
                 m.PLANT_STATE, t, delta_f=x[DELTA_F], rocof=out.rocof, q=x[Q], q_hr=x[Q_HR],
                 g_ref=self.g_ref, omega_ref=optimal_speed(self.p_g, p.optimal_speed),
-                p_g_cmd=min(c.p_max, max(c.p_min, self.p_g_cmd)), p_g_ref=self.p_g_ref,
+                p_g_cmd=self.p_g_cmd, p_g_ref=self.p_g_ref,
                 p_load=net.dp_load * s_sys / s_v, p_units=out.dp_units * s_sys / s_v,
                 h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], **truth,
             ),

@@ -19,6 +19,19 @@ class RatingSettings:
 @dataclass(frozen=True)
 class ServoSettings:
     t_g_s: float = param("guide vane servo time constant T_G, eq. (1)", unit="s", lo=0, lo_open=True)
+    g_ref_min: float = param("servo end stop: lowest g* the servo applies, whatever it is sent",
+                             source="paper, Table I", lo=0)
+    g_ref_max: float = param("servo end stop: highest g* the servo applies", source="paper, Table I",
+                             lo=0, lo_open=True)
+    rate_max_per_s: float = param("servo rate limit of the applied g* (dg_max = rate x window)", unit="pu/s",
+                                  source="paper (0.04 per 0.2 s)", lo=0, lo_open=True)
+    rate_window_s: float = param("window of the rate limit: applied g* values closer in time than this differ "
+                                 "by at most rate_max_per_s x rate_window_s", unit="s",
+                                 source="paper (0.04 per 0.2 s)", lo=0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        if self.g_ref_min >= self.g_ref_max:
+            raise SettingsError("g_ref_min", f"{self.g_ref_min} must be below g_ref_max {self.g_ref_max}")
 
 
 @dataclass(frozen=True)
