@@ -237,7 +237,8 @@ def _commanded_violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, fl
 
 def _applied_violations(ts: Timeseries, limits: Mapping[str, float]) -> dict[str, float]:
     """Against the plant's own limits (the servo's end stops and rate limit: any two applied g*
-    less than the window apart differ by at most rate x window; the converter's range), which
+    less than the window apart differ by at most rate x window, as models/servo.py enforces;
+    the converter's range), which
     the plant enforces, so all are 0 by construction."""
     g_lo = limits.get("servo_g_ref_min", limits["g_ref_min"])
     g_hi = limits.get("servo_g_ref_max", limits["g_ref_max"])
@@ -246,7 +247,7 @@ def _applied_violations(ts: Timeseries, limits: Mapping[str, float]) -> dict[str
     t, g = np.asarray(ts.t, float), np.asarray(ts["g_ref"], float)
     worst = 0.0  # largest change of the applied g* within one window
     for lag in range(1, len(t)):
-        close = t[lag:] - t[:-lag] <= window + 1e-9
+        close = t[lag:] - t[:-lag] < window - 1e-9
         if not close.any():
             break
         worst = max(worst, float(np.abs(g[lag:] - g[:-lag])[close].max()))

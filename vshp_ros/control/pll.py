@@ -49,21 +49,22 @@ class PllOutput:
 
 
 class TypeTwoPll:
-    """Discrete type-2 PLL on the samples it is given, each with the elapsed time dt_k since the
-    previous one (the difference of their stamps, not an assumed period): the oscillator runs at
-    its last rate over dt_k, theta_hat_k = theta_hat_(k-1) + dt_k w_(k-1); phase error
-    e_k = wrap(theta_k - theta_hat_k); integrator nu_k = nu_(k-1) + dt_k k_i(dt_k) e_k (rad/s);
-    rate w_k = k_p(dt_k) e_k + nu_k, with the gains of `pll_gains` at dt_k (the same
-    continuous poles at every step length). With dt_k = T this is the fixed-period loop.
+    """Discrete type-2 PLL at its period T: phase error e_k = wrap(theta_k - theta_hat_k);
+    integrator nu_(k+1) = nu_k + T k_i e_k (rad/s); oscillator rate w_k = k_p e_k + nu_(k+1);
+    theta_hat_(k+1) = theta_hat_k + T w_k.
 
     Outputs at t_k: ROCOF = k_i e_k / (2 pi f_n) (the integrator's rate, exact on a frequency
-    ramp in steady state) and delta_f = (w_k - dt_k k_i e_k / 2) / (2 pi f_n) (w_k is the mean
-    rate over the next interval; the half-step correction makes a ramp's steady-state error zero).
+    ramp in steady state) and delta_f = (w_k - T k_i e_k / 2) / (2 pi f_n) (w_k is the mean
+    rate over [t_k, t_(k+1)); the half-step correction makes a ramp's steady-state error zero).
 
-    A missing sample therefore lengthens one step instead of doubling its phase error (which,
-    through k_d of the VSG, was a P_g spike of about 0.2 pu at delta_f = 0.4 %). A gap longer than
-    `max_gap_s` (the angle may have turned by more than pi) relocks: theta_hat jumps to the
-    measured angle, the frequency integrator is kept, the ROCOF restarts from zero."""
+    Each sample comes with the elapsed time dt since the previous one (the difference of their
+    stamps, not an assumed period). The loop advances over dt in n = round(dt/T) steps of dt/n
+    (gains of `pll_gains` at that step), the angle interpolated linearly between the two
+    samples. A missing sample therefore adds a step on the interpolated angle instead of
+    doubling one phase error (which, through the VSG's k_d, was a P_g spike of about 0.2 pu at
+    delta_f = 0.4 %). A gap longer than `max_gap_s` (the angle may have turned by more than pi)
+    relocks: theta_hat jumps to the measured angle (advanced one period at the held frequency),
+    the frequency integrator is kept, the ROCOF restarts from zero."""
 
     def __init__(self, gains: PllGains, period_s: float, f_nominal_hz: float,
                  bandwidth_rad_s: float | None = None, damping: float | None = None,
@@ -73,8 +74,8 @@ class TypeTwoPll:
         self.design = (bandwidth_rad_s, damping) if bandwidth_rad_s is not None and damping is not None else None
         self.max_gap_s = max_gap_s
         self.theta_hat: float | None = None
+        self.theta_meas = 0.0  # the angle of the previous sample
         self.nu = 0.0
-        self.rate = 0.0
         self.relocks = 0
         self._gains: dict[int, PllGains] = {}
 
@@ -98,31 +99,40 @@ class TypeTwoPll:
     def reset(self, theta: float, delta_f: float = 0.0) -> None:
         """Lock onto angle `theta` at frequency deviation `delta_f` (steady-state start)."""
         self.theta_hat = wrap_angle(theta)
+        self.theta_meas = self.theta_hat
         self.nu = delta_f * self.rad_s_per_pu
-        self.rate = self.nu
 
     def step(self, theta: float, dt_s: float | None = None) -> PllOutput:
         """One sample: measured angle `theta` (rad, any branch), `dt_s` after the previous sample
-        (default: the nominal period). The first sample locks at delta_f = 0."""
+        (default: the period)."""
         if self.theta_hat is None:
             self.reset(theta)
-            return PllOutput(delta_f=self.nu / self.rad_s_per_pu, rocof=0.0, phase_error=0.0)
         dt = self.period_s if dt_s is None else dt_s
         if not dt > 0:
             raise ValueError(f"PLL step needs a positive elapsed time, got {dt}")
         if dt > self.max_gap_s:  # too long without a sample to trust the unwrapped angle
             self.relocks += 1
-            self.theta_hat = wrap_angle(theta)
-            self.rate = self.nu
+            self.theta_meas = wrap_angle(theta)
+            self.theta_hat = wrap_angle(theta + self.period_s * self.nu)  # the next sample's, at nu
             return PllOutput(delta_f=self.nu / self.rad_s_per_pu, rocof=0.0, phase_error=0.0)
-        g = self.gains_at(dt)
-        predicted = wrap_angle(self.theta_hat + dt * self.rate)
-        e = wrap_angle(theta - predicted)
-        self.nu += dt * g.k_i * e
-        self.rate = g.k_p * e + self.nu
-        self.theta_hat = predicted
+        n = max(1, round(dt / self.period_s))
+        if n == 1:
+            out = self._advance(theta, dt)
+        else:
+            start, turn = self.theta_meas, wrap_angle(theta - self.theta_meas)
+            for j in range(1, n + 1):
+                out = self._advance(start + turn * j / n, dt / n)
+        self.theta_meas = wrap_angle(theta)
+        return out
+
+    def _advance(self, theta: float, h: float) -> PllOutput:
+        g = self.gains_at(h)
+        e = wrap_angle(theta - self.theta_hat)
+        self.nu += h * g.k_i * e
+        rate = g.k_p * e + self.nu
+        self.theta_hat = wrap_angle(self.theta_hat + h * rate)
         return PllOutput(
-            delta_f=(self.rate - 0.5 * dt * g.k_i * e) / self.rad_s_per_pu,
+            delta_f=(rate - 0.5 * h * g.k_i * e) / self.rad_s_per_pu,
             rocof=g.k_i * e / self.rad_s_per_pu,
             phase_error=e,
         )

@@ -25,7 +25,7 @@ class ServoReferenceGuard:
         self.g_min, self.g_max = g_min, g_max
         self.dg_max, self.window_s = rate_max_per_s * window_s, window_s
         self.history: deque[tuple[float, float]] = deque()
-        self.g_ref = min(g_max, max(g_min, g_0))
+        self.g_ref = min(g_max, max(g_min, g_0))  # in force until the first apply(), which it limits
         self.range_limited = 0  # applications clipped by an end stop
         self.rate_limited = 0  # applications held back by the rate limit
 
@@ -33,8 +33,10 @@ class ServoReferenceGuard:
         """The g* applied from time t on for the request g_wanted."""
         g = min(self.g_max, max(self.g_min, g_wanted))
         self.range_limited += g != g_wanted
-        hist = self.history
-        while hist and t - hist[0][0] > self.window_s + TIME_TOL_S:
+        hist = self.history  # (time applied, value), once per call
+        if not hist:
+            hist.append((t, self.g_ref))
+        while hist and t - hist[0][0] >= self.window_s - TIME_TOL_S:
             hist.popleft()
         if hist:
             values = [v for _, v in hist]
