@@ -18,8 +18,8 @@ from vshp_ros.control.pll import TypeTwoPll, wrap_angle
 from vshp_ros.control.power_balance import FirstOrderLowPass
 from vshp_ros.models.plant import G
 from vshp_ros.models.servo import ServoReferenceGuard
-from vshp_ros.nodes import kalman_filter, pll_estimator, plant_simulator
-from vshp_ros.nodes.base import FREQUENCY, KALMAN, MEASUREMENT, SETPOINTS, STATE, VOLTAGE, VSG_COMMAND
+from vshp_ros.nodes import kalman_filter, plant_simulator, pll_estimator
+from vshp_ros.nodes.base import FREQUENCY, MEASUREMENT, SETPOINTS, STATE, VOLTAGE, VSG_COMMAND
 
 T = 0.01
 W0 = 2 * math.pi * 50.0

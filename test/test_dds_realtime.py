@@ -1,0 +1,139 @@
+"""Realtime mode over DDS behaves like the plant controller it mirrors (docs/architecture.md §4):
+a 1 % load step at factor 1 tracks the lockstep run (vshp_ros/tracking.py), a plant process
+stopped for seconds resumes without blowing up, and a foreign Setpoints publisher cannot make
+the plant apply g* or P_g* outside its limits."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_dds_support import Background, dds_environment
+
+from vshp_ros.nodes import base as topics
+from vshp_ros.orchestrator import RunRequest, run
+from vshp_ros.tracking import compare
+
+PROBE = "vshp_ros.transport.dds.probe"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _env():
+    with dds_environment() as env:
+        yield env
+
+
+def _start(request: RunRequest) -> tuple[threading.Thread, dict]:
+    result: dict = {}
+
+    def orchestrate() -> None:
+        try:
+            result["run"] = run(request)
+        except BaseException as err:
+            result["error"] = err
+
+    thread = threading.Thread(target=orchestrate)
+    thread.start()
+    return thread, result
+
+
+def _wait_running(out: Path, timeout_s: float = 120.0) -> dict[str, int]:
+    """The node pids, once the run is past start-up (the launcher writes logs/running)."""
+    logs = out.with_name(out.name + ".partial") / "logs"
+    deadline = time.monotonic() + timeout_s
+    while not (logs / "running").exists():
+        assert time.monotonic() < deadline, "the run did not start"
+        time.sleep(0.05)
+    return json.loads((logs / "pids.json").read_text())
+
+
+def _finish(thread: threading.Thread, result: dict, timeout_s: float = 240.0):
+    thread.join(timeout_s)
+    assert not thread.is_alive(), "the run did not end"
+    assert "error" not in result, result.get("error")
+    return result["run"]
+
+
+def test_realtime_load_step_tracks_lockstep(tmp_path):
+    """6 s covers the fall of P_g (ΔP_g at 2 s) and the peak of Δf (at 3.6 s)."""
+    duration = 6.0
+    lock = run(RunRequest("load-step-1pct", tmp_path / "lock", duration_s=duration, plots=False))
+    rt = run(RunRequest("load-step-1pct", tmp_path / "rt", backend="dds", clock="realtime", duration_s=duration,
+                        plots=False))
+    tr = compare(lock.timeseries, rt.timeseries)
+    assert tr.common_ticks > 0.9 * len(lock.timeseries.t)
+    assert not tr.failures(), f"{tr.failures()} (load average {os.getloadavg()[0]:.1f})"
+    pll = rt.metrics["nodes"]["pll_estimator"]
+    assert pll["held_steps"] >= 0 and pll["relocks"] == 0  # counted, and no gap long enough to relock
+    assert rt.metrics["violations"]["applied"]["g_ref_rate_per_s"] == 0.0
+
+
+def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):
+    """SIGSTOP of the plant process for 2 s in a realtime run, then SIGCONT (this used to end in
+    an OverflowError in turbine.flow_rate): the plant catches up the gap in bounded steps,
+    says so, and the run completes with finite values and the plant's limits kept."""
+    out = tmp_path / "stall"
+    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
+                                       plots=False))
+    plant_pid = _wait_running(out)["plant_simulator"]
+    time.sleep(3.0)
+    os.kill(plant_pid, signal.SIGSTOP)
+    try:
+        time.sleep(2.0)
+    finally:
+        os.kill(plant_pid, signal.SIGCONT)
+    res = _finish(thread, result)
+    plant = res.metrics["nodes"]["plant_simulator"]
+    assert plant["catch_ups"] >= 1 and plant["longest_catch_up_s"] >= 1.5
+    assert plant["caught_up_ticks"] >= 150
+    ts = res.timeseries
+    for col in ("p_g", "omega", "delta_f", "q", "g", "h_st"):
+        assert np.all(np.isfinite(ts[col])), col
+    assert np.min(ts["omega"]) > 0.8 and np.max(ts["omega"]) < 1.2
+    applied = res.metrics["violations"]["applied"]
+    assert applied["g_ref_range"] == applied["g_ref_rate_per_s"] == applied["p_g_cmd_range"] == 0.0
+    log = (out / "logs" / "plant_simulator.log").read_text()
+    assert "stalled or late" in log
+
+
+def foreign_setpoints(count: int) -> int:
+    """In a child process: a foreign Setpoints writer at 50 Hz, stamped with the plant's time
+    (so the stamps look current), asking for g* = P_g* = 2.9 (inside the nodes' input limits)."""
+    from vshp_ros.transport.dds import probe
+
+    return probe.publish(topics.SETPOINTS, {"g_ref": 2.9, "p_g_ref": 2.9, "source": "mpc"}, count=count,
+                         period_s=0.02, stamp_from=topics.MEASUREMENT, min_matched=3)
+
+
+def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tmp_path):
+    out = tmp_path / "foreign"
+    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
+                                       plots=False))
+    try:
+        _wait_running(out)
+        sent = Background(f"{__name__}.foreign_setpoints", 250).result(timeout_s=120.0)
+    finally:
+        res = _finish(thread, result)
+    assert sent == 250
+    v = res.metrics["violations"]
+    # what was commanded on /vshp/setpoints broke the limits (and only the plant's guard stands
+    # between that and the actuators) ...
+    assert v["commanded"]["g_ref_range"] > 1.0 and v["commanded"]["p_g_ref_range"] > 1.0
+    # ... what the plant applied did not, by construction
+    applied = v["applied"]
+    assert applied == {**applied, "g_ref_range": 0.0, "g_ref_rate_per_s": 0.0, "p_g_range": 0.0,
+                       "p_g_ref_range": 0.0, "p_g_cmd_range": 0.0}
+    ts = res.timeseries
+    assert np.max(ts["g_ref"]) <= 1.3 and np.max(ts["p_g_ref"]) <= 1.0
+    # (the guard keeps the actuators in their limits, not the physics: g* = 1.3 with P_g* = 1
+    # from a rogue writer still speeds the rotor up; stopping that writer is the nodes' job)
+    assert all(math.isfinite(x) for x in ts["omega"])
+    plant = res.metrics["nodes"]["plant_simulator"]
+    assert plant["servo_range_limited"] > 0 and plant["servo_rate_limited"] > 0
