@@ -9,7 +9,11 @@ realtime: wall clock times a real-time factor from a common start; each node ste
           own free-running timer (with a small phase by dataflow order, see phase_s) with the
           newest inputs and never waits for anyone. A step
           that ends after the node's next due time is a missed deadline; ticks a late node
-          can no longer make are skipped (and counted).
+          can no longer make are skipped (and counted). The common start comes as a
+          wall-clock (epoch) time, the only clock processes share; each process converts it
+          to its monotonic clock once and times every step on that, so a step of the
+          system clock (NTP, a VM resync: one of +3 s was seen here in a test run) does not
+          make every node skip seconds of ticks at once.
 """
 
 from __future__ import annotations
@@ -33,10 +37,10 @@ def run_sync(r: NodeRunner, n_ticks: int) -> bool:
     return True
 
 
-def _wait_until(r: NodeRunner, wall: float) -> None:
-    """Take inputs as they come until wall-clock time `wall`."""
+def _wait_until(r: NodeRunner, when: float) -> None:
+    """Take inputs as they come until monotonic time `when`."""
     while not r.stopping:
-        left = wall - time.time()
+        left = when - time.monotonic()
         if left <= 0:
             break
         r.wait(left)
@@ -74,24 +78,25 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
         raise ValueError(f"real-time factor must be positive, got {rtf}")
     period = r.node.period_ticks
     tick_wall = r.tick_s / rtf
-    t0_wall += (phase_s(r) if phase is None else phase) / rtf
+    # the shared epoch start on this process's monotonic clock (see the module docstring)
+    t0 = t0_wall + time.monotonic() - time.time() + (phase_s(r) if phase is None else phase) / rtf
     k = 0
     while k <= n_ticks:
-        due = t0_wall + k * tick_wall
+        due = t0 + k * tick_wall
         _wait_until(r, due)
         if r.stopping:
             return False
-        start = time.time()
+        start = time.monotonic()
         r.lateness_ms.append((start - due) * 1e3)
         r.deliver(None)
         r.step(k)
-        end = time.time()
+        end = time.monotonic()
         if end > due + period * tick_wall:
             r.missed_deadlines += 1
             if len(r.missed_at) < 50:
                 r.missed_at.append((k, round((end - due) * 1e3, 3)))
         nxt = k + period
-        now_k = math.floor((end - t0_wall) / tick_wall)
+        now_k = math.floor((end - t0) / tick_wall)
         if now_k > nxt:  # too late for one or more due ticks: skip to the current one
             skip_to = min(now_k - now_k % period, n_ticks - n_ticks % period)
             if skip_to > nxt:
