@@ -96,7 +96,9 @@ def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):
     ts = res.timeseries
     for col in ("p_g", "omega", "delta_f", "q", "g", "h_st"):
         assert np.all(np.isfinite(ts[col])), col
-    assert np.min(ts["omega"]) > 0.8 and np.max(ts["omega"]) < 1.2
+    # the held commands over 2 s move the plant little (lockstep: omega in [0.956, 1.052]); the
+    # single 2 s RK4 step of the old code took omega to 0.77 or overflowed
+    assert np.min(ts["omega"]) > 0.9 and np.max(ts["omega"]) < 1.1
     applied = res.metrics["violations"]["applied"]
     assert applied["g_ref_range"] == applied["g_ref_rate_per_s"] == applied["p_g_cmd_range"] == 0.0
     log = (out / "logs" / "plant_simulator.log").read_text()

@@ -211,3 +211,28 @@ def test_plant_catches_up_a_stall_in_bounded_steps():
     d = b.diagnostics()
     assert d["catch_ups"] == 1 and d["caught_up_ticks"] == 199 and d["longest_catch_up_s"] == pytest.approx(2.0)
     assert a.diagnostics()["catch_ups"] == 0
+
+
+def test_mpc_node_shifts_its_plan_by_the_steps_elapsed_while_stale():
+    """Stale inputs 0.6 s after its last step (the node late or stalled): the plan it applies
+    from is the one made then, advanced by the three MPC steps elapsed, not by one."""
+    from vshp_ros.nodes import mpc_controller
+    from vshp_ros.nodes.base import FREQUENCY, KALMAN, POWER_BALANCE
+
+    scenario, cfg = resolve("load-step-1pct")
+    node = mpc_controller.create(cfg, scenario)
+    msgs = {
+        KALMAN: m.make(m.HYDRAULIC_ESTIMATE, 0.0, g=0.76, q=0.78, q_hr=0.78, h_st=0.96, covariance=[0.0] * 16),
+        FREQUENCY: m.make(m.FREQUENCY_ESTIMATE, 0.0, delta_f=0.004, rocof=0.002),
+        POWER_BALANCE: m.make(m.POWER_BALANCE, 0.0, p_pb=-0.65, delta_f_filtered=0.0, rocof_filtered=0.0,
+                              h_grid=65.19),
+        MEASUREMENT: m.make(m.PLANT_MEASUREMENT, 0.0, g=0.76, h_st=0.96, h=0.95, p_m=0.8, omega=0.985, p_g=0.8),
+    }
+    for topic, msg in msgs.items():
+        node.receive(topic, msg)
+    node.tick(0.0)
+    plan = node.controller.plan.copy()
+    late = node.tick(0.6)[SETPOINTS]  # inputs now 0.6 s old: stale
+    assert node.stale and late.source == "fallback"
+    assert node.controller.plan[0] == pytest.approx(plan[3])
+    assert np.abs(plan[3] - plan[1]).max() > 1e-6  # the plan moves: a shift by one would differ

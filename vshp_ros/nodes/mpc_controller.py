@@ -43,6 +43,7 @@ class MpcControllerNode(Node):
         self.stale_after_s = own.stale_after_periods * own.period_s
         self.controller = MpcController(shared, own, solver)
         self.waiting_steps = 0
+        self._t_last: float | None = None
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         kf, fr, pb, meas = (inputs[p.topic] for p in self.inputs)
@@ -51,10 +52,14 @@ class MpcControllerNode(Node):
             self.waiting_steps += 1  # nothing to act on yet: the plant holds its initial commands
             return {}
         if self.stale and ctl.u_applied is not None:
-            out = ctl.stale_step()
+            # the shifted plan advances by the MPC steps elapsed since the last step (more than
+            # one when this node was late or stalled), not by one assumed period
+            elapsed = t - self._t_last if self._t_last is not None else self.period_s
+            out = ctl.stale_step(max(1, round(elapsed / self.period_s)))
         else:
             out = ctl.step(MpcInputs(delta_f=fr.delta_f, rocof=fr.rocof, g=kf.g, q=kf.q, q_hr=kf.q_hr, h_st=kf.h_st,
                                      omega=meas.omega, p_g=meas.p_g, p_pb=pb.p_pb, h_grid=pb.h_grid))
+        self._t_last = t
         return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
                 MPC_DIAGNOSTICS: self._diagnostics_msg(t, out)}
 

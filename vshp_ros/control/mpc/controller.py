@@ -145,17 +145,19 @@ class MpcController:
             log.warning("mpc_controller: %s solve, applying the shifted plan (%d failed or late so far)",
                         status, self.counts["failures"])
 
-    def hold(self, status: str, omega_ref: float = float("nan")) -> MpcOutput:
-        """Apply the shifted previous plan (or hold the applied inputs when there is none)."""
+    def hold(self, status: str, omega_ref: float = float("nan"), steps: int = 1) -> MpcOutput:
+        """Apply the previous plan shifted by `steps` MPC steps, the time since it was made (or
+        hold the applied inputs when there is none)."""
         if self.plan is not None:
-            self.plan = np.vstack((self.plan[1:], self.plan[-1:]))
-            self.pred = np.vstack((self.pred[1:], self.pred[-1:]))
+            for _ in range(max(1, steps)):
+                self.plan = np.vstack((self.plan[1:], self.plan[-1:]))
+                self.pred = np.vstack((self.pred[1:], self.pred[-1:]))
         return self._apply(status, omega_ref)
 
-    def stale_step(self) -> MpcOutput:
-        """Required inputs are stale: keep the shifted plan, say so."""
+    def stale_step(self, steps: int = 1) -> MpcOutput:
+        """Required inputs are stale: keep the plan shifted by the `steps` elapsed, say so."""
         self.counts["stale"] += 1
-        out = self.hold("fallback_stale")
+        out = self.hold("fallback_stale", steps=steps)
         out.solver = self.path.name
         self.counts[out.status] += 1
         return out
