@@ -1,4 +1,7 @@
-"""vsg_controller: the grid converter's power command from the VSG law, eq. (5)."""
+"""vsg_controller: the grid converter's power command from the VSG law, eq. (5).
+
+The law is static (no integration or difference of its own: the ROCOF is the PLL's), so a
+held frequency estimate holds the command; steps without a newer estimate are counted."""
 
 from __future__ import annotations
 
@@ -34,6 +37,8 @@ class VsgController(Node):
         self.p_g_ref = shared.plant.rating.p_g0  # until the first setpoint arrives
         self.saturated_steps = 0
         self.held_ref_steps = 0
+        self.held_frequency_steps = 0  # no frequency estimate newer than the previous step's
+        self._last_freq_ns: int | None = None
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         freq, sp = inputs[FREQUENCY], inputs[SETPOINTS]
@@ -41,6 +46,10 @@ class VsgController(Node):
             self.held_ref_steps += 1  # keep the last P_g*: a stale reference is not trusted as new
         elif sp is not None:
             self.p_g_ref = sp.p_g_ref
+        if freq is not None:
+            ns = m.stamp_ns(freq)
+            self.held_frequency_steps += self._last_freq_ns is not None and ns <= self._last_freq_ns
+            self._last_freq_ns = max(ns, self._last_freq_ns or ns)
         delta_f, rocof = (freq.delta_f, freq.rocof) if freq is not None else (0.0, 0.0)
         c = self.converter
         out = vsg_power(self.p_g_ref, delta_f, rocof, self.vsg.k_p, self.vsg.k_d_s, c.p_min, c.p_max)
@@ -49,7 +58,8 @@ class VsgController(Node):
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
-        out.update(saturated_steps=self.saturated_steps, held_reference_steps=self.held_ref_steps)
+        out.update(saturated_steps=self.saturated_steps, held_reference_steps=self.held_ref_steps,
+                   held_frequency_steps=self.held_frequency_steps)
         return out
 
 
