@@ -4,7 +4,7 @@ The filter's time base is the stamps of the measurements it uses: each update pr
 the time since the previous measurement used (never an assumed period). A step without a newer
 measurement (late, repeated, out of order, or stale) updates nothing and is counted; what the
 node publishes at its time t is the newest posterior, predicted from that measurement's stamp
-to t when t is later."""
+to t when t is later (and the measurement not stale: then the posterior is held)."""
 
 from __future__ import annotations
 
@@ -93,7 +93,8 @@ class KalmanFilterNode(Node):
             self.predict_only_steps += 1
             self.old_samples += last is not None and ns < last
         ahead = t - self._t_prev if self._t_prev is not None else 0.0
-        if ahead > 1e-9:  # the newest measurement is older than t: predict the estimate to t
+        if ahead > 1e-9 and not self.stale:  # the newest measurement is older than t: predict the
+            # estimate to t (within the staleness window; beyond it the estimate is held)
             g_mean, _ = self._interval_g_ref(t, sp)
             x, cov = self.filter.predicted(np.array([g_mean, self._omega_prev]), ahead)
             self.predicted_steps += 1
