@@ -12,7 +12,7 @@ realtime: wall clock times a real-time factor from a common start; each node ste
           can no longer make are skipped (and counted). The common start comes as a
           wall-clock (epoch) time, the only clock processes share; each process converts it
           to its monotonic clock once and times every step on that, so a step of the
-          system clock (NTP, a VM resync: one of about 3 s was seen here in a test run, and
+          system clock (NTP, a VM resync: one of about 13 s was seen here in a test run, and
           the wall clock ran 0.5 % off the monotonic one for minutes) does not make every
           node skip seconds of ticks at once.
 """
