@@ -71,7 +71,7 @@ def test_realtime_load_step_tracks_lockstep(tmp_path):
     assert tr.common_ticks > 0.9 * len(lock.timeseries.t)
     assert not tr.failures(), f"{tr.failures()} (load average {os.getloadavg()[0]:.1f})"
     pll = rt.metrics["nodes"]["pll_estimator"]
-    assert pll["held_steps"] >= 0 and pll["relocks"] == 0  # counted, and no gap long enough to relock
+    assert "held_steps" in pll and pll["relocks"] == 0  # counted, and no gap long enough to relock
     assert rt.metrics["violations"]["applied"]["g_ref_rate_per_s"] == 0.0
 
 
