@@ -9,7 +9,12 @@ realtime: wall clock times a real-time factor from a common start; each node ste
           own free-running timer (with a small phase by dataflow order, see phase_s) with the
           newest inputs and never waits for anyone. A step
           that ends after the node's next due time is a missed deadline; ticks a late node
-          can no longer make are skipped (and counted).
+          can no longer make are skipped (and counted). The common start comes as a
+          wall-clock (epoch) time, the only clock processes share; each process converts it
+          to its monotonic clock once and times every step on that, so a step of the
+          system clock (NTP, a VM resync: one of about 13 s was seen here in a test run, and
+          the wall clock ran 0.5 % off the monotonic one for minutes) does not make every
+          node skip seconds of ticks at once.
 """
 
 from __future__ import annotations
@@ -33,10 +38,10 @@ def run_sync(r: NodeRunner, n_ticks: int) -> bool:
     return True
 
 
-def _wait_until(r: NodeRunner, wall: float) -> None:
-    """Take inputs as they come until wall-clock time `wall`."""
+def _wait_until(r: NodeRunner, when: float) -> None:
+    """Take inputs as they come until monotonic time `when`."""
     while not r.stopping:
-        left = wall - time.time()
+        left = when - time.monotonic()
         if left <= 0:
             break
         r.wait(left)
@@ -44,15 +49,27 @@ def _wait_until(r: NodeRunner, wall: float) -> None:
     r.drain()
 
 
+#: realtime timer phases, as fractions of a tick: the plant (first in the dataflow order) at 0,
+#: the others spread from FIRST_PHASE to LAST_PHASE in dataflow order. The fast loop
+#: plant -> pll_estimator -> vsg_controller -> plant has three hops per tick; these fractions
+#: give each about a third of the tick (3, 3 and 4 ms at 10 ms), where the earlier phases
+#: (1 ms for the first hop) let the estimator miss the plant's sample of the tick at ordinary
+#: DDS latencies under load (p99 about 4 ms on a loaded 2-core machine).
+FIRST_PHASE, LAST_PHASE = 0.3, 0.6
+
+
 def phase_s(r: NodeRunner) -> float:
-    """A node's timer phase in the realtime clock: its place in the dataflow order times half
-    a tick over the number of nodes (plant 0, pll 1 ms, ... with 5 nodes and a 10 ms tick),
-    so nodes due at the same tick do not all wake at once and a consumer tends to find its
-    producer's message of the same tick. Still free-running: nobody waits for anybody."""
+    """A node's timer phase in the realtime clock (see FIRST_PHASE): nodes due at the same tick
+    do not all wake at once, and a consumer tends to find its producer's message of the same
+    tick. Still free-running: nobody waits for anybody."""
     names = [s.name for s in r.schedule.nodes]
     if r.node.name not in names:
         return 0.0
-    return names.index(r.node.name) * r.tick_s / (2 * len(names))
+    i, n = names.index(r.node.name), len(names)
+    if i == 0:
+        return 0.0
+    frac = FIRST_PHASE if n <= 2 else FIRST_PHASE + (LAST_PHASE - FIRST_PHASE) * (i - 1) / (n - 2)
+    return frac * r.tick_s
 
 
 def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
@@ -62,24 +79,25 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
         raise ValueError(f"real-time factor must be positive, got {rtf}")
     period = r.node.period_ticks
     tick_wall = r.tick_s / rtf
-    t0_wall += (phase_s(r) if phase is None else phase) / rtf
+    # the shared epoch start on this process's monotonic clock (see the module docstring)
+    t0 = t0_wall + time.monotonic() - time.time() + (phase_s(r) if phase is None else phase) / rtf
     k = 0
     while k <= n_ticks:
-        due = t0_wall + k * tick_wall
+        due = t0 + k * tick_wall
         _wait_until(r, due)
         if r.stopping:
             return False
-        start = time.time()
+        start = time.monotonic()
         r.lateness_ms.append((start - due) * 1e3)
         r.deliver(None)
         r.step(k)
-        end = time.time()
+        end = time.monotonic()
         if end > due + period * tick_wall:
             r.missed_deadlines += 1
             if len(r.missed_at) < 50:
                 r.missed_at.append((k, round((end - due) * 1e3, 3)))
         nxt = k + period
-        now_k = math.floor((end - t0_wall) / tick_wall)
+        now_k = math.floor((end - t0) / tick_wall)
         if now_k > nxt:  # too late for one or more due ticks: skip to the current one
             skip_to = min(now_k - now_k % period, n_ticks - n_ticks % period)
             if skip_to > nxt:
