@@ -198,6 +198,22 @@ class BagWriter:
         """Serialize a message of messages.py and write it, by default at its header stamp."""
         self.write(topic, m.stamp_ns(msg) if timestamp_ns is None else timestamp_ns, m.serialize(msg))
 
+    def flush(self) -> None:
+        """Close the pending MCAP chunk and push bag.mcap to the OS, so a recorder killed
+        now (SIGKILL) leaves every message written so far in complete chunks on disk; a bag
+        without metadata.yaml is then recovered with `vshp bag-info --recover` or `ros2 bag
+        reindex` (README)."""
+        with self._lock:
+            if not self._open:
+                return
+            storage = getattr(self._writer, "storage", None)
+            chunk = getattr(storage, "chunk", None)
+            if chunk is not None and chunk.bio.tell() and hasattr(storage, "close_chunk"):
+                storage.close_chunk()
+            bio = getattr(storage, "bio", None)
+            if bio is not None:
+                bio.flush()
+
     def close(self) -> None:
         """Finish the MCAP file and write metadata.yaml; safe to call twice."""
         with self._lock:
@@ -254,9 +270,18 @@ def typestore_from_bag(connections: Sequence[Connection]) -> Typestore:
     return store
 
 
-def read_messages(path: Path | str, topics: Sequence[str] | None = None) -> Iterator[tuple[str, Any]]:
+def read_messages(path: Path | str, topics: Sequence[str] | None = None,
+                  namespace: str | None = None) -> Iterator[tuple[str, Any]]:
     """(topic, message) of every message in the bag in timestamp order, decoded with the
-    definitions the bag embeds."""
+    definitions the bag embeds; with `namespace`, topics under /NS are given by their
+    canonical /vshp names (nodes.base.canonical_topic), and `topics` are canonical too."""
+    if namespace is not None:
+        from .nodes.base import canonical_topic, topic_name
+
+        wire = None if topics is None else [topic_name(t, namespace) for t in topics]
+        for topic, msg in read_messages(path, wire):
+            yield canonical_topic(topic, namespace), msg
+        return
     reader = _open_reader(path)
     try:
         missing = [c.topic for c in reader.connections if not c.msgdef.data]

@@ -71,7 +71,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{args.scenario}")
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
-                         plots=not args.no_plots, realtime_factor=args.rtf)
+                         plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace)
     progress = None if args.quiet else ProgressBar(f"{args.scenario} ({args.backend})")
     result = run(request, progress)
     p = result.metrics["paper"]
@@ -122,6 +122,8 @@ def parser() -> argparse.ArgumentParser:
                    help="override a parameter, e.g. --set vsg.droop=0.04 (repeatable)")
     r.add_argument("--duration", type=float, metavar="SECONDS", help="simulated time (default: the scenario's)")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    r.add_argument("--namespace", metavar="NS",
+                   help="dds: put the run's topics under /NS/... instead of /vshp/... (README 'Faults and isolation')")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
@@ -155,8 +157,8 @@ def main(argv: list[str] | None = None) -> int:
     except (SettingsError, ConfigError, FileExistsError, ValueError) as err:
         print(f"vshp: error: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("vshp: interrupted; no output written", file=sys.stderr)
+    except KeyboardInterrupt as err:  # a dds run says where it kept the run so far
+        print(f"vshp: {err}" if str(err) else "vshp: interrupted; no output written", file=sys.stderr)
         return 130
     except Exception as err:  # a failed run: say what failed, not only a traceback
         from .orchestrator import RunError

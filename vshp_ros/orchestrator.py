@@ -41,6 +41,7 @@ class RunRequest:
     overwrite: bool = False
     plots: bool = True
     realtime_factor: float = 1.0
+    namespace: str | None = None  # dds: topics under /NS/... instead of /vshp/...
 
 
 @dataclass
@@ -124,7 +125,8 @@ def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
             plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", scenario.description)
             plot_kalman(ts, partial / "plots" / "kalman.png")
     except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
+        if request.backend != "dds":  # a dds run keeps its folder (bag, logs, failure.json)
+            shutil.rmtree(partial, ignore_errors=True)
         raise
     finish_out(partial, request.out)
     return RunResult(request.out, metrics, ts, wall)
@@ -152,5 +154,5 @@ def _run_distributed(request: RunRequest, scenario: ScenarioSettings, cfg: Confi
         except RclpyLaunchError as err:
             raise RunError(str(err)) from None
     rec = Recorder()
-    rec.feed(read_messages(partial / "bag"))
+    rec.feed(read_messages(partial / "bag", namespace=request.namespace))
     return rec, extra

@@ -5,12 +5,26 @@ and `step(t, inputs) -> outputs`, keeping its own state. A runtime (transport/) 
 `receive()` whatever arrives and calls `tick()` when the node is due; `tick()` hands `step()`
 the newest *valid* message of each input (or None before the first one) and counts rejected
 and stale inputs. Nodes never see how messages travel.
+
+Input acceptance (the same rules on every transport; docs/architecture.md §5): a message is
+rejected, counted per topic and per reason (REJECT_REASONS) and logged at most once a second
+when it is
+- "invalid": a NaN/Inf field or one outside the port's limits (`receive`);
+- "foreign": from a writer outside this node's run (the transport detects it, `reject`);
+- "future": stamped more than the allowed lead (one tick) ahead of the node's time, or
+- "stale": stamped before the node's time minus the staleness window (`admit_stamp`);
+- "out_of_order": older than the newest message already accepted on that topic (`receive`):
+  a late old message never replaces a newer one.
+
+Topic names are derived here only (`topic_name`): the canonical names below live under the
+default namespace /vshp; `--namespace NS` (or rclpy's `__ns`) puts them under /NS instead.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -35,6 +49,50 @@ KALMAN = f"{NS}/kalman/estimate"
 SETPOINTS = f"{NS}/setpoints"
 MPC_DIAGNOSTICS = f"{NS}/mpc/diagnostics"
 VSG_COMMAND = f"{NS}/vsg/command"
+
+#: why an input message was not used (counted per topic and reason in metrics.json)
+REJECT_REASONS = ("invalid", "foreign", "future", "stale", "out_of_order")
+_NS_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
+
+
+def normalize_namespace(namespace: str | None) -> str:
+    """A ROS namespace as an absolute name ('plant2' -> '/plant2'); None or '' -> the
+    default /vshp. A bad one is a ValueError naming --namespace."""
+    if namespace is None or namespace.strip() in ("", "/vshp"):
+        return NS
+    text = namespace.strip().rstrip("/")
+    text = text if text.startswith("/") else "/" + text
+    if not _NS_RE.match(text):
+        raise ValueError(f"--namespace '{namespace}' is not a ROS namespace (tokens of letters, digits "
+                         "and '_', not starting with a digit, separated by '/')")
+    return text
+
+
+def topic_name(topic: str, namespace: str | None = None) -> str:
+    """The name on the wire of a canonical topic (/vshp/x) in `namespace` (/NS/x); /clock
+    and topics outside /vshp are global and stay as they are."""
+    ns = normalize_namespace(namespace)
+    if ns == NS or not topic.startswith(NS + "/"):
+        return topic
+    return ns + topic[len(NS):]
+
+
+def canonical_topic(name: str, namespace: str | None = None) -> str:
+    """The inverse of topic_name: /NS/x -> /vshp/x (other names unchanged)."""
+    ns = normalize_namespace(namespace)
+    if ns == NS or not name.startswith(ns + "/"):
+        return name
+    return NS + name[len(ns):]
+
+
+def stamp_problem(stamp_ns: int, now_ns: int, lead_ns: int, window_ns: int | None) -> str | None:
+    """'future' if a stamp is more than `lead_ns` after the receiver's time `now_ns`, 'stale'
+    if it is more than `window_ns` (None: no limit) before it, else None."""
+    if stamp_ns > now_ns + lead_ns:
+        return "future"
+    if window_ns is not None and stamp_ns < now_ns - window_ns:
+        return "stale"
+    return None
 
 
 @dataclass(frozen=True)
@@ -74,6 +132,9 @@ class InputStats:
     rejected: int = 0
     stale_steps: int = 0
     last_log_wall: float = -1e9
+    by_reason: dict[str, int] = field(default_factory=dict)
+    newest_ns: int | None = None  # stamp of the newest accepted message
+    unlogged: int = 0  # rejections not logged yet (rate limit)
 
 
 class Node:
@@ -103,23 +164,53 @@ class Node:
     # -- called by runtimes ----------------------------------------------------------------
     def receive(self, topic: str, msg: Any) -> bool:
         """Accept a message for input `topic`; reject (count, log at most once a second, keep
-        the last good one) a message with NaN/Inf or out-of-range fields."""
+        the last good one) a message with NaN/Inf or out-of-range fields, or one older than
+        the newest accepted on that topic."""
         port = self._ports.get(topic)
         if port is None:
             return False
         stats = self.stats[topic]
         problem = check_message(msg, port.limits)
         if problem is not None:
-            stats.rejected += 1
-            now = time.monotonic()
-            if now - stats.last_log_wall >= 1.0:
-                stats.last_log_wall = now
-                log.warning("%s: rejected message on %s (%s); %d rejected so far",
-                            self.name, topic, problem, stats.rejected)
+            self.reject(topic, "invalid", problem)
+            return False
+        stamp = m.stamp_ns(msg)
+        if stats.newest_ns is not None and stamp < stats.newest_ns:
+            self.reject(topic, "out_of_order",
+                        f"stamp {stamp * 1e-9:.3f} s before the newest accepted, {stats.newest_ns * 1e-9:.3f} s")
             return False
         stats.received += 1
+        stats.newest_ns = stamp
         self._latest[topic] = msg
         return True
+
+    def admit_stamp(self, topic: str, stamp_ns: int, now_ns: int, lead_ns: int,
+                    window_ns: int | None) -> bool:
+        """Whether a message stamped `stamp_ns` may be queued for `topic` at the receiver's
+        time `now_ns` (see stamp_problem); a refusal is counted and logged."""
+        problem = stamp_problem(stamp_ns, now_ns, lead_ns, window_ns)
+        if problem is None:
+            return True
+        self.reject(topic, problem, f"stamp {stamp_ns * 1e-9:.3f} s at receiver time {now_ns * 1e-9:.3f} s")
+        return False
+
+    def reject(self, topic: str, reason: str, detail: str = "") -> None:
+        """Count (per topic and reason) and log, at most once a second per topic, an input
+        message that was not used."""
+        if reason not in REJECT_REASONS:
+            raise ValueError(f"unknown rejection reason '{reason}'")
+        stats = self.stats.get(topic)
+        if stats is None:
+            return
+        stats.rejected += 1
+        stats.by_reason[reason] = stats.by_reason.get(reason, 0) + 1
+        stats.unlogged += 1
+        now = time.monotonic()
+        if now - stats.last_log_wall >= 1.0:
+            stats.last_log_wall = now
+            log.warning("%s: rejected %d message(s) on %s (%s: %s); %d rejected so far",
+                        self.name, stats.unlogged, topic, reason, detail, stats.rejected)
+            stats.unlogged = 0
 
     def newest(self, topic: str) -> Any:
         return self._latest.get(topic)
@@ -156,7 +247,8 @@ class Node:
         """Counters for metrics.json."""
         return {
             "inputs": {
-                topic: {"received": s.received, "rejected": s.rejected, "stale_steps": s.stale_steps}
+                topic: {"received": s.received, "rejected": s.rejected, "stale_steps": s.stale_steps,
+                        "rejected_by_reason": dict(s.by_reason)}
                 for topic, s in self.stats.items()
             }
         }

@@ -55,8 +55,16 @@ def parser() -> argparse.ArgumentParser:
                    help="before tick 0, also wait for a recorder to match every output")
     p.add_argument("--discovery-timeout", type=float, default=30.0, metavar="S",
                    help="wait at most S seconds for peers before starting anyway (default 30)")
-    p.add_argument("--sync-timeout", type=float, default=10.0, metavar="S",
-                   help="sync clock: longest wait for an owed input before stepping without it (default 10)")
+    p.add_argument("--sync-timeout", type=float, metavar="S",
+                   help="sync clock: longest wait for an owed input before stepping without it "
+                        "(default: dds_transport.sync_timeout_s)")
+    p.add_argument("--max-sync-timeouts", type=int, metavar="N",
+                   help="sync clock: fail after more than N sync timeouts (default: dds_transport.max_sync_timeouts)")
+    p.add_argument("--namespace", metavar="NS",
+                   help="put the topics under /NS/... instead of /vshp/... (default: the schedule's, else /vshp)")
+    p.add_argument("--run-id", metavar="ID",
+                   help="accept inputs only from writers of this run (default: the schedule's run id; "
+                        "a schedule built here has '')")
     p.add_argument("--progress", action="store_true", help="print VSHP_PROGRESS lines (the plant always does)")
     p.add_argument("--log-level", default="INFO")
     return p
@@ -99,8 +107,22 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
     return scenario, cfg
 
 
-def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
-    """The node, the run's schedule and the number of ticks."""
+def _transport_settings(cfg: Any) -> Any:
+    """The dds_transport section of the parameter file, else of config/."""
+    from ..config import Config
+    from ..settings.base import SettingsError
+    from ..settings.transport import SECTION, DdsTransportSettings
+
+    if SECTION in cfg.sections:
+        return cfg.node(SECTION, DdsTransportSettings)
+    try:
+        return Config.load().node(SECTION, DdsTransportSettings)
+    except SettingsError as err:
+        raise UsageError(str(err)) from None
+
+
+def _build(args: argparse.Namespace) -> tuple[Any, Any, int, Any]:
+    """The node, the run's schedule, the number of ticks and the transport settings."""
     from ..nodes.registry import ALL_NODES, create_node, node_names
     from ..settings.base import SettingsError
     from .schedule import Schedule
@@ -116,6 +138,8 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
             names = node_names(scenario)
             others = [node if n == args.name else create_node(n, cfg, scenario) for n in names]
             schedule = Schedule.from_nodes(others, node.tick_s)
+        schedule = schedule.with_identity(args.run_id, args.namespace)
+        transport = _transport_settings(cfg)
     except (SettingsError, ValueError) as err:
         raise UsageError(str(err)) from None
     if not any(s.name == args.name for s in schedule.nodes):
@@ -124,7 +148,7 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
     duration = args.duration if args.duration is not None else scenario.duration_s
     if not duration > 0:
         raise UsageError(f"--duration must be positive, got {duration}")
-    return node, schedule, int(round(duration / schedule.tick_s))
+    return node, schedule, int(round(duration / schedule.tick_s)), transport
 
 
 def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
@@ -150,9 +174,14 @@ def run_dds(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from None
     if not args.rtf > 0:
         raise UsageError(f"--rtf must be positive, got {args.rtf}")
-    node, schedule, n_ticks = _build(args)
+    node, schedule, n_ticks, transport = _build(args)
+    sync_timeout = args.sync_timeout if args.sync_timeout is not None else transport.sync_timeout_s
+    if not sync_timeout > 0:
+        raise UsageError(f"--sync-timeout must be positive, got {sync_timeout}")
+    max_timeouts = args.max_sync_timeouts if args.max_sync_timeouts is not None else transport.max_sync_timeouts
     runner = NodeRunner(node, schedule, args.clock, expect_recorder=args.expect_recorder,
-                        sync_timeout_s=args.sync_timeout)
+                        sync_timeout_s=sync_timeout, max_sync_timeouts=max_timeouts)
+    runner.on_warning = lambda text: _status("VSHP_WARN " + text)
     report: dict[str, Any] = {}
     status = EXIT_OK
 

@@ -8,19 +8,61 @@ order (registry order), or <= k-1 if it comes after it (feedback). Topics with "
 are sporadic (published only when something happens, e.g. /vshp/plant/events); "clock" is best
 effort. Neither is waited for: a producer makes its latched messages of a tick arrive (acks)
 before it publishes the rest, so they are in place when the regular ones are.
+
+The schedule also carries the run's identity: `run_id` (a random token the launcher draws
+per run) and `namespace`. Trust rule (docs/architecture.md §5), the same for every
+transport: every writer of a run announces `vshp_run=<run_id>;` in its endpoint USER_DATA
+(the `key=value;` list in which rmw already puts `typehash=`); a node uses a sample only if
+its writer announces the node's own run id (`trusted_writer`). Anything else is foreign:
+rejected, counted, logged. This stops cross-talk between runs and accidental publishers
+(ros2 topic pub, another run); it is no defence against a deliberate spoofer, which only
+DDS Security can give.
 """
 
 from __future__ import annotations
 
 import json
+import secrets
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..nodes.base import Node
+from ..nodes.base import NS, Node, normalize_namespace, topic_name
 
 Endpoint = tuple[str, str, str]  # (topic, ROS type, QoS profile)
+
+#: the USER_DATA key of an endpoint that names the run it belongs to
+RUN_KEY = "vshp_run"
+
+
+def new_run_id() -> str:
+    """A fresh run id (12 hex digits)."""
+    return secrets.token_hex(6)
+
+
+def run_user_data(run_id: str) -> str:
+    """The `key=value;` entry an endpoint of run `run_id` carries in its USER_DATA."""
+    if ";" in run_id or "=" in run_id:
+        raise ValueError(f"run id '{run_id}' may not contain ';' or '='")
+    return f"{RUN_KEY}={run_id};"
+
+
+def run_of_user_data(data: bytes | str | None) -> str | None:
+    """The run id in an endpoint's USER_DATA (`k=v;` pairs), or None if it names none."""
+    if not data:
+        return None
+    text = data.decode(errors="replace") if isinstance(data, bytes | bytearray) else data
+    for pair in text.split(";"):
+        key, sep, value = pair.partition("=")
+        if sep and key.strip() == RUN_KEY:
+            return value.strip()
+    return None
+
+
+def trusted_writer(user_data: bytes | str | None, run_id: str) -> bool:
+    """The trust rule: a writer belongs to run `run_id` if its USER_DATA says so."""
+    return run_of_user_data(user_data) == run_id
 
 
 def stamp_ns_at(k: int, tick_s: float) -> int:
@@ -51,18 +93,33 @@ class NodeSpec:
 class Schedule:
     tick_s: float
     nodes: tuple[NodeSpec, ...]
+    run_id: str = ""  # "" for a schedule built by a lone `vshp node` (see --run-id)
+    namespace: str = NS  # topics on the wire: nodes.base.topic_name(topic, namespace)
 
     @classmethod
-    def from_nodes(cls, nodes: Iterable[Node], tick_s: float) -> Schedule:
+    def from_nodes(cls, nodes: Iterable[Node], tick_s: float, run_id: str = "",
+                   namespace: str | None = None) -> Schedule:
         specs = tuple(
             NodeSpec(n.name, i, n.period_ticks,
                      tuple((p.topic, p.msg_type, p.qos) for p in n.inputs),
                      tuple((p.topic, p.msg_type, p.qos) for p in n.outputs))
             for i, n in enumerate(nodes))
-        return cls(tick_s, specs)
+        run_user_data(run_id)  # validates
+        return cls(tick_s, specs, run_id, normalize_namespace(namespace))
+
+    def with_identity(self, run_id: str | None = None, namespace: str | None = None) -> Schedule:
+        """This schedule with another run id and/or namespace (None: keep)."""
+        rid = self.run_id if run_id is None else run_id
+        run_user_data(rid)
+        ns = self.namespace if namespace is None else normalize_namespace(namespace)
+        return Schedule(self.tick_s, self.nodes, rid, ns)
+
+    def wire(self, topic: str) -> str:
+        """A canonical topic's name on the wire in this run's namespace."""
+        return topic_name(topic, self.namespace)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"tick_s": self.tick_s,
+        return {"tick_s": self.tick_s, "run_id": self.run_id, "namespace": self.namespace,
                 "nodes": [{"name": s.name, "order": s.order, "period_ticks": s.period_ticks,
                            "inputs": [list(e) for e in s.inputs], "outputs": [list(e) for e in s.outputs]}
                           for s in self.nodes]}
@@ -72,7 +129,8 @@ class Schedule:
         return cls(float(data["tick_s"]), tuple(
             NodeSpec(d["name"], int(d["order"]), int(d["period_ticks"]),
                      tuple(tuple(e) for e in d["inputs"]), tuple(tuple(e) for e in d["outputs"]))
-            for d in data["nodes"]))
+            for d in data["nodes"]), str(data.get("run_id", "")),
+            normalize_namespace(data.get("namespace")))
 
     def write(self, path: Path) -> None:
         path.write_text(json.dumps(self.to_dict(), indent=1))

@@ -62,6 +62,7 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
         raise ValueError(f"real-time factor must be positive, got {rtf}")
     period = r.node.period_ticks
     tick_wall = r.tick_s / rtf
+    r.t0_wall, r.rtf = t0_wall, rtf  # the node's time for the stamp checks (NodeRunner.now_ns)
     t0_wall += (phase_s(r) if phase is None else phase) / rtf
     k = 0
     while k <= n_ticks:

@@ -11,6 +11,14 @@ tail of its log. SIGINT or SIGTERM to this process stops every child (STOP, then
 then SIGKILL), closes the bag and leaves no orphan; children also die with this process
 (PR_SET_PDEATHSIG, and stdin closing).
 
+Nothing is lost: on any failure or interrupt the run folder stays (`DIR.partial/`) with the
+closed bag, the logs and failure.json (what happened, when, which process); the error names
+the folder. A run fails loudly, after the bag is closed, if the recorder lost a message of a
+sync run, if there were more sync timeouts than dds_transport.max_sync_timeouts, or if inputs
+came from outside the run and dds_transport.foreign_inputs is "fail". Every run has its own
+run id (schedule.json): its nodes and recorder accept only each other's writers, so runs on
+one domain and namespace never mix (README "Faults and isolation").
+
 This module itself loads no DDS library: it only starts and watches processes.
 """
 
@@ -33,7 +41,7 @@ import vshp_ros
 from ...nodes.registry import create_nodes
 from ...stats import summary
 from ..logs import log_tail
-from ..schedule import Schedule
+from ..schedule import Schedule, new_run_id
 
 READY_TIMEOUT_S = 90.0
 STOP_GRACE_S = 5.0
@@ -42,6 +50,13 @@ STOP_GRACE_S = 5.0
 class LaunchError(RuntimeError):
     """The distributed run failed; the message names the process and quotes its log. (The
     orchestrator turns it into its RunError: transport may not import the orchestrator.)"""
+
+
+def warn(text: str) -> None:
+    """A warning for the operator, on this process's stderr."""
+    with contextlib.suppress(OSError, ValueError):
+        sys.stderr.write(f"vshp: warning: {text}\n")
+        sys.stderr.flush()
 
 
 def _run_error(msg: str) -> Exception:
@@ -57,6 +72,7 @@ class Child:
         self.done = False
         self.progress = (0, 0)
         self.status_lines: list[str] = []
+        self.warnings = 0
         self._log = open(log_path, "wb")  # noqa: SIM115 - open for the child's lifetime
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
                                      env=env, start_new_session=True)
@@ -74,6 +90,12 @@ class Child:
                 self.progress = (int(k), int(n))
             elif line.startswith("VSHP_DONE"):
                 self.done = True
+            elif line.startswith("VSHP_WARN"):
+                self.warnings += 1
+                if self.warnings <= 20:
+                    warn(line[len("VSHP_WARN"):].strip())
+                elif self.warnings == 21:
+                    warn(f"{self.name}: more warnings in {self.log_path}")
             else:
                 self.status_lines.append(line)
 
@@ -131,6 +153,8 @@ def child_env() -> dict[str, str]:
 
 def node_command(name: str, params: Path, scenario: str, clock: str, rtf: float, duration_s: float,
                  schedule: Path, report: Path, sync_timeout_s: float | None = None) -> list[str]:
+    """(The run id, the namespace and the transport settings come with the schedule and the
+    parameter file.)"""
     """The single-node command (`vshp node ...`) as the launcher runs it."""
     cmd = [sys.executable, "-m", "vshp_ros.cli", "node", name, "--backend", "dds",
            "--params-file", str(params), "--scenario", scenario, "--clock", clock, "--rtf", repr(rtf),
@@ -167,15 +191,22 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
                     sync_timeout_s: float | None = None) -> dict[str, Any]:
     """Run the scenario as separate processes; leave the bag at partial_dir/bag; return the
     transport's metrics (per node: step times, latency, missed deadlines or sync timeouts,
-    rejected and stale counts; recorder counts against what was sent)."""
+    rejected and stale counts; recorder counts against what was sent). On any failure or
+    interrupt, partial_dir is kept with failure.json and the closed bag, and the error (a
+    LaunchError, or KeyboardInterrupt for SIGINT/SIGTERM) names it."""
+    from ...settings.transport import SECTION, DdsTransportSettings
+
     partial = Path(partial_dir)
     logs = partial / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     params = partial / "params.yaml"
     cfg.dump(params)
+    transport = cfg.node(SECTION, DdsTransportSettings)
+    if sync_timeout_s is None:
+        sync_timeout_s = transport.sync_timeout_s
     nodes = create_nodes(cfg, scenario)
     tick_s = nodes[0].tick_s
-    schedule = Schedule.from_nodes(nodes, tick_s)
+    schedule = Schedule.from_nodes(nodes, tick_s, new_run_id(), getattr(request, "namespace", None))
     schedule_path = partial / "schedule.json"
     schedule.write(schedule_path)
     n_ticks = int(round(duration_s / tick_s))
@@ -185,41 +216,125 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
     children: list[Child] = []
     recorder: Child | None = None
     start_wall = time.perf_counter()
+    state = {"phase": "start-up"}
     with _sigterm_raises():
         try:
-            recorder = Child("recorder",
-                             [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out", str(partial / "bag"),
-                              "--schedule", str(schedule_path), "--control", "stdin",
-                              "--report", str(logs / "recorder.json")],
-                             logs / "recorder.log", logs / "recorder.json", env)
-            for node in nodes:
-                children.append(Child(node.name, node_command(
-                    node.name, params, request.scenario, clock, rtf, duration_s, schedule_path,
-                    logs / f"{node.name}.json", sync_timeout_s), logs / f"{node.name}.log",
-                    logs / f"{node.name}.json", env))
-            everyone = [recorder, *children]
-            (logs / "pids.json").write_text(json.dumps({c.name: c.proc.pid for c in everyone}))
-            _wait_ready(everyone)
-            ready_s = time.perf_counter() - start_wall
-            t0 = time.time() + (0.5 if clock == "realtime" else 0.0)
-            run_start = time.perf_counter()
-            for c in children:
-                c.send(f"GO {t0!r}")
-            (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
-            limit = (duration_s / rtf + 60.0) if clock == "realtime" else (120.0 + 20.0 * duration_s)
-            _follow(children, recorder, n_ticks, progress, limit)
-            run_s = time.perf_counter() - run_start
-            recorder.send("STOP")
             try:
-                recorder.proc.wait(60.0)
-            except subprocess.TimeoutExpired:
-                raise _run_error(recorder.failure("did not close the bag within 60 s")) from None
-            if recorder.returncode != 0:
-                raise _run_error(recorder.failure("failed"))
-        finally:
-            for c in [*children, *([recorder] if recorder else [])]:
-                c.stop()
-    return _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+                recorder = Child("recorder",
+                                 [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
+                                  str(partial / "bag"), "--schedule", str(schedule_path), "--control", "stdin",
+                                  "--report", str(logs / "recorder.json"),
+                                  "--flush-s", repr(transport.recorder_flush_s)],
+                                 logs / "recorder.log", logs / "recorder.json", env)
+                for node in nodes:
+                    children.append(Child(node.name, node_command(
+                        node.name, params, request.scenario, clock, rtf, duration_s, schedule_path,
+                        logs / f"{node.name}.json", sync_timeout_s), logs / f"{node.name}.log",
+                        logs / f"{node.name}.json", env))
+                everyone = [recorder, *children]
+                (logs / "pids.json").write_text(json.dumps({c.name: c.proc.pid for c in everyone}))
+                _wait_ready(everyone)
+                ready_s = time.perf_counter() - start_wall
+                t0 = time.time() + (0.5 if clock == "realtime" else 0.0)
+                run_start = time.perf_counter()
+                for c in children:
+                    c.send(f"GO {t0!r}")
+                (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
+                state["phase"] = "running"
+                limit = (duration_s / rtf + 60.0) if clock == "realtime" else (120.0 + 20.0 * duration_s)
+                _follow(children, recorder, n_ticks, progress, limit)
+                run_s = time.perf_counter() - run_start
+                state["phase"] = "closing the bag"
+                recorder.send("STOP")
+                try:
+                    recorder.proc.wait(60.0)
+                except subprocess.TimeoutExpired:
+                    raise _run_error(recorder.failure("did not close the bag within 60 s")) from None
+                if recorder.returncode != 0:
+                    raise _run_error(recorder.failure("failed"))
+            finally:
+                for c in [*children, *([recorder] if recorder else [])]:
+                    c.stop()
+            metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+            metrics["transport"]["run_id"] = schedule.run_id
+            metrics["transport"]["namespace"] = schedule.namespace
+            state["phase"] = "checks after the run"
+            _check(metrics, transport, clock)
+            return metrics
+        except KeyboardInterrupt as err:
+            what = "SIGTERM" if isinstance(err, Terminated) else "SIGINT (Ctrl-C)"
+            _write_failure(partial, "interrupted", f"interrupted by {what}", state["phase"], children, recorder)
+            raise KeyboardInterrupt(f"interrupted by {what} while {state['phase']}; the run so far "
+                                    f"(closed bag, logs, failure.json) is kept in {partial}/") from None
+        except LaunchError as err:
+            _write_failure(partial, "failed", str(err), state["phase"], children, recorder,
+                           getattr(err, "metrics", None))
+            raise LaunchError(f"{err}\nthe run so far (closed bag, logs, failure.json) is kept in {partial}/") \
+                from None
+        except Exception as err:
+            _write_failure(partial, "failed", f"{type(err).__name__}: {err}", state["phase"], children, recorder)
+            raise LaunchError(f"{type(err).__name__}: {err}\nthe run so far (bag, logs, failure.json) is kept "
+                              f"in {partial}/") from err
+
+
+def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
+    """Fail (LaunchError carrying the metrics) or warn about what went wrong in a run that
+    reached its end: lost messages, sync timeouts, rejected and foreign inputs."""
+    tr = metrics["transport"]
+    problems = []
+    lost = tr["recorder"]["lost"]
+    if lost:
+        text = "the recorder lost " + ", ".join(f"{n} on {t}" for t, n in sorted(lost.items()))
+        if clock == "sync":
+            problems.append(text + " (the bag and timeseries.csv would have gaps)")
+        else:
+            warn(text + " (realtime: the bag has gaps there)")
+    timeouts = sum(tr["sync_timeouts"].values())
+    if timeouts:
+        per = ", ".join(f"{n} {k}" for n, k in tr["sync_timeouts"].items() if k)
+        text = f"{timeouts} sync timeout(s) ({per}): those steps were not lockstep"
+        if timeouts > transport.max_sync_timeouts:
+            problems.append(f"{text}; more than dds_transport.max_sync_timeouts = {transport.max_sync_timeouts}")
+        else:
+            warn(text)
+    foreign = {n: k for n, k in tr.get("foreign", {}).items() if k}
+    if foreign:
+        text = ("messages from writers outside this run were rejected: "
+                + ", ".join(f"{n} {k}" for n, k in foreign.items())
+                + " (another run or publisher on this domain; see README 'Faults and isolation')")
+        if transport.foreign_inputs == "fail":
+            problems.append(text + "; dds_transport.foreign_inputs = fail")
+        else:
+            warn(text)
+    other = {n: {r: k for r, k in by.items() if r != "foreign"} for n, by in tr.get("rejected_by_reason", {}).items()}
+    other = {n: by for n, by in other.items() if by}
+    if other:
+        warn("rejected inputs: " + "; ".join(f"{n} " + ", ".join(f"{r} {k}" for r, k in by.items())
+                                             for n, by in other.items()))
+    if problems:
+        err = LaunchError("; ".join(problems))
+        err.metrics = metrics  # type: ignore[attr-defined]
+        raise err
+
+
+def _write_failure(partial: Path, status: str, message: str, phase: str, children: list[Child],
+                   recorder: Child | None, metrics: dict[str, Any] | None = None) -> None:
+    """failure.json: what happened, in which phase, each process's exit status and report."""
+    procs = {}
+    for c in [*children, *([recorder] if recorder else [])]:
+        rep = c.report()
+        procs[c.name] = {"exit_status": c.returncode, "log": str(c.log_path),
+                         "completed": rep.get("completed"), "steps": rep.get("steps"),
+                         "last_tick": rep.get("last_tick"), "error": rep.get("error"),
+                         **({"recorded": rep.get("recorded")} if c is recorder else {})}
+    bag = partial / "bag"
+    body = {"status": status, "message": message, "phase": phase,
+            "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "bag": str(bag), "bag_closed": (bag / "metadata.yaml").exists(), "processes": procs}
+    if metrics is not None:
+        body["metrics"] = metrics
+    with contextlib.suppress(OSError):
+        (partial / "failure.json").write_text(json.dumps(body, indent=1, default=str))
 
 
 def _wait_ready(everyone: list[Child]) -> None:
@@ -269,6 +384,14 @@ def _follow(children: list[Child], recorder: Child, n_ticks: int,
         progress(n_ticks, n_ticks)
 
 
+def _by_reason(report: dict[str, Any]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for by in report.get("rejected_by_reason", {}).values():
+        for reason, n in by.items():
+            out[reason] = out.get(reason, 0) + n
+    return out
+
+
 def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, clock: str, rtf: float,
              n_ticks: int, ready_s: float, run_s: float) -> dict[str, Any]:
     reports = {c.name: c.report() for c in children}
@@ -283,7 +406,8 @@ def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, 
         entry = dict(r.get("diagnostics", {}))
         entry.update(step_time_ms=r.get("step_time_ms"), steps=r.get("steps"), latency_ms=r.get("latency_ms"),
                      rejected=sum(r.get("rejected", {}).values()), stale_steps=sum(r.get("stale_steps", {}).values()),
-                     sent=r.get("sent"), wall_s=r.get("wall_s"), cpu_s=r.get("cpu_s"))
+                     sent=r.get("sent"), wall_s=r.get("wall_s"), cpu_s=r.get("cpu_s"),
+                     rejected_by_reason=_by_reason(r), foreign_writers=r.get("foreign_writers", {}))
         if "sync" in r:
             entry["sync"] = r["sync"]
         if "realtime" in r:
@@ -306,6 +430,9 @@ def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, 
         "missed_deadlines": {n: e.get("missed_deadlines", 0) for n, e in nodes.items()},
         "sync_timeouts": {n: e.get("sync", {}).get("timeouts", 0) for n, e in nodes.items()},
         "rejected": {n: e["rejected"] for n, e in nodes.items()},
+        # per node, per reason (nodes/base.py REJECT_REASONS), over its inputs
+        "rejected_by_reason": {n: _by_reason(r) for n, r in reports.items()},
+        "foreign": {n: sum(r.get("foreign", {}).values()) for n, r in reports.items()},
         "stale_steps": {n: e["stale_steps"] for n, e in nodes.items()},
         "step_time_ms": {n: e["step_time_ms"] for n, e in nodes.items()},
         "latency_ms": latency,
@@ -318,7 +445,8 @@ def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, 
         # lost: sent by the run's nodes but not in the bag; foreign: in the bag from other publishers
         "recorder": {"recorded": recorded, "sent": sent,
                      "lost": {t: n - recorded.get(t, 0) for t, n in sent.items() if n > recorded.get(t, 0)},
-                     "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)}},
+                     "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)},
+                     "rejected_foreign": rec.get("foreign", {})},
     }
     if clock == "realtime":
         transport["realtime_factor"] = rtf

@@ -1,7 +1,10 @@
 """A Cyclone DDS participant that looks like a ROS 2 Jazzy node on the wire (DESIGN.md §5).
 
 USER_DATA `enclave=/;` on the participant and `typehash=RIHS01_<hex>;` on every endpoint,
-`rt/` topic names and `pkg::msg::dds_::T_` type names, explicit QoS on every reader and writer,
+`rt/` topic names and `pkg::msg::dds_::T_` type names, `vshp_run=<run id>;` appended to
+both USER_DATA of a participant that belongs to a run (the trust rule of
+transport/schedule.py: a reader asks which run a sample's writer announced, `writer_run`),
+explicit QoS on every reader and writer,
 ROS_DOMAIN_ID as the DDS domain, and the node's entry (with its reader and writer GIDs) on
 `ros_discovery_info` so `ros2 node list` shows it. Readers and writers carry raw CDR bytes:
 rosbags serializes and deserializes (test_dds_wire proves the bytes equal the IdlStruct's).
@@ -22,6 +25,7 @@ from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from ... import messages as m
+from ..schedule import run_of_user_data, run_user_data
 from . import qos as q
 from .idl import idl_class
 from .names import DISCOVERY_TOPIC, DISCOVERY_TYPE, dds_topic
@@ -49,8 +53,9 @@ def type_hash(ros_type: str) -> str:
     return m.typestore().hash_rihs01(ros_type)
 
 
-def endpoint_user_data(ros_type: str) -> bytes:
-    return f"typehash={type_hash(ros_type)};".encode()
+def endpoint_user_data(ros_type: str, run_id: str | None = None) -> bytes:
+    run = run_user_data(run_id) if run_id is not None else ""
+    return f"typehash={type_hash(ros_type)};{run}".encode()
 
 
 def gid(entity: Entity) -> bytes:
@@ -67,10 +72,13 @@ def pad4(data: bytes) -> bytes:
 class RawWriter:
     """A writer of one ROS topic that sends CDR bytes (or a rosbags message)."""
 
-    def __init__(self, participant: RosParticipant, ros_topic: str, ros_type: str, profile: str):
+    def __init__(self, participant: RosParticipant, ros_topic: str, ros_type: str, profile: str,
+                 keep_all: bool = False, blocking_s: float | None = None):
         self.ros_topic, self.ros_type, self.profile = ros_topic, ros_type, profile
         topic = participant.topic(ros_topic, ros_type)
-        self.entity = DataWriter(participant.dp, topic, q.writer_qos(profile, endpoint_user_data(ros_type)))
+        self.entity = DataWriter(participant.dp, topic,
+                                 q.writer_qos(profile, endpoint_user_data(ros_type, participant.run_id),
+                                              keep_all=keep_all, blocking_s=blocking_s))
         self._ref = self.entity._ref
         self.sent = 0
 
@@ -100,9 +108,33 @@ class RawReader:
         self.ros_topic, self.ros_type, self.profile = ros_topic, ros_type, profile
         topic = participant.topic(ros_topic, ros_type)
         self.entity = DataReader(participant.dp, topic,
-                                 q.reader_qos(profile, endpoint_user_data(ros_type), depth, keep_all))
+                                 q.reader_qos(profile, endpoint_user_data(ros_type, participant.run_id),
+                                              depth, keep_all))
         self._ref = self.entity._ref
         self.condition = ReadCondition(self.entity, ANY_STATE)
+        self._writer_runs: dict[int, str | None] = {}  # publication handle -> announced run id
+        self.writer_guids: dict[int, str] = {}
+
+    def writer_run(self, info: Any) -> str | None:
+        """The run id the writer of a sample announced in its USER_DATA (None: none, or a
+        writer no longer known). Looked up once per writer."""
+        handle = info.publication_handle
+        if handle in self._writer_runs:
+            return self._writer_runs[handle]
+        try:
+            ep = self.entity.get_matched_publication_data(handle)
+        except Exception:
+            ep = None
+        if ep is None:
+            return None
+        try:
+            data = ep.qos[Policy.Userdata].data
+        except (KeyError, AttributeError, TypeError):
+            data = b""
+        run = run_of_user_data(data)
+        self._writer_runs[handle] = run
+        self.writer_guids[handle] = str(ep.key)
+        return run
 
     def take_cdr(self, n: int = 256) -> list[tuple[bytes, Any]]:
         """Every valid sample waiting (up to n per call), oldest first."""
@@ -125,10 +157,12 @@ class RawReader:
 class RosParticipant:
     """One DDS participant holding one ROS node (`namespace`/`name`) and its endpoints."""
 
-    def __init__(self, name: str | None, namespace: str = "/", domain_id: int | None = None):
-        self.name, self.namespace = name, namespace
+    def __init__(self, name: str | None, namespace: str = "/", domain_id: int | None = None,
+                 run_id: str | None = None):
+        self.name, self.namespace, self.run_id = name, namespace, run_id
         self.domain_id = domain_id_from_env() if domain_id is None else domain_id
-        self.dp = DomainParticipant(self.domain_id, qos=Qos(Policy.Userdata(data=b"enclave=/;")))
+        run = run_user_data(run_id) if run_id is not None else ""
+        self.dp = DomainParticipant(self.domain_id, qos=Qos(Policy.Userdata(data=f"enclave=/;{run}".encode())))
         self._topics: dict[str, Topic] = {}
         self.writers: list[RawWriter] = []
         self.readers: list[RawReader] = []
@@ -142,8 +176,11 @@ class RosParticipant:
             self._topics[ros_topic] = Topic(self.dp, name, idl_class(ros_type))
         return self._topics[ros_topic]
 
-    def writer(self, ros_topic: str, ros_type: str, profile: str = "data") -> RawWriter:
-        w = RawWriter(self, ros_topic, ros_type, profile)
+    def writer(self, ros_topic: str, ros_type: str, profile: str = "data", keep_all: bool = False,
+               blocking_s: float | None = None) -> RawWriter:
+        """`keep_all`: a writer that waits (up to `blocking_s`) for slow reliable readers
+        instead of overwriting what they have not acknowledged."""
+        w = RawWriter(self, ros_topic, ros_type, profile, keep_all, blocking_s)
         self.writers.append(w)
         return w
 

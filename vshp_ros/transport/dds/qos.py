@@ -32,13 +32,21 @@ def profile(name: str) -> tuple[bool, bool, int]:
     return PROFILES[name]
 
 
-def writer_qos(name: str, user_data: bytes | None = None) -> Qos:
+def writer_qos(name: str, user_data: bytes | None = None, keep_all: bool = False,
+               blocking_s: float | None = None) -> Qos:
+    """A writer of profile `name`. `keep_all` (reliable profiles only) keeps every sample
+    until all reliable readers acknowledged it and blocks `write` up to `blocking_s` when
+    they fall behind: the sync clock uses it so a stalled reader (the recorder) is waited
+    for instead of losing samples. History is not matched against readers, so a ROS 2 peer
+    sees the same profile."""
     reliable, latched, depth = profile(name)
+    keep_all = keep_all and reliable and not latched
+    blocking = duration(seconds=blocking_s if blocking_s is not None else 1)
     policies = [
-        Policy.Reliability.Reliable(max_blocking_time=duration(seconds=1)) if reliable
+        Policy.Reliability.Reliable(max_blocking_time=blocking) if reliable
         else Policy.Reliability.BestEffort,
         Policy.Durability.TransientLocal if latched else Policy.Durability.Volatile,
-        Policy.History.KeepLast(depth=depth),
+        Policy.History.KeepAll if keep_all else Policy.History.KeepLast(depth=depth),
         _XCDR1,
     ]
     if user_data is not None:

@@ -2,7 +2,11 @@
 (vshp_ros.bag.BagWriter: version 9, MCAP, QoS and message definitions embedded).
 
 Lossless: every reader is KEEP_ALL (reliable where the writer is; /clock is best effort by
-ROS convention), and samples are stored as the CDR bytes that came over the wire. The bag's
+ROS convention), and samples are stored as the CDR bytes that came over the wire. Only
+samples of the run's own writers are recorded (the trust rule of transport/schedule.py);
+foreign ones are counted in the report. The bag is flushed (MCAP chunk closed) at least every
+`flush_s`, so a SIGKILL loses at most that much; topics are recorded under their names on the
+wire (the run's namespace). The bag's
 timestamps are the messages' header stamps (simulation time), as `ros2 bag record
 --use-sim-time` would give. The recorder is a ROS node too (`/vshp_recorder` on
 ros_discovery_info).
@@ -37,18 +41,25 @@ log = logging.getLogger("vshp_ros.recorder")
 
 class Recorder:
     def __init__(self, out: Path, schedule: Schedule, participant: RosParticipant | None = None,
-                 batch_s: float = 0.02):
+                 batch_s: float = 0.02, flush_s: float = 0.5):
 
         self.schedule = schedule
-        self.participant = participant or RosParticipant(NAME)
+        ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
+        self.participant = participant or RosParticipant(NAME, ns, run_id=schedule.run_id)
         self.topics = schedule.topics()
-        self.readers: list[RawReader] = [self.participant.reader(topic, typename, qos, keep_all=True, wait=False)
+        wire = schedule.wire
+        self.readers: list[RawReader] = [self.participant.reader(wire(topic), typename, qos, keep_all=True, wait=False)
                                          for topic, typename, qos in self.topics]
+        self._canonical = {wire(topic): topic for topic, _, _ in self.topics}
         self.participant.announce()
-        self.writer = BagWriter(out, [(topic, typename, qos) for topic, typename, qos in self.topics])
+        self.writer = BagWriter(out, [(wire(topic), typename, qos) for topic, typename, qos in self.topics],
+                                custom_data={"vshp_ros.run_id": schedule.run_id,
+                                             "vshp_ros.namespace": schedule.namespace})
         self.counts = {topic: 0 for topic, _, _ in self.topics}
+        self.foreign = {topic: 0 for topic, _, _ in self.topics}
         self.stop_event = threading.Event()
-        self.batch_s = batch_s
+        self.batch_s, self.flush_s = batch_s, flush_s
+        self._flushed = time.monotonic()
         self.closed = False
 
     def expected(self) -> dict[Any, int]:
@@ -59,6 +70,9 @@ class Recorder:
         """Record until asked to stop; then take what is still waiting."""
         while not self.stop_event.wait(self.batch_s):  # in batches: waking per sample costs CPU
             self._record()
+            if time.monotonic() - self._flushed >= self.flush_s:
+                self.writer.flush()
+                self._flushed = time.monotonic()
         quiet = 0
         while quiet < 3:  # the last samples may still be on their way
             quiet = quiet + 1 if self._record() == 0 else 0
@@ -66,11 +80,19 @@ class Recorder:
 
     def _record(self) -> int:
         n = 0
+        run_id = self.schedule.run_id
         for r in self.readers:
             samples = r.take_cdr()
-            for data, _info in samples:
+            topic = self._canonical[r.ros_topic]
+            for data, info in samples:
+                if r.writer_run(info) != run_id:
+                    if self.foreign[topic] == 0:
+                        log.warning("not recording %s from writer %s outside this run (run %r)", r.ros_topic,
+                                    r.writer_guids.get(info.publication_handle, "unknown"), r.writer_run(info))
+                    self.foreign[topic] += 1
+                    continue
                 self.writer.write(r.ros_topic, stamp_from_cdr(data), data)
-            self.counts[r.ros_topic] += len(samples)
+                self.counts[topic] += 1
             n += len(samples)
         return n
 
@@ -89,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="stdin: stop on 'STOP' or when stdin closes")
     p.add_argument("--report", help="write per-topic counts as JSON here on exit")
     p.add_argument("--discovery-timeout", type=float, default=30.0)
+    p.add_argument("--flush-s", type=float, default=0.5,
+                   help="flush the bag at least this often (default 0.5 s: a SIGKILL loses at most that)")
     p.add_argument("--nice", type=int, default=10, help="lower the recorder's CPU priority by this (default 10)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)
@@ -97,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.nice:
         with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
             os.nice(args.nice)
-    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)))
+    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)), flush_s=args.flush_s)
 
     def stop(*_a: Any) -> None:
         rec.stop_event.set()
@@ -121,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         rec.close()
         if args.report:
             Path(args.report).write_text(json.dumps({"node": NAME, "recorded": rec.counts,
+                                                      "foreign": {t: n for t, n in rec.foreign.items() if n},
                                                       "cpu_s": _cpu_s()}, indent=1))
     _status("VSHP_DONE " + json.dumps({"node": NAME}))
     return 0

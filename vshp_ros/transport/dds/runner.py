@@ -1,9 +1,13 @@
 """One node in one process on DDS: its readers and writers, the sync barrier's and the
 realtime timer's primitives, and what it measured (the report that lands in metrics.json).
 
-Every sample taken from a reader goes through `Node.receive` (NaN, Inf and out-of-limit
-messages are rejected there, counted and logged at most once a second, the last good one is
-kept); `Node.tick` then steps with the newest valid inputs and marks stale ones, which makes
+Every sample taken from a reader is checked before it is queued (nodes/base.py names the
+reasons): its writer must announce this run's id (else "foreign"), its stamp must lie within
+one tick (realtime) or one producer period plus a tick (sync) of the node's time (else
+"future") and not before the staleness window (else "stale"). Admitted samples are queued in
+stamp order, so nothing queues in front of good data; `Node.receive` then rejects NaN, Inf,
+out-of-limit and out-of-order ones (counted and logged at most once a second, the last good
+one kept); `Node.tick` steps with the newest valid inputs and marks stale ones, which makes
 the node take its safe behaviour. Publish->receive latency is the DDS source timestamp of a
 sample against the wall clock when this process takes it.
 """
@@ -34,6 +38,13 @@ log = logging.getLogger("vshp_ros.dds")
 STAMP_TOL_NS = 1000
 #: reader history in sync mode: the barrier must not lose a sample while the node steps
 SYNC_READER_DEPTH = 1000
+#: realtime clock: a stamp may be this much (sim seconds, times the rtf) older than the
+#: staleness window allows, for delivery latency
+REALTIME_LATENCY_MARGIN_S = 0.1
+
+
+class SyncTimeoutsExceeded(RuntimeError):
+    """More sync timeouts than the run allows (dds_transport.max_sync_timeouts)."""
 
 
 @dataclass
@@ -50,6 +61,10 @@ class InputChannel:
     wake_key: tuple[int, int] | None = None
     latency_ms: Samples = field(default_factory=Samples)
     timeouts: int = 0
+    wire: str = ""  # the topic's name on the wire (namespace applied)
+    producer_period: int = 1  # ticks, the longest of its producers in the run (1 if none)
+    foreign: int = 0  # samples from writers outside the run
+    foreign_writers: dict = field(default_factory=dict)  # writer GUID -> announced run id
     owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
 
 
@@ -77,14 +92,23 @@ class NodeRunner:
 
     def __init__(self, node: Node, schedule: Schedule, clock: str = "sync",
                  participant: RosParticipant | None = None, expect_recorder: bool = False,
-                 sync_timeout_s: float = 10.0):
+                 sync_timeout_s: float = 10.0, max_sync_timeouts: int | None = None):
         if clock not in ("sync", "realtime"):
             raise ValueError(f"unknown clock '{clock}'; choose sync or realtime")
         self.node, self.schedule, self.clock = node, schedule, clock
         self.tick_s = schedule.tick_s
-        self.participant = participant or RosParticipant(node.name)
+        self.run_id = schedule.run_id
+        node_ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
+        self.participant = participant or RosParticipant(node.name, node_ns, run_id=self.run_id)
         self.expect_recorder = expect_recorder
         self.sync_timeout_s = sync_timeout_s
+        self.max_sync_timeouts = max_sync_timeouts
+        self.sync_timeouts = 0
+        self.on_warning: Callable[[str], None] | None = None  # each loud warning (sync timeouts)
+        self.now_k = 0  # sync: the tick being worked on
+        self._sync_now_ns = 0  # sync: the newest admitted stamp of a barrier input (or t_now_k)
+        self.t0_wall: float | None = None  # realtime: wall time of t = 0
+        self.rtf = 1.0
         self.inputs: list[InputChannel] = []
         self.outputs: dict[str, OutputChannel] = {}
         self.stop_event = threading.Event()
@@ -108,18 +132,26 @@ class NodeRunner:
         name = self.node.name
         in_run = any(s.name == name for s in self.schedule.nodes)
         depth = SYNC_READER_DEPTH if self.clock == "sync" else None
+        wire = self.schedule.wire
+        # sync: writers keep every sample until each reliable reader (the recorder too) has
+        # it, and wait up to the sync timeout for a slow one instead of dropping samples
+        sync = self.clock == "sync"
         for port in self.node.outputs:
-            self.outputs[port.topic] = OutputChannel(port, self.participant.writer(port.topic, port.msg_type, port.qos))
+            self.outputs[port.topic] = OutputChannel(port, self.participant.writer(
+                wire(port.topic), port.msg_type, port.qos, keep_all=sync,
+                blocking_s=self.sync_timeout_s if sync else None))
         for port in self.node.inputs:
             upstream = self.schedule.is_upstream(name, port.topic) if in_run else None
             # sync: a reader wakes this process only while the barrier waits for it (arm())
-            reader = self.participant.reader(port.topic, port.msg_type, port.qos, depth=depth,
+            reader = self.participant.reader(wire(port.topic), port.msg_type, port.qos, depth=depth,
                                              wait=self.clock != "sync")
             me = self.schedule.spec(name) if in_run else None
             rule = tuple((p.period_ticks, 0 if p.order < me.order else 1)
                          for p in self.schedule.producers(port.topic)) if me else ()
+            periods = [p.period_ticks for p in self.schedule.producers(port.topic)]
             self.inputs.append(InputChannel(port, reader, upstream,
-                                            barrier=upstream is not None and port.qos == "data", owed_rule=rule))
+                                            barrier=upstream is not None and port.qos == "data", owed_rule=rule,
+                                            wire=wire(port.topic), producer_period=max(periods, default=1)))
             if self.clock != "sync":  # attached for good (see participant.reader)
                 self._armed.add(id(self.inputs[-1]))
         # topics another node waits for go out first, those only the recorder reads last
@@ -182,23 +214,81 @@ class NodeRunner:
 
     # -- inputs -----------------------------------------------------------------------------
     def drain(self) -> int:
-        """Take every waiting sample into the input buffers; how many."""
+        """Take every waiting sample; queue (in stamp order) those that pass the checks of
+        `_admit`; how many were taken."""
         n = 0
         for ch in self.inputs:
             samples = ch.reader.take_cdr()
             if not samples:
                 continue
             now_ns = time.time_ns()
+            topic = ch.port.topic
             for data, info in samples:
-                msg = m.deserialize(data, ch.port.msg_type)
-                stamp = m.stamp_ns(msg)
-                ch.buffer.append((stamp, msg))
+                run = ch.reader.writer_run(info)
+                if run != self.run_id:
+                    self._foreign(ch, info, run)
+                    continue
+                try:
+                    msg = m.deserialize(data, ch.port.msg_type)
+                    stamp = m.stamp_ns(msg)
+                except Exception as err:
+                    self.node.reject(topic, "invalid", f"undecodable: {err}")
+                    continue
+                if not self._admit(ch, stamp):
+                    continue
+                buf = ch.buffer
+                if buf and stamp < buf[-1][0]:  # rare: keep the queue in stamp order
+                    i = len(buf)
+                    while i > 0 and buf[i - 1][0] > stamp:
+                        i -= 1
+                    buf.insert(i, (stamp, msg))
+                else:
+                    buf.append((stamp, msg))
                 if stamp > ch.newest_ns:
                     ch.newest_ns = stamp
+                    if ch.barrier and stamp > self._sync_now_ns:
+                        self._sync_now_ns = stamp
                 ch.latency_ms.append((now_ns - info.source_timestamp) * 1e-6)
             ch.taken += len(samples)
             n += len(samples)
         return n
+
+    def _foreign(self, ch: InputChannel, info: Any, run: str | None) -> None:
+        ch.foreign += 1
+        guid = ch.reader.writer_guids.get(info.publication_handle, "unknown")
+        first = guid not in ch.foreign_writers
+        if first and len(ch.foreign_writers) < 20:
+            ch.foreign_writers[guid] = run
+        self.node.reject(ch.port.topic, "foreign",
+                         f"writer {guid} announces run {run!r}, this run is {self.run_id!r}")
+        if first and self.on_warning is not None:
+            self.on_warning(f"{self.node.name}: messages on {ch.wire} from a writer outside this run "
+                            f"(writer {guid}, run {run!r}): rejected and counted")
+
+    def now_ns(self) -> int:
+        """The node's time for the stamp checks: sync, the newest stamp admitted on a barrier
+        input or the tick being worked on; realtime, the wall clock since t0 times the rtf."""
+        if self.clock == "sync":
+            return max(self._sync_now_ns, stamp_ns_at(self.now_k, self.tick_s))
+        if self.t0_wall is None:
+            return 0
+        return int((time.time() - self.t0_wall) * self.rtf * 1e9)
+
+    def _admit(self, ch: InputChannel, stamp: int) -> bool:
+        """The stamp rule (nodes.base.stamp_problem): at most one tick (sync: the producer's
+        period plus one tick, as far as the sequence lets a producer run ahead) after the
+        node's time, and not before the staleness window (at least the producer's period
+        plus one tick)."""
+        tick_ns = stamp_ns_at(1, self.tick_s)
+        stale_s = self.node.stale_after_s
+        window = None if stale_s is None else max(round(stale_s * 1e9), (ch.producer_period + 1) * tick_ns)
+        if self.clock == "sync":
+            lead = (ch.producer_period + 1) * tick_ns + STAMP_TOL_NS
+        else:
+            lead = tick_ns + STAMP_TOL_NS
+            if window is not None:
+                window += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
+        return self.node.admit_stamp(ch.port.topic, stamp, self.now_ns(), lead, window)
 
     def wait(self, timeout_s: float) -> None:
         """Block until a sample (or a stop request) arrives, at most `timeout_s`."""
@@ -221,6 +311,7 @@ class NodeRunner:
     def barrier(self, k: int) -> bool:
         """Sync clock: wait until every input holds the message its producer owes at tick k
         (with a timeout per tick; a miss is counted, logged, and the node steps anyway)."""
+        self.now_k = k
         owed = self.owed(k)
         self.drain()
         missing = [(ch, ns) for ch, ns in owed if ch.newest_ns < ns - STAMP_TOL_NS]
@@ -235,8 +326,17 @@ class NodeRunner:
             if left <= 0:
                 for ch, ns in missing:
                     ch.timeouts += 1
-                    log.warning("%s: sync timeout at tick %d: no %s stamped %.3f s after %.1f s",
-                                self.node.name, k, ch.port.topic, ns * 1e-9, self.sync_timeout_s)
+                    self.sync_timeouts += 1
+                    text = (f"{self.node.name}: sync timeout at tick {k}: no {ch.wire} stamped "
+                            f"{ns * 1e-9:.3f} s after {self.sync_timeout_s:.1f} s "
+                            f"({self.sync_timeouts} so far)")
+                    log.warning("%s", text)
+                    if self.on_warning is not None:
+                        self.on_warning(text)
+                if self.max_sync_timeouts is not None and self.sync_timeouts > self.max_sync_timeouts:
+                    raise SyncTimeoutsExceeded(
+                        f"{self.sync_timeouts} sync timeouts, more than dds_transport.max_sync_timeouts = "
+                        f"{self.max_sync_timeouts}: the run is no longer lockstep")
                 break
             self.wait(min(left, 0.25))
             self.wakeups += 1
@@ -342,6 +442,10 @@ class NodeRunner:
             "taken": {ch.port.topic: ch.taken for ch in self.inputs},
             "latency_ms": {ch.port.topic: summary(ch.latency_ms) for ch in self.inputs},
             "rejected": {t: s.rejected for t, s in self.node.stats.items()},
+            "rejected_by_reason": {t: dict(s.by_reason) for t, s in self.node.stats.items() if s.by_reason},
+            "foreign": {ch.port.topic: ch.foreign for ch in self.inputs if ch.foreign},
+            "foreign_writers": {ch.port.topic: ch.foreign_writers for ch in self.inputs if ch.foreign_writers},
+            "run_id": self.run_id, "namespace": self.schedule.namespace,
             "stale_steps": {t: s.stale_steps for t, s in self.node.stats.items()},
             "diagnostics": self.node.diagnostics(),
             "cpu_s": _cpu_s(),
