@@ -103,7 +103,7 @@ def test_stale_setpoints_make_the_plant_hold_and_are_counted(tmp_path):
         plant.wait_ready()
         # 10 setpoints stamped with the plant's own time, then silence: stale after 50 ticks
         in_child(f"{PROBE}.publish", topics.SETPOINTS, {"g_ref": 0.7, "p_g_ref": 0.8, "source": "test"}, 10,
-                 0.01, topics.MEASUREMENT)
+                 0.01, topics.MEASUREMENT, 0.0, 10.0, 1, "")  # run id "": a lone node's
         assert plant.wait(60.0) == 0
         rep = plant.read_report()
     finally:

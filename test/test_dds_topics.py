@@ -45,7 +45,7 @@ def test_plant_answers_setpoints(node):
                  "--discovery-timeout", "0")
     plant.wait_ready()
     res = in_child(f"{PROBE}.stimulus", topics.SETPOINTS, {"g_ref": 0.5, "p_g_ref": 0.8, "source": "test"},
-                   topics.MEASUREMENT, "g", 1.0)
+                   topics.MEASUREMENT, "g", 1.0, 0.01, 30.0, "")  # run id "": a lone node's
     g0 = res["before"][-1]
     assert 0.5 < g0 < 1.0
     assert res["after"], "no measurement while driven"
@@ -58,7 +58,7 @@ def test_vsg_answers_frequency(node):
                "--discovery-timeout", "0")
     vsg.wait_ready()
     res = in_child(f"{PROBE}.stimulus", topics.FREQUENCY, {"delta_f": 0.001, "rocof": 0.0},
-                   topics.VSG_COMMAND, "p_g_cmd", 0.5)
+                   topics.VSG_COMMAND, "p_g_cmd", 0.5, 0.01, 30.0, "")
     assert res["before"][-1] == pytest.approx(0.8)  # P_g0 without frequency input
     assert res["after"][-1] == pytest.approx(0.8 - 100 * 0.001, abs=1e-9)  # droop 1 %: k_p = 100
 
@@ -118,7 +118,8 @@ def test_whole_loop_over_topics(tmp_path):
            if not e["topic"].startswith("DCPS") and not e["user_data"].startswith("typehash=RIHS01_")]
     assert not odd, odd
     ours = {e["participant"] for e in eps["publications"]}
-    assert {p["user_data"] for p in eps["participants"] if p["key"] in ours} == {"enclave=/;"}
+    run_id = res.metrics["transport"]["run_id"]
+    assert {p["user_data"] for p in eps["participants"] if p["key"] in ours} == {f"enclave=/;vshp_run={run_id};"}
 
     # plausible values on every topic, XCDR1 on the wire
     s = seen["samples"]

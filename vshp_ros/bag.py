@@ -248,7 +248,8 @@ def _open_reader(path: Path | str) -> Reader:
     if not path.is_dir():
         raise BagError(f"{path} is not a rosbag2 bag: a bag is a folder holding metadata.yaml")
     if not (path / "metadata.yaml").exists():
-        hint = " (an .mcap file without metadata.yaml: the recording was not closed)" \
+        hint = (" (an .mcap file without metadata.yaml: the recording was not closed; recover it with "
+                f"`vshp bag-info --recover {path}` or see README 'Faults and isolation')") \
             if any(path.glob("*.mcap")) else ""
         raise BagError(f"{path} is not a rosbag2 bag: no metadata.yaml{hint}")
     try:
@@ -360,3 +361,105 @@ def message_counts(path: Path | str) -> dict[str, int]:
         return {c.topic: c.msgcount for c in reader.connections}
     finally:
         reader.close()
+
+
+# -- recovery --------------------------------------------------------------------------------
+def _u(data: bytes, pos: int, n: int) -> tuple[int, int]:
+    return int.from_bytes(data[pos:pos + n], "little"), pos + n
+
+
+def _s(data: bytes, pos: int) -> tuple[str, int]:
+    n, pos = _u(data, pos, 4)
+    return data[pos:pos + n].decode(errors="replace"), pos + n
+
+
+def _scan_mcap(data: bytes) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]], str]:
+    """Every complete record of an MCAP file, also one that was never finished (no summary,
+    no footer: its writer was killed): channels {id: (topic, type, offered QoS YAML)},
+    messages [(channel id, log time, data)], and why the scan stopped."""
+    if data[:8] != b"\x89MCAP0\r\n":
+        raise BagError("not an MCAP file (bad magic)")
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, str, str]] = {}
+    messages: list[tuple[int, int, bytes]] = []
+
+    def records(buf: bytes, pos: int, end: int, top: bool) -> str:
+        while pos + 9 <= end:
+            op = buf[pos]
+            length, body = _u(buf, pos + 1, 8)
+            if body + length > end:
+                return "a record cut off at the end (the writer was killed there)"
+            rec = buf[body:body + length]
+            if op == 0x03:  # schema
+                sid, p = _u(rec, 0, 2)
+                schemas[sid], p = _s(rec, p)
+            elif op == 0x04:  # channel
+                cid, p = _u(rec, 0, 2)
+                sid, p = _u(rec, p, 2)
+                topic, p = _s(rec, p)
+                _enc, p = _s(rec, p)
+                mlen, p = _u(rec, p, 4)
+                meta, q = {}, p
+                while q < p + mlen:
+                    k, q = _s(rec, q)
+                    meta[k], q = _s(rec, q)
+                channels[cid] = (topic, schemas.get(sid, ""), meta.get("offered_qos_profiles", ""))
+            elif op == 0x05:  # message
+                cid, _ = _u(rec, 0, 2)
+                log_time, _ = _u(rec, 6, 8)
+                messages.append((cid, log_time, rec[22:]))
+            elif op == 0x06 and top:  # chunk
+                p = 8 + 8 + 8 + 4
+                compression, p = _s(rec, p)
+                size, p = _u(rec, p, 8)
+                inner = rec[p:p + size]
+                if compression:  # the project's bags are uncompressed
+                    raise BagError(f"MCAP chunk compression '{compression}' is not supported here")
+                records(inner, 0, len(inner), False)
+            elif op == 0x02 and top:  # footer
+                return "complete"
+            pos = body + length
+        return "complete" if pos == end else "a record cut off at the end (the writer was killed there)"
+
+    return channels, messages, records(data, 8, len(data), True)
+
+
+def _qos_name(offered: str) -> QosLike:
+    """The project profile of an offered_qos_profiles YAML (data if it cannot tell)."""
+    try:
+        q = (yaml.safe_load(offered) or [{}])[0]
+    except yaml.YAMLError:
+        return "data"
+    rel, dur = str(q.get("reliability", "")), str(q.get("durability", ""))
+    if rel in ("2", "best_effort"):
+        return "clock"
+    if dur in ("1", "transient_local"):
+        return "latched"
+    return "data"
+
+
+def recover(path: Path | str) -> str:
+    """Make a readable bag of a bag folder whose recording was not closed (metadata.yaml
+    missing, MCAP without its summary, as a killed recorder leaves it): every message in
+    a complete record is written to a new, closed bag at `path`; the unclosed original is
+    kept beside it as `<path>.unclosed/`. Returns a one-line report."""
+    path = Path(path)
+    if (path / "metadata.yaml").exists():
+        raise BagError(f"{path} has its metadata.yaml: nothing to recover")
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path}: no .mcap file to recover")
+    data = b"".join(f.read_bytes() for f in files[:1])
+    channels, messages, why = _scan_mcap(data)
+    kept = path.with_name(path.name + ".unclosed")
+    if kept.exists():
+        raise BagError(f"{kept} exists already; move it away first")
+    path.rename(kept)
+    writer = BagWriter(path, [(t, typ, _qos_name(q)) for t, typ, q in channels.values()],
+                       custom_data={"vshp_ros.recovered_from": str(kept / files[0].name)})
+    with writer:
+        for cid, stamp, payload in sorted(messages, key=lambda x: x[1]):
+            if cid in channels:
+                writer.write(channels[cid][0], stamp, payload)
+    return (f"recovered {len(messages)} messages on {len(channels)} topics into {path} "
+            f"(scan: {why}); the unclosed original is kept in {kept}")

@@ -89,8 +89,10 @@ def cmd_node(args: argparse.Namespace) -> int:
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
-    from .bag import info
+    from .bag import info, recover
 
+    if args.recover:
+        print(recover(Path(args.bag)))
     print(info(Path(args.bag)))
     return EXIT_OK
 
@@ -135,6 +137,9 @@ def parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bag-info", help="summarise a rosbag2 bag without ROS")
     b.add_argument("bag", help="bag folder, e.g. runs/load-step-1pct/bag")
+    b.add_argument("--recover", action="store_true",
+                   help="first rebuild a bag whose recording was not closed (no metadata.yaml: the recorder "
+                        "was killed); the original is kept as BAG.unclosed/")
     b.set_defaults(func=cmd_bag_info)
 
     pa = sub.add_parser("params", help="list every parameter with unit, source and meaning")

@@ -264,17 +264,25 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
         except KeyboardInterrupt as err:
             what = "SIGTERM" if isinstance(err, Terminated) else "SIGINT (Ctrl-C)"
             _write_failure(partial, "interrupted", f"interrupted by {what}", state["phase"], children, recorder)
-            raise KeyboardInterrupt(f"interrupted by {what} while {state['phase']}; the run so far "
-                                    f"(closed bag, logs, failure.json) is kept in {partial}/") from None
+            raise KeyboardInterrupt(f"interrupted by {what} while {state['phase']}; {_kept(partial)}") from None
         except LaunchError as err:
             _write_failure(partial, "failed", str(err), state["phase"], children, recorder,
                            getattr(err, "metrics", None))
-            raise LaunchError(f"{err}\nthe run so far (closed bag, logs, failure.json) is kept in {partial}/") \
-                from None
+            raise LaunchError(f"{err}\n{_kept(partial)}") from None
         except Exception as err:
             _write_failure(partial, "failed", f"{type(err).__name__}: {err}", state["phase"], children, recorder)
-            raise LaunchError(f"{type(err).__name__}: {err}\nthe run so far (bag, logs, failure.json) is kept "
-                              f"in {partial}/") from err
+            raise LaunchError(f"{type(err).__name__}: {err}\n{_kept(partial)}") from err
+
+
+def _kept(partial: Path) -> str:
+    bag = partial / "bag"
+    if (bag / "metadata.yaml").exists():
+        what = "the closed bag"
+    elif any(bag.glob("*.mcap")):
+        what = f"the bag, not closed (recover it: vshp bag-info --recover {bag})"
+    else:
+        what = "no bag (nothing was recorded)"
+    return f"the run so far ({what}, logs, failure.json) is kept in {partial}/"
 
 
 def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:

@@ -166,11 +166,14 @@ def graph(settle_s: float = 2.0, expect: list[str] | None = None, timeout_s: flo
 
 
 def stimulus(input_topic: str, fields: dict[str, Any], output_topic: str, field: str,
-             duration_s: float = 1.0, period_s: float = 0.01, timeout_s: float = 30.0) -> dict[str, Any]:
+             duration_s: float = 1.0, period_s: float = 0.01, timeout_s: float = 30.0,
+             run_id: str | None = None) -> dict[str, Any]:
     """Drive a node from outside: watch `field` of `output_topic`, then publish `fields` on
     `input_topic` every `period_s` for `duration_s`, each stamped with the newest output
-    stamp (the node's own time); the field's values before and while driven."""
-    p = RosParticipant("vshp_probe")
+    stamp (the node's own time); the field's values before and while driven. `run_id`: the
+    run the probe's writers claim to belong to (None: none, a foreign publisher; "" is the
+    run id of a lone `vshp node`)."""
+    p = RosParticipant("vshp_probe", run_id=run_id)
     try:
         w = p.writer(input_topic, TOPIC_TYPES[input_topic], PROFILE.get(input_topic, "data"))
         r = p.reader(output_topic, TOPIC_TYPES[output_topic], PROFILE.get(output_topic, "data"), depth=1000)
@@ -203,10 +206,11 @@ def stimulus(input_topic: str, fields: dict[str, Any], output_topic: str, field:
 
 def publish(topic: str, fields: dict[str, Any], count: int = 1, period_s: float = 0.0,
             stamp_from: str | None = None, stamp_s: float = 0.0, match_timeout_s: float = 10.0,
-            min_matched: int = 1) -> int:
+            min_matched: int = 1, run_id: str | None = None, stamp_offset_s: float = 0.0) -> int:
     """Publish `count` messages on `topic` with `fields`, stamped at `stamp_s` or at the newest
-    stamp seen on `stamp_from`; how many were sent."""
-    p = RosParticipant("vshp_probe")
+    stamp seen on `stamp_from` (plus `stamp_offset_s`); how many were sent. `run_id` as in
+    `stimulus`."""
+    p = RosParticipant("vshp_probe", run_id=run_id)
     try:
         w = p.writer(topic, TOPIC_TYPES[topic], PROFILE.get(topic, "data"))
         src = p.reader(stamp_from, TOPIC_TYPES[stamp_from]) if stamp_from else None
@@ -224,7 +228,7 @@ def publish(topic: str, fields: dict[str, Any], count: int = 1, period_s: float 
                     if time.monotonic() > deadline:
                         break
                     p.wait(0.05)
-            w.publish(m.make(TOPIC_TYPES[topic], t, **fields))
+            w.publish(m.make(TOPIC_TYPES[topic], t + stamp_offset_s, **fields))
             if period_s and i < count - 1:
                 time.sleep(period_s)
         w.wait_for_acks(5.0)
