@@ -454,7 +454,7 @@ def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, 
         "recorder": {"recorded": recorded, "sent": sent,
                      "lost": {t: n - recorded.get(t, 0) for t, n in sent.items() if n > recorded.get(t, 0)},
                      "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)},
-                     "rejected_foreign": rec.get("foreign", {})},
+                     "rejected_foreign": rec.get("foreign", {}), "rejected": rec.get("rejected", {})},
     }
     if clock == "realtime":
         transport["realtime_factor"] = rtf

@@ -4,7 +4,10 @@
 Lossless: every reader is KEEP_ALL (reliable where the writer is; /clock is best effort by
 ROS convention), and samples are stored as the CDR bytes that came over the wire. Only
 samples of the run's own writers are recorded (the trust rule of transport/schedule.py);
-foreign ones are counted in the report. The bag is flushed (MCAP chunk closed) at least every
+foreign ones are counted in the report, and so are samples of the run's writers whose
+stamp breaks the sequence (`_stamp_ok`: older than the newest recorded on that topic, or more
+than RECORDER_LEAD_S ahead of everything recorded), which a spoofer with the run's id could
+send. The bag is flushed (MCAP chunk closed) at least every
 `flush_s`, so a SIGKILL loses at most that much; topics are recorded under their names on the
 wire (the run's namespace). The bag's
 timestamps are the messages' header stamps (simulation time), as `ros2 bag record
@@ -36,6 +39,8 @@ from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
 
 NAME = "vshp_recorder"
+#: a stamp this far (simulated seconds) ahead of the newest one recorded is not the run's
+RECORDER_LEAD_S = 10.0
 log = logging.getLogger("vshp_ros.recorder")
 
 
@@ -57,6 +62,11 @@ class Recorder:
                                              "vshp_ros.namespace": schedule.namespace})
         self.counts = {topic: 0 for topic, _, _ in self.topics}
         self.foreign = {topic: 0 for topic, _, _ in self.topics}
+        self.rejected: dict[str, dict[str, int]] = {}
+        self._newest: dict[str, int] = {}
+        self._newest_any = 0
+        self._latched = {topic for topic, _, qos in self.topics if qos == "latched"}
+        self._single = {topic for topic, _, _ in self.topics if len(schedule.producers(topic)) == 1}
         self.stop_event = threading.Event()
         self.batch_s, self.flush_s = batch_s, flush_s
         self._flushed = time.monotonic()
@@ -91,10 +101,31 @@ class Recorder:
                                     r.writer_guids.get(info.publication_handle, "unknown"), r.writer_run(info))
                     self.foreign[topic] += 1
                     continue
-                self.writer.write(r.ros_topic, stamp_from_cdr(data), data)
+                stamp = stamp_from_cdr(data)
+                problem = self._stamp_problem(topic, stamp)
+                if problem is not None:
+                    by = self.rejected.setdefault(topic, {})
+                    if not by:
+                        log.warning("not recording %s stamped %.3f s (%s)", r.ros_topic, stamp * 1e-9, problem)
+                    by[problem] = by.get(problem, 0) + 1
+                    continue
+                self.writer.write(r.ros_topic, stamp, data)
                 self.counts[topic] += 1
             n += len(samples)
         return n
+
+    def _stamp_problem(self, topic: str, stamp: int) -> str | None:
+        """A run's writer publishes a topic in stamp order (ticks), never far ahead of the
+        rest of the run: 'out_of_order' / 'future' otherwise (None: record it)."""
+        newest = self._newest.get(topic)
+        if stamp > self._newest_any + int(RECORDER_LEAD_S * 1e9):
+            return "future"
+        if newest is not None and topic in self._single and (
+                stamp < newest or (stamp == newest and topic not in self._latched)):
+            return "out_of_order"
+        self._newest[topic] = stamp if newest is None else max(newest, stamp)
+        self._newest_any = max(self._newest_any, stamp)
+        return None
 
     def close(self) -> None:
         if not self.closed:
@@ -146,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.report:
             Path(args.report).write_text(json.dumps({"node": NAME, "recorded": rec.counts,
                                                       "foreign": {t: n for t, n in rec.foreign.items() if n},
+                                                      "rejected": rec.rejected,
                                                       "cpu_s": _cpu_s()}, indent=1))
     _status("VSHP_DONE " + json.dumps({"node": NAME}))
     return 0
