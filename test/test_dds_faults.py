@@ -118,17 +118,18 @@ def test_two_runs_on_one_domain_never_mix(tmp_path):
     a, b = results["a"], results["b"]
     assert not isinstance(a, BaseException), a
     assert not isinstance(b, BaseException), b
-    # they did overlap: each saw (and rejected) the other's messages
-    for res in (a, b):
-        tr = res.metrics["transport"]
-        assert sum(tr["foreign"].values()) > 0, tr["foreign"]
-        assert sum(tr["recorder"]["rejected_foreign"].values()) > 0
-        assert tr["recorder"]["foreign"] == {} and tr["recorder"]["lost"] == {}
-        assert bag.message_counts(res.out / "bag") == {t: n for t, n in tr["recorder"]["sent"].items()}
-        assert all(by.get("foreign", 0) == tr["foreign"][n] for n, by in tr["rejected_by_reason"].items())
-    assert a.metrics["transport"]["run_id"] != b.metrics["transport"]["run_id"]
+    # each equals its own run alone, and its bag holds only its own messages
     assert_same_run(a.timeseries.cols, inproc("load-step-1pct", tmp_path / "ref-a", duration))
     assert_same_run(b.timeseries.cols, inproc("load-step-4pct", tmp_path / "ref-b", duration))
+    for res in (a, b):
+        tr = res.metrics["transport"]
+        assert bag.message_counts(res.out / "bag") == {t: n for t, n in tr["recorder"]["sent"].items()}
+        assert tr["recorder"]["foreign"] == {} and tr["recorder"]["lost"] == {}
+        # they did overlap: each saw (and rejected, counted) the other's messages
+        assert sum(tr["foreign"].values()) > 0, tr["foreign"]
+        assert sum(tr["recorder"]["rejected_foreign"].values()) > 0
+        assert all(by.get("foreign", 0) == tr["foreign"][n] for n, by in tr["rejected_by_reason"].items())
+    assert a.metrics["transport"]["run_id"] != b.metrics["transport"]["run_id"]
 
 
 def test_namespaced_run_uses_its_own_topics(tmp_path):
@@ -203,20 +204,22 @@ def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
     assert not thread.is_alive()
     assert "error" not in result, result.get("error")
     res = result["run"]
+    # nothing changed: the run equals the in-process one, without a stall
+    assert_same_run(res.timeseries.cols, inproc("load-step-1pct", tmp_path / "ref", duration))
     tr = res.metrics["transport"]
+    assert set(tr["sync_timeouts"].values()) == {0}
     assert seen["run_id"] == tr["run_id"]
+    # and every message was rejected, counted per node and reason
     vsg = res.metrics["nodes"]["vsg_controller"]["inputs"][topics.SETPOINTS]["rejected_by_reason"]
     assert vsg.get("foreign") == 20 and vsg.get("future") == 1 and vsg.get("stale") == 1, vsg
     pll = res.metrics["nodes"]["pll_estimator"]["inputs"][topics.EVENTS]["rejected_by_reason"]
     assert pll.get("foreign") == 1, pll
     assert tr["rejected_by_reason"]["vsg_controller"]["foreign"] == 20
     assert tr["recorder"]["rejected_foreign"][topics.SETPOINTS] == 20
-    assert set(tr["sync_timeouts"].values()) == {0}
     # the recorder keeps the spoofed stamps out of the bag too (they break the sequence)
     assert tr["recorder"]["rejected"][topics.SETPOINTS] == {"future": 1, "out_of_order": 1}
     stamps = bag_stamps(res.out / "bag", topics.SETPOINTS)
     assert max(stamps) <= duration and stamps.count(0.0) == 1 and stamps == sorted(stamps)
-    assert_same_run(res.timeseries.cols, inproc("load-step-1pct", tmp_path / "ref", duration))
 
 
 # -- 3. nothing lost ---------------------------------------------------------------------------
