@@ -287,13 +287,15 @@ def test_killed_recorder_loses_at_most_about_a_second_and_the_bag_is_recovered(t
 # -- 4. a stalled recorder in sync ---------------------------------------------------------------
 def test_stalled_recorder_in_sync_is_waited_for_or_fails_the_run(tmp_path):
     out = tmp_path / "run"
-    proc = cli("load-step-1pct", "--backend", "dds", "--clock", "sync", "--duration", "6", "--out", str(out))
+    # long enough for the writers' unacknowledged data to pass Cyclone's writer-history limit
+    # while the recorder is stopped (the code before lost ~240 messages per topic here)
+    proc = cli("load-step-1pct", "--backend", "dds", "--clock", "sync", "--duration", "20", "--out", str(out))
     partial = out.with_name("run.partial")
     pids = wait_for(partial / "logs" / "pids.json")
     wait_until(lambda: (partial / "logs" / "running").exists(), what="run started")
     time.sleep(1.0)
     os.kill(pids["recorder"], signal.SIGSTOP)
-    time.sleep(2.0)
+    time.sleep(4.0)
     os.kill(pids["recorder"], signal.SIGCONT)
     rc, err = finish(proc)
     if rc == 0:  # waited for: nothing lost, no gap
@@ -301,7 +303,7 @@ def test_stalled_recorder_in_sync_is_waited_for_or_fails_the_run(tmp_path):
         rec = metrics["transport"]["recorder"]
         assert rec["lost"] == {} and rec["recorded"] == rec["sent"], rec
         t = Timeseries.read_csv(out / "timeseries.csv").cols["t"]
-        assert len(t) == 601 and np.max(np.diff(t)) < 0.0101
+        assert len(t) == 2001 and np.max(np.diff(t)) < 0.0101
     else:
         assert rc == 1 and "lost" in err and f"kept in {partial}/" in err, err
 

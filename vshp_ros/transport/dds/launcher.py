@@ -224,7 +224,7 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
                                  [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
                                   str(partial / "bag"), "--schedule", str(schedule_path), "--control", "stdin",
                                   "--report", str(logs / "recorder.json"),
-                                  "--flush-s", repr(transport.recorder_flush_s)],
+                                  "--flush-s", repr(transport.recorder_flush_s), "--clock", clock],
                                  logs / "recorder.log", logs / "recorder.json", env)
                 for node in nodes:
                     children.append(Child(node.name, node_command(

@@ -73,12 +73,12 @@ class RawWriter:
     """A writer of one ROS topic that sends CDR bytes (or a rosbags message)."""
 
     def __init__(self, participant: RosParticipant, ros_topic: str, ros_type: str, profile: str,
-                 keep_all: bool = False, blocking_s: float | None = None):
+                 keep_all: bool = False, blocking_s: float | None = None, reliable: bool | None = None):
         self.ros_topic, self.ros_type, self.profile = ros_topic, ros_type, profile
         topic = participant.topic(ros_topic, ros_type)
         self.entity = DataWriter(participant.dp, topic,
                                  q.writer_qos(profile, endpoint_user_data(ros_type, participant.run_id),
-                                              keep_all=keep_all, blocking_s=blocking_s))
+                                              keep_all=keep_all, blocking_s=blocking_s, reliable=reliable))
         self._ref = self.entity._ref
         self.sent = 0
 
@@ -104,12 +104,12 @@ class RawReader:
     """A reader of one ROS topic that hands out (CDR bytes, SampleInfo)."""
 
     def __init__(self, participant: RosParticipant, ros_topic: str, ros_type: str, profile: str,
-                 depth: int | None = None, keep_all: bool = False):
+                 depth: int | None = None, keep_all: bool = False, reliable: bool | None = None):
         self.ros_topic, self.ros_type, self.profile = ros_topic, ros_type, profile
         topic = participant.topic(ros_topic, ros_type)
         self.entity = DataReader(participant.dp, topic,
                                  q.reader_qos(profile, endpoint_user_data(ros_type, participant.run_id),
-                                              depth, keep_all))
+                                              depth, keep_all, reliable))
         self._ref = self.entity._ref
         self.condition = ReadCondition(self.entity, ANY_STATE)
         self._writer_runs: dict[int, str | None] = {}  # publication handle -> announced run id
@@ -177,16 +177,17 @@ class RosParticipant:
         return self._topics[ros_topic]
 
     def writer(self, ros_topic: str, ros_type: str, profile: str = "data", keep_all: bool = False,
-               blocking_s: float | None = None) -> RawWriter:
+               blocking_s: float | None = None, reliable: bool | None = None) -> RawWriter:
         """`keep_all`: a writer that waits (up to `blocking_s`) for slow reliable readers
-        instead of overwriting what they have not acknowledged."""
-        w = RawWriter(self, ros_topic, ros_type, profile, keep_all, blocking_s)
+        instead of overwriting what they have not acknowledged; `reliable` overrides the
+        profile's reliability."""
+        w = RawWriter(self, ros_topic, ros_type, profile, keep_all, blocking_s, reliable)
         self.writers.append(w)
         return w
 
     def reader(self, ros_topic: str, ros_type: str, profile: str = "data", depth: int | None = None,
-               keep_all: bool = False, wait: bool = True) -> RawReader:
-        r = RawReader(self, ros_topic, ros_type, profile, depth, keep_all)
+               keep_all: bool = False, wait: bool = True, reliable: bool | None = None) -> RawReader:
+        r = RawReader(self, ros_topic, ros_type, profile, depth, keep_all, reliable)
         self.readers.append(r)
         if wait:
             self.waitset.attach(r.condition)

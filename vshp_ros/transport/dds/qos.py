@@ -33,13 +33,16 @@ def profile(name: str) -> tuple[bool, bool, int]:
 
 
 def writer_qos(name: str, user_data: bytes | None = None, keep_all: bool = False,
-               blocking_s: float | None = None) -> Qos:
+               blocking_s: float | None = None, reliable: bool | None = None) -> Qos:
     """A writer of profile `name`. `keep_all` (reliable profiles only) keeps every sample
     until all reliable readers acknowledged it and blocks `write` up to `blocking_s` when
     they fall behind: the sync clock uses it so a stalled reader (the recorder) is waited
     for instead of losing samples. History is not matched against readers, so a ROS 2 peer
-    sees the same profile."""
-    reliable, latched, depth = profile(name)
+    sees the same profile. `reliable` overrides the profile's reliability: the sync clock
+    sends /clock reliably too (a reliable writer still matches ROS 2's best-effort /clock
+    readers), so the recorder can be lossless there."""
+    rel, latched, depth = profile(name)
+    reliable = rel if reliable is None else reliable
     keep_all = keep_all and reliable and not latched
     blocking = duration(seconds=blocking_s if blocking_s is not None else 1)
     policies = [
@@ -55,10 +58,12 @@ def writer_qos(name: str, user_data: bytes | None = None, keep_all: bool = False
 
 
 def reader_qos(name: str, user_data: bytes | None = None, depth: int | None = None,
-               keep_all: bool = False) -> Qos:
+               keep_all: bool = False, reliable: bool | None = None) -> Qos:
     """A reader of profile `name`; `depth` deepens its history, `keep_all` makes it KEEP_ALL
-    (lossless against a reliable writer: the writer waits rather than overwrite)."""
-    reliable, latched, default_depth = profile(name)
+    (lossless against a reliable writer: the writer waits rather than overwrite);
+    `reliable` overrides the profile's reliability (it matches only reliable writers)."""
+    rel, latched, default_depth = profile(name)
+    reliable = rel if reliable is None else reliable
     history = Policy.History.KeepAll if keep_all else Policy.History.KeepLast(depth=depth or default_depth)
     policies = [
         Policy.Reliability.Reliable(max_blocking_time=duration(seconds=1)) if reliable

@@ -46,14 +46,17 @@ log = logging.getLogger("vshp_ros.recorder")
 
 class Recorder:
     def __init__(self, out: Path, schedule: Schedule, participant: RosParticipant | None = None,
-                 batch_s: float = 0.02, flush_s: float = 0.5):
+                 batch_s: float = 0.02, flush_s: float = 0.5, clock: str = "realtime"):
 
         self.schedule = schedule
         ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
         self.participant = participant or RosParticipant(NAME, ns, run_id=schedule.run_id)
         self.topics = schedule.topics()
         wire = schedule.wire
-        self.readers: list[RawReader] = [self.participant.reader(wire(topic), typename, qos, keep_all=True, wait=False)
+        # sync: every writer of the run is reliable (/clock too), so the recorder is lossless
+        reliable = True if clock == "sync" else None
+        self.readers: list[RawReader] = [self.participant.reader(wire(topic), typename, qos, keep_all=True, wait=False,
+                                                                 reliable=reliable)
                                          for topic, typename, qos in self.topics]
         self._canonical = {wire(topic): topic for topic, _, _ in self.topics}
         self.participant.announce()
@@ -142,6 +145,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="stdin: stop on 'STOP' or when stdin closes")
     p.add_argument("--report", help="write per-topic counts as JSON here on exit")
     p.add_argument("--discovery-timeout", type=float, default=30.0)
+    p.add_argument("--clock", choices=("sync", "realtime"), default="realtime",
+                   help="the run's clock: sync runs send /clock reliably, and the recorder reads it so")
     p.add_argument("--flush-s", type=float, default=0.5,
                    help="flush the bag at least this often (default 0.5 s: a SIGKILL loses at most that)")
     p.add_argument("--nice", type=int, default=10, help="lower the recorder's CPU priority by this (default 10)")
@@ -152,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.nice:
         with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
             os.nice(args.nice)
-    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)), flush_s=args.flush_s)
+    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)), flush_s=args.flush_s, clock=args.clock)
 
     def stop(*_a: Any) -> None:
         rec.stop_event.set()

@@ -139,7 +139,7 @@ class NodeRunner:
         for port in self.node.outputs:
             self.outputs[port.topic] = OutputChannel(port, self.participant.writer(
                 wire(port.topic), port.msg_type, port.qos, keep_all=sync,
-                blocking_s=self.sync_timeout_s if sync else None))
+                blocking_s=self.sync_timeout_s if sync else None, reliable=True if sync else None))
         for port in self.node.inputs:
             upstream = self.schedule.is_upstream(name, port.topic) if in_run else None
             # sync: a reader wakes this process only while the barrier waits for it (arm())
