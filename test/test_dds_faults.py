@@ -327,3 +327,10 @@ def test_stall_beyond_the_sync_timeout_is_loud_and_fails_the_run(tmp_path):
     assert not out.exists()
     failure = json.loads((partial / "failure.json").read_text())
     assert failure["status"] == "failed" and failure["bag_closed"]
+
+
+def test_a_bad_namespace_is_refused_before_anything_runs(tmp_path):
+    out = tmp_path / "run"
+    rc, err = finish(cli("load-step-1pct", "--backend", "dds", "--namespace", "9plants", "--out", str(out)))
+    assert rc == 2 and "--namespace '9plants'" in err and "Traceback" not in err, err
+    assert not out.exists() and not out.with_name("run.partial").exists()

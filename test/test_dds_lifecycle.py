@@ -1,6 +1,7 @@
 """Processes of the dds transport come and go cleanly: a node that dies fails the run with its
-name, SIGINT/SIGTERM to `vshp run` stops every child, stale inputs make the plant hold its
-commands (counted), and `vshp node` rejects bad input with a clear message."""
+name (keeping what was recorded), SIGINT/SIGTERM to `vshp run` stops every child, stale inputs
+make the plant hold its commands (counted), and `vshp node` rejects bad input with a clear
+message."""
 
 from __future__ import annotations
 
@@ -70,7 +71,10 @@ def test_a_node_that_dies_fails_the_run_naming_it(tmp_path):
     assert isinstance(err, RunError), err
     assert "plant_simulator" in str(err) and "died" in str(err)
     wait_until(lambda: not any(alive(p) for p in pids.values()), 30.0, "all children gone")
-    assert not out.exists()  # a failed run leaves no output folder
+    assert not out.exists()  # a failed run is never taken for a whole one ...
+    partial = out.with_name("run.partial")  # ... but what it recorded is kept, and named
+    assert f"kept in {partial}/" in str(err)
+    assert json.loads((partial / "failure.json").read_text())["status"] == "failed"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
@@ -90,10 +94,11 @@ def test_a_signal_to_the_orchestrator_stops_every_child(tmp_path, sig):
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    assert proc.returncode != 0
+    assert proc.returncode == 130
     wait_until(lambda: not any(alive(p) for p in pids.values()), 30.0, "all children gone")
     assert not out.exists()
     assert b"Traceback" not in stderr and b"interrupted" in stderr, stderr.decode()
+    assert (out.with_name("run.partial") / "bag" / "metadata.yaml").exists()  # the bag was closed, and kept
 
 
 def test_stale_setpoints_make_the_plant_hold_and_are_counted(tmp_path):
@@ -128,6 +133,8 @@ def vshp_node(*args: str, env: dict | None = None) -> subprocess.CompletedProces
     (["plant_simulator", "--backend", "dds"], {"ROS_DOMAIN_ID": "abc"}, "ROS_DOMAIN_ID"),
     (["plant_simulator", "--backend", "dds", "--duration", "-1"], None, "--duration"),
     (["plant_simulator", "--backend", "zmq"], None, "unknown backend"),
+    (["plant_simulator", "--backend", "dds", "--namespace", "9plants"], None, "--namespace '9plants'"),
+    (["plant_simulator", "--backend", "dds", "--run-id", "a;b"], None, "run id 'a;b'"),
 ])
 def test_vshp_node_rejects_bad_input(args, env, words):
     res = vshp_node(*args, env=env)

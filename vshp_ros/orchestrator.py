@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import Config, resolve
-from .nodes.base import Node
+from .nodes.base import Node, normalize_namespace
 from .nodes.registry import create_nodes
 from .results import Recorder, Timeseries, compute_metrics, write_metrics
 from .settings.nodes import PlantSimulatorSettings
@@ -103,6 +103,7 @@ def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
     if duration <= 0:
         raise ValueError(f"--duration must be positive, got {duration}")
     nodes = create_nodes(cfg, scenario)  # builds and validates every node before anything starts
+    normalize_namespace(request.namespace)  # a bad --namespace: ValueError naming it, nothing written
     partial = prepare_out(request.out, request.overwrite)
     start = time.perf_counter()
     try:

@@ -166,7 +166,7 @@ def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
 def run_dds(args: argparse.Namespace) -> int:
     from .dds.clocks import run_realtime, run_sync
     from .dds.participant import domain_id_from_env
-    from .dds.runner import NodeRunner
+    from .dds.runner import NodeRunner, SyncTimeoutsExceeded
 
     try:
         domain_id_from_env()
@@ -224,6 +224,10 @@ def run_dds(args: argparse.Namespace) -> int:
                 runner.completed = run_realtime(runner, n_ticks, t0[0], args.rtf)
             report["wall_s"] = time.perf_counter() - start
             runner.flush()
+    except SyncTimeoutsExceeded as err:  # an expected failure: said plainly, no traceback
+        log.error("%s failed: %s", node.name, err)
+        report["error"] = str(err)
+        status = EXIT_FAILED
     except Exception as err:  # a failing node says what failed; the launcher shows this log
         log.error("%s failed: %s\n%s", node.name, err, traceback.format_exc())
         report["error"] = f"{type(err).__name__}: {err}"

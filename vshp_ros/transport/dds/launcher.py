@@ -112,7 +112,9 @@ class Child:
         return self.proc.poll()
 
     def failure(self, what: str) -> str:
-        return (f"{self.name} {what} (exit status {self.returncode}); "
+        error = self.report().get("error")
+        said = f": {error}" if error else ""
+        return (f"{self.name} {what} (exit status {self.returncode}){said}; "
                 f"last lines of {self.log_path}:\n{log_tail(self.log_path)}")
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
