@@ -6,7 +6,7 @@ and `step(t, inputs) -> outputs`, keeping its own state. A runtime (transport/) 
 the newest *valid* message of each input (or None before the first one) and counts rejected
 and stale inputs. Nodes never see how messages travel.
 
-Input acceptance (the same rules on every transport; docs/architecture.md §5): a message is
+Input acceptance (the same rules on every transport; docs/architecture.md §4): a message is
 rejected, counted per topic and per reason (REJECT_REASONS) and logged at most once a second
 when it is
 - "invalid": a NaN/Inf field or one outside the port's limits (`receive`);

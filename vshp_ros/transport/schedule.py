@@ -10,8 +10,8 @@ effort. Neither is waited for: a producer makes its latched messages of a tick a
 before it publishes the rest, so they are in place when the regular ones are.
 
 The schedule also carries the run's identity: `run_id` (a random token the launcher draws
-per run) and `namespace`. Trust rule (docs/architecture.md §5), the same for every
-transport: every writer of a run announces `vshp_run=<run_id>;` in its endpoint USER_DATA
+per run) and `namespace`. Trust rule (docs/architecture.md §4; the USER_DATA as in §5), the
+same for every transport: every writer of a run announces `vshp_run=<run_id>;` in its endpoint USER_DATA
 (the `key=value;` list in which rmw already puts `typehash=`); a node uses a sample only if
 its writer announces the node's own run id (`trusted_writer`). Anything else is foreign:
 rejected, counted, logged. This stops cross-talk between runs and accidental publishers
