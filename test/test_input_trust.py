@@ -78,3 +78,10 @@ def test_schedule_carries_run_id_and_namespace(tmp_path):
     assert back.wire(base.SETPOINTS) == "/plant2/setpoints"
     old = Schedule.from_dict({"tick_s": 0.01, "nodes": []})  # a schedule.json from before
     assert (old.run_id, old.namespace) == ("", "/vshp")
+
+
+def test_stale_counts_from_its_own_reference():
+    tick = 10_000_000
+    # a node that lags (at tick 10) while its inputs reach tick 500: an old-but-due message is fine
+    assert base.stamp_problem(11 * tick, 500 * tick, tick, 5 * tick, stale_ref_ns=10 * tick) is None
+    assert base.stamp_problem(2 * tick, 500 * tick, tick, 5 * tick, stale_ref_ns=10 * tick) == "stale"

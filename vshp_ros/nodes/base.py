@@ -85,12 +85,15 @@ def canonical_topic(name: str, namespace: str | None = None) -> str:
     return NS + name[len(ns):]
 
 
-def stamp_problem(stamp_ns: int, now_ns: int, lead_ns: int, window_ns: int | None) -> str | None:
+def stamp_problem(stamp_ns: int, now_ns: int, lead_ns: int, window_ns: int | None,
+                  stale_ref_ns: int | None = None) -> str | None:
     """'future' if a stamp is more than `lead_ns` after the receiver's time `now_ns`, 'stale'
-    if it is more than `window_ns` (None: no limit) before it, else None."""
+    if it is more than `window_ns` (None: no limit) before `stale_ref_ns` (default: now_ns),
+    else None."""
     if stamp_ns > now_ns + lead_ns:
         return "future"
-    if window_ns is not None and stamp_ns < now_ns - window_ns:
+    ref = now_ns if stale_ref_ns is None else stale_ref_ns
+    if window_ns is not None and stamp_ns < ref - window_ns:
         return "stale"
     return None
 
@@ -185,10 +188,10 @@ class Node:
         return True
 
     def admit_stamp(self, topic: str, stamp_ns: int, now_ns: int, lead_ns: int,
-                    window_ns: int | None) -> bool:
+                    window_ns: int | None, stale_ref_ns: int | None = None) -> bool:
         """Whether a message stamped `stamp_ns` may be queued for `topic` at the receiver's
         time `now_ns` (see stamp_problem); a refusal is counted and logged."""
-        problem = stamp_problem(stamp_ns, now_ns, lead_ns, window_ns)
+        problem = stamp_problem(stamp_ns, now_ns, lead_ns, window_ns, stale_ref_ns)
         if problem is None:
             return True
         self.reject(topic, problem, f"stamp {stamp_ns * 1e-9:.3f} s at receiver time {now_ns * 1e-9:.3f} s")

@@ -110,6 +110,7 @@ class NodeRunner:
         self.t0_wall: float | None = None  # realtime: wall time of t = 0
         self.rtf = 1.0
         self.inputs: list[InputChannel] = []
+        self._drain_order: list[InputChannel] = []  # set by setup()
         self.outputs: dict[str, OutputChannel] = {}
         self.stop_event = threading.Event()
         self.guard = GuardCondition(self.participant.dp)
@@ -157,6 +158,9 @@ class NodeRunner:
         # topics another node waits for go out first, those only the recorder reads last
         self._regular_order = self.schedule.publish_order(
             name, [(p.topic, p.msg_type, p.qos) for p in self.node.outputs])
+        # barrier inputs first: the node's time (now_ns) then covers all they hold when the
+        # sporadic inputs' stamps are checked against it
+        self._drain_order = sorted(self.inputs, key=lambda ch: not ch.barrier)
         self._set_wake_keys()
         self.participant.announce()
         self._warm_up()
@@ -217,7 +221,7 @@ class NodeRunner:
         """Take every waiting sample; queue (in stamp order) those that pass the checks of
         `_admit`; how many were taken."""
         n = 0
-        for ch in self.inputs:
+        for ch in self._drain_order:
             samples = ch.reader.take_cdr()
             if not samples:
                 continue
@@ -278,7 +282,9 @@ class NodeRunner:
         """The stamp rule (nodes.base.stamp_problem): at most one tick (sync: the producer's
         period plus one tick, as far as the sequence lets a producer run ahead) after the
         node's time, and not before the staleness window (at least the producer's period
-        plus one tick)."""
+        plus one tick). Sync: 'stale' counts from the tick the node is at (a node that lags
+        its producers still takes their older messages), 'future' from the newest stamp of
+        its input sequence."""
         tick_ns = stamp_ns_at(1, self.tick_s)
         stale_s = self.node.stale_after_s
         window = None if stale_s is None else max(round(stale_s * 1e9), (ch.producer_period + 1) * tick_ns)
@@ -288,7 +294,8 @@ class NodeRunner:
             lead = tick_ns + STAMP_TOL_NS
             if window is not None:
                 window += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
-        return self.node.admit_stamp(ch.port.topic, stamp, self.now_ns(), lead, window)
+        stale_ref = stamp_ns_at(self.now_k, self.tick_s) if self.clock == "sync" else None
+        return self.node.admit_stamp(ch.port.topic, stamp, self.now_ns(), lead, window, stale_ref)
 
     def wait(self, timeout_s: float) -> None:
         """Block until a sample (or a stop request) arrives, at most `timeout_s`."""
