@@ -69,6 +69,31 @@ def pad4(data: bytes) -> bytes:
     return data + b"\0" * (4 - rem) if rem else data
 
 
+def _run_of_endpoint(ep: Any) -> str | None:
+    try:
+        return run_of_user_data(ep.qos[Policy.Userdata].data)
+    except (KeyError, AttributeError, TypeError):
+        return None
+
+
+def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None]) -> int:
+    """How many matched endpoints (by instance handle) announce run `run_id` (all if None)."""
+    if run_id is None:
+        return len(handles)
+    n = 0
+    for h in handles:
+        if h not in cache:
+            try:
+                ep = lookup(h)
+            except Exception:
+                ep = None
+            if ep is None:
+                continue
+            cache[h] = _run_of_endpoint(ep)
+        n += cache[h] == run_id
+    return n
+
+
 class RawWriter:
     """A writer of one ROS topic that sends CDR bytes (or a rosbags message)."""
 
@@ -81,6 +106,8 @@ class RawWriter:
                                               keep_all=keep_all, blocking_s=blocking_s, reliable=reliable))
         self._ref = self.entity._ref
         self.sent = 0
+        self.run_id = participant.run_id
+        self._peer_runs: dict[int, str | None] = {}
 
     def write_cdr(self, data: bytes) -> None:
         ret = ddspy_write(self._ref, pad4(data))
@@ -94,7 +121,11 @@ class RawWriter:
         return data
 
     def matched(self) -> int:
-        return self.entity.get_publication_matched_status().current_count
+        """Matched readers of this writer's own run (all of them outside a run)."""
+        if self.run_id is None:
+            return self.entity.get_publication_matched_status().current_count
+        return _matched_in_run(self.entity.get_matched_subscriptions(), self.entity.get_matched_subscription_data,
+                               self.run_id, self._peer_runs)
 
     def wait_for_acks(self, timeout_s: float) -> bool:
         return self.entity.wait_for_acks(int(timeout_s * 1e9))
@@ -114,6 +145,8 @@ class RawReader:
         self.condition = ReadCondition(self.entity, ANY_STATE)
         self._writer_runs: dict[int, str | None] = {}  # publication handle -> announced run id
         self.writer_guids: dict[int, str] = {}
+        self.run_id = participant.run_id
+        self._match_runs: dict[int, str | None] = {}
 
     def writer_run(self, info: Any) -> str | None:
         """The run id the writer of a sample announced in its USER_DATA (None: none, or a
@@ -127,11 +160,7 @@ class RawReader:
             ep = None
         if ep is None:
             return None
-        try:
-            data = ep.qos[Policy.Userdata].data
-        except (KeyError, AttributeError, TypeError):
-            data = b""
-        run = run_of_user_data(data)
+        run = _run_of_endpoint(ep)
         self._writer_runs[handle] = run
         self.writer_guids[handle] = str(ep.key)
         return run
@@ -151,7 +180,11 @@ class RawReader:
         return [m.deserialize(data, self.ros_type) for data, _ in self.take_cdr()]
 
     def matched(self) -> int:
-        return self.entity.get_subscription_matched_status().current_count
+        """Matched writers of this reader's own run (all of them outside a run)."""
+        if self.run_id is None:
+            return self.entity.get_subscription_matched_status().current_count
+        return _matched_in_run(self.entity.get_matched_publications(), self.entity.get_matched_publication_data,
+                               self.run_id, self._match_runs)
 
 
 class RosParticipant:

@@ -76,8 +76,8 @@ class Recorder:
         self.closed = False
 
     def expected(self) -> dict[Any, int]:
-        return {r: len(self.schedule.producers(r.ros_topic)) for r in self.readers
-                if self.schedule.producers(r.ros_topic)}
+        producers = {r: len(self.schedule.producers(self._canonical[r.ros_topic])) for r in self.readers}
+        return {r: n for r, n in producers.items() if n}
 
     def run(self) -> None:
         """Record until asked to stop; then take what is still waiting."""

@@ -266,8 +266,9 @@ class NodeRunner:
         self.node.reject(ch.port.topic, "foreign",
                          f"writer {guid} announces run {run!r}, this run is {self.run_id!r}")
         if first and self.on_warning is not None:
-            self.on_warning(f"{self.node.name}: messages on {ch.wire} from a writer outside this run "
-                            f"(writer {guid}, run {run!r}): rejected and counted")
+            self.on_warning(f"{self.node.name}: messages on {ch.wire} (domain {self.participant.domain_id}) from a "
+                            f"writer outside this run (writer {guid}, run {run!r}; this run {self.run_id!r}): "
+                            "rejected and counted")
 
     def now_ns(self) -> int:
         """The node's time for the stamp checks: sync, the newest stamp admitted on a barrier
