@@ -182,6 +182,7 @@ def run_dds(args: argparse.Namespace) -> int:
     runner = NodeRunner(node, schedule, args.clock, expect_recorder=args.expect_recorder,
                         sync_timeout_s=sync_timeout, max_sync_timeouts=max_timeouts)
     runner.on_warning = lambda text: _status("VSHP_WARN " + text)
+    runner.common_start = args.control == "stdin"  # the launcher's GO gives every node one t0
     report: dict[str, Any] = {}
     status = EXIT_OK
 

@@ -109,6 +109,10 @@ class NodeRunner:
         self._sync_now_ns = 0  # sync: the newest admitted stamp of a barrier input (or t_now_k)
         self.t0_wall: float | None = None  # realtime: wall time of t = 0
         self.rtf = 1.0
+        #: realtime: every node of the run got the same t0 (the launcher's GO); a node started
+        #: by hand on its own clock (--control none) instead takes the first message of each
+        #: input as it comes and checks the later ones against the newest stamps it has seen
+        self.common_start = True
         self.inputs: list[InputChannel] = []
         self._drain_order: list[InputChannel] = []  # set by setup()
         self.outputs: dict[str, OutputChannel] = {}
@@ -275,9 +279,8 @@ class NodeRunner:
         input or the tick being worked on; realtime, the wall clock since t0 times the rtf."""
         if self.clock == "sync":
             return max(self._sync_now_ns, stamp_ns_at(self.now_k, self.tick_s))
-        if self.t0_wall is None:
-            return 0
-        return int((time.time() - self.t0_wall) * self.rtf * 1e9)
+        wall = 0 if self.t0_wall is None else int((time.time() - self.t0_wall) * self.rtf * 1e9)
+        return wall if self.common_start else max(wall, self._sync_now_ns)
 
     def _admit(self, ch: InputChannel, stamp: int) -> bool:
         """The stamp rule (nodes.base.stamp_problem): at most one tick (sync: the producer's
@@ -296,6 +299,8 @@ class NodeRunner:
             if window is not None:
                 window += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
         stale_ref = stamp_ns_at(self.now_k, self.tick_s) if self.clock == "sync" else None
+        if not self.common_start and self.clock == "realtime" and ch.newest_ns < 0:
+            return True  # the first message on this input: nothing to compare it with
         return self.node.admit_stamp(ch.port.topic, stamp, self.now_ns(), lead, window, stale_ref)
 
     def wait(self, timeout_s: float) -> None:
