@@ -334,3 +334,53 @@ def test_a_bad_namespace_is_refused_before_anything_runs(tmp_path):
     rc, err = finish(cli("load-step-1pct", "--backend", "dds", "--namespace", "9plants", "--out", str(out)))
     assert rc == 2 and "--namespace '9plants'" in err and "Traceback" not in err, err
     assert not out.exists() and not out.with_name("run.partial").exists()
+
+
+def publish_around_a_future_stamp() -> int:
+    """In a probe process claiming the lone node's run id "": 5 Setpoints at the plant's time,
+    one 1e6 s ahead, 5 more; how many were sent."""
+    from vshp_ros.transport.dds.participant import RosParticipant
+
+    p = RosParticipant("vshp_probe", run_id="")
+    try:
+        w = p.writer(topics.SETPOINTS, m.SETPOINTS)
+        meas = p.reader(topics.MEASUREMENT, m.PLANT_MEASUREMENT, depth=100)
+        p.announce()
+        p.wait_matched({w: 1, meas: 1}, 30.0)
+        sent = 0
+        for offset in [0.0] * 5 + [1e6] + [0.0] * 5:
+            got: list = []
+            deadline = time.monotonic() + 5.0
+            while not got and time.monotonic() < deadline:
+                p.wait(0.05)
+                got = meas.take()
+            if not got:
+                raise TimeoutError("no measurement from the plant")
+            w.publish(m.make(m.SETPOINTS, m.stamp_ns(got[-1]) * 1e-9 + offset, g_ref=0.7, p_g_ref=0.8,
+                             source="test"))
+            sent += 1
+            time.sleep(0.02)
+        w.wait_for_acks(5.0)
+        return sent
+    finally:
+        p.close()
+
+
+def test_a_node_started_by_hand_rejects_a_far_future_stamp(tmp_path):
+    """Without the launcher's common start, the node checks stamps against its own clock plus
+    the offset its input's first message showed: a far-future message (claiming the lone
+    node's run id "") is rejected and the good ones around it are taken."""
+    from test_dds_support import NodeProcess, in_child
+
+    plant = NodeProcess("plant_simulator", tmp_path, "--scenario", "steady-open-loop", "--clock", "realtime",
+                        "--duration", "15", "--discovery-timeout", "0")
+    try:
+        plant.wait_ready()
+        assert in_child(f"{__name__}.publish_around_a_future_stamp", timeout_s=120.0) == 11
+        assert plant.wait(90.0) == 0
+        rep = plant.read_report()
+    finally:
+        plant.stop()
+    inputs = rep["diagnostics"]["inputs"][topics.SETPOINTS]
+    assert inputs["rejected_by_reason"] == {"future": 1}, inputs
+    assert inputs["received"] == 10

@@ -65,6 +65,7 @@ class InputChannel:
     producer_period: int = 1  # ticks, the longest of its producers in the run (1 if none)
     foreign: int = 0  # samples from writers outside the run
     foreign_writers: dict = field(default_factory=dict)  # writer GUID -> announced run id
+    clock_offset_ns: int | None = None  # realtime without a common start: producer's - ours
     owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
 
 
@@ -110,8 +111,8 @@ class NodeRunner:
         self.t0_wall: float | None = None  # realtime: wall time of t = 0
         self.rtf = 1.0
         #: realtime: every node of the run got the same t0 (the launcher's GO); a node started
-        #: by hand on its own clock (--control none) instead takes the first message of each
-        #: input as it comes and checks the later ones against the newest stamps it has seen
+        #: by hand on its own clock (--control none) takes the first message of each input as
+        #: it comes and checks the later ones against its clock plus the offset that showed
         self.common_start = True
         self.inputs: list[InputChannel] = []
         self._drain_order: list[InputChannel] = []  # set by setup()
@@ -276,11 +277,11 @@ class NodeRunner:
 
     def now_ns(self) -> int:
         """The node's time for the stamp checks: sync, the newest stamp admitted on a barrier
-        input or the tick being worked on; realtime, the wall clock since t0 times the rtf."""
+        input or the tick being worked on; realtime, the wall clock since t0 times the rtf
+        (without a common start, each input adds the offset its first message showed)."""
         if self.clock == "sync":
             return max(self._sync_now_ns, stamp_ns_at(self.now_k, self.tick_s))
-        wall = 0 if self.t0_wall is None else int((time.time() - self.t0_wall) * self.rtf * 1e9)
-        return wall if self.common_start else max(wall, self._sync_now_ns)
+        return 0 if self.t0_wall is None else int((time.time() - self.t0_wall) * self.rtf * 1e9)
 
     def _admit(self, ch: InputChannel, stamp: int) -> bool:
         """The stamp rule (nodes.base.stamp_problem): at most one tick (sync: the producer's
@@ -299,9 +300,16 @@ class NodeRunner:
             if window is not None:
                 window += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
         stale_ref = stamp_ns_at(self.now_k, self.tick_s) if self.clock == "sync" else None
-        if not self.common_start and self.clock == "realtime" and ch.newest_ns < 0:
-            return True  # the first message on this input: nothing to compare it with
-        return self.node.admit_stamp(ch.port.topic, stamp, self.now_ns(), lead, window, stale_ref)
+        now = self.now_ns()
+        if self.clock == "realtime" and not self.common_start:
+            # started by hand: the producer's clock is offset from ours by an unknown start
+            # difference, learnt from its first message (and latency may vary by the margin)
+            if ch.clock_offset_ns is None:
+                ch.clock_offset_ns = stamp - now
+                return True
+            now += ch.clock_offset_ns
+            lead += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
+        return self.node.admit_stamp(ch.port.topic, stamp, now, lead, window, stale_ref)
 
     def wait(self, timeout_s: float) -> None:
         """Block until a sample (or a stop request) arrives, at most `timeout_s`."""
