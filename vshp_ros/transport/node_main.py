@@ -11,8 +11,14 @@ until its peers are matched (--discovery-timeout), then for "GO <t0>" on stdin i
 --control stdin (the launcher's way), and runs its ticks. SIGINT/SIGTERM (or "STOP", or
 stdin closing) stop it cleanly; it deletes its participant on the way out.
 
-stdout carries status lines for the launcher: `VSHP_READY`, `VSHP_PROGRESS k n`, `VSHP_DONE`;
-logs go to stderr. Exit status 0: done (or stopped on request), 1: the node failed, 2: bad input.
+The node belongs to one run: it takes the run id and namespace of --schedule (the
+launcher's schedule.json), or --run-id / --namespace (a schedule built here has run id ""),
+and uses inputs only from writers announcing that run id (README "Faults and isolation").
+Sync timeouts are warnings; more than --max-sync-timeouts (default from the dds_transport
+section of the parameter file, else config/) end the node with exit status 1.
+
+stdout carries status lines for the launcher: `VSHP_READY`, `VSHP_PROGRESS k n`, `VSHP_DONE`,
+`VSHP_WARN text` (shown on the launcher's stderr); logs go to stderr. Exit status 0: done (or stopped on request), 1: the node failed, 2: bad input.
 """
 
 from __future__ import annotations
