@@ -85,3 +85,33 @@ def test_stale_counts_from_its_own_reference():
     # a node that lags (at tick 10) while its inputs reach tick 500: an old-but-due message is fine
     assert base.stamp_problem(11 * tick, 500 * tick, tick, 5 * tick, stale_ref_ns=10 * tick) is None
     assert base.stamp_problem(2 * tick, 500 * tick, tick, 5 * tick, stale_ref_ns=10 * tick) == "stale"
+
+
+def _metrics(lost=None, timeouts=0, foreign=0):
+    return {"transport": {"recorder": {"lost": lost or {}}, "sync_timeouts": {"plant_simulator": timeouts},
+                          "foreign": {"vsg_controller": foreign},
+                          "rejected_by_reason": {"vsg_controller": {"foreign": foreign} if foreign else {}}}}
+
+
+def test_the_checks_after_a_dds_run_fail_or_warn(capsys):
+    from vshp_ros.settings.transport import DdsTransportSettings
+    from vshp_ros.transport.dds.launcher import LaunchError, _check
+
+    settings = DdsTransportSettings(sync_timeout_s=10.0, max_sync_timeouts=2, foreign_inputs="warn",
+                                    recorder_flush_s=0.5)
+    _check(_metrics(), settings, "sync")  # a clean run passes silently
+    assert capsys.readouterr().err == ""
+    with pytest.raises(LaunchError, match="lost 3 on /clock"):
+        _check(_metrics(lost={"/clock": 3}), settings, "sync")
+    _check(_metrics(lost={"/clock": 3}), settings, "realtime")  # realtime: a warning
+    assert "lost 3 on /clock" in capsys.readouterr().err
+    _check(_metrics(timeouts=2), settings, "sync")
+    assert "2 sync timeout(s)" in capsys.readouterr().err
+    with pytest.raises(LaunchError, match="max_sync_timeouts = 2"):
+        _check(_metrics(timeouts=3), settings, "sync")
+    _check(_metrics(foreign=5), settings, "sync")
+    assert "outside this run" in capsys.readouterr().err
+    strict = DdsTransportSettings(sync_timeout_s=10.0, max_sync_timeouts=0, foreign_inputs="fail",
+                                  recorder_flush_s=0.5)
+    with pytest.raises(LaunchError, match="foreign_inputs = fail"):
+        _check(_metrics(foreign=5), strict, "sync")

@@ -16,6 +16,7 @@ NODE_SETTINGS = {
     "mpc_controller": ("vshp_ros.settings.mpc", "MpcSettings"),
     "pid_governor": ("vshp_ros.settings.controllers", "PidGovernorSettings"),
     "vsg_controller": ("vshp_ros.settings.controllers", "VsgControllerSettings"),
+    "dds_transport": ("vshp_ros.settings.transport", "DdsTransportSettings"),
 }
 
 

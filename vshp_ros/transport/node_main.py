@@ -18,7 +18,8 @@ Sync timeouts are warnings; more than --max-sync-timeouts (default from the dds_
 section of the parameter file, else config/) end the node with exit status 1.
 
 stdout carries status lines for the launcher: `VSHP_READY`, `VSHP_PROGRESS k n`, `VSHP_DONE`,
-`VSHP_WARN text` (shown on the launcher's stderr); logs go to stderr. Exit status 0: done (or stopped on request), 1: the node failed, 2: bad input.
+`VSHP_WARN text` (shown on the launcher's stderr); logs go to stderr. Exit status 0: done
+(or stopped on request), 1: the node failed, 2: bad input.
 """
 
 from __future__ import annotations
