@@ -99,7 +99,7 @@ def bag_stamps(path: Path, topic: str) -> list[float]:
 
 # -- 1. cross-talk -----------------------------------------------------------------------------
 def test_two_runs_on_one_domain_never_mix(tmp_path):
-    duration = 3.0
+    duration = 12.0  # started together, long enough for their running phases to overlap
     results: dict = {}
 
     def go(name: str, scenario: str) -> None:
@@ -159,6 +159,9 @@ def intrude(schedule_path: str, after_s: float) -> dict:
         meas = outsider.reader(topics.MEASUREMENT, m.PLANT_MEASUREMENT, depth=1000)
         outsider.announce()
         spoofer.announce()
+        # matched by every reader (plant, Kalman filter, VSG, PLL, recorder) before after_s
+        outsider.wait_matched({sp: 4, ev: 2, meas: 1}, 60.0)
+        spoofer.wait_matched({fake: 4}, 60.0)
         t, deadline = -1.0, time.monotonic() + 120.0
         while t < after_s and time.monotonic() < deadline:
             outsider.wait(0.05)
@@ -170,7 +173,7 @@ def intrude(schedule_path: str, after_s: float) -> dict:
         fake.publish(m.make(m.SETPOINTS, 0.0, p_g_ref=0.7, g_ref=0.6, source="mpc"))
         for _ in range(20):
             sp.publish(m.make(m.SETPOINTS, t, p_g_ref=0.7, g_ref=0.6, source="mpc"))
-            time.sleep(0.01)
+            time.sleep(0.002)
         ev.publish(m.make(m.GRID_EVENT, t, kind="load_step", target="bus7", value=100.0, fraction=0.0,
                           h_grid=1.0))
         for w in (sp, ev, fake):
@@ -182,7 +185,7 @@ def intrude(schedule_path: str, after_s: float) -> dict:
 
 
 def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
-    duration = 4.0
+    duration = 8.0
     out = tmp_path / "run"
     result: dict = {}
 
@@ -198,7 +201,8 @@ def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
     try:
         schedule = out.with_name("run.partial") / "schedule.json"
         wait_for(schedule)
-        seen = Background(f"{__name__}.intrude", str(schedule), 1.0).result(timeout_s=180.0)
+        # past the VSG staleness window (0.5 s; the MPC period 0.2 s plus a tick is less)
+        seen = Background(f"{__name__}.intrude", str(schedule), 2.0).result(timeout_s=180.0)
     finally:
         thread.join(300.0)
     assert not thread.is_alive()
