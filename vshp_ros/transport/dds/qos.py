@@ -30,13 +30,24 @@ def profile(name: str) -> tuple[bool, bool, int]:
     return PROFILES[name]
 
 
-def writer_qos(name: str, user_data: bytes | None = None) -> Qos:
-    reliable, latched, depth = profile(name)
+def writer_qos(name: str, user_data: bytes | None = None, keep_all: bool = False,
+               blocking_s: float | None = None, reliable: bool | None = None) -> Qos:
+    """A writer of profile `name`. `keep_all` (reliable profiles only) keeps every sample
+    until all reliable readers acknowledged it and blocks `write` up to `blocking_s` when
+    they fall behind: the sync clock uses it so a stalled reader (the recorder) is waited
+    for instead of losing samples. History is not matched against readers, so a ROS 2 peer
+    sees the same profile. `reliable` overrides the profile's reliability: the sync clock
+    sends /clock reliably too (a reliable writer still matches ROS 2's best-effort /clock
+    readers), so the recorder can be lossless there."""
+    rel, latched, depth = profile(name)
+    reliable = rel if reliable is None else reliable
+    keep_all = keep_all and reliable and not latched
+    blocking = duration(seconds=blocking_s if blocking_s is not None else 1)
     policies = [
-        Policy.Reliability.Reliable(max_blocking_time=duration(seconds=1)) if reliable
+        Policy.Reliability.Reliable(max_blocking_time=blocking) if reliable
         else Policy.Reliability.BestEffort,
         Policy.Durability.TransientLocal if latched else Policy.Durability.Volatile,
-        Policy.History.KeepLast(depth=depth),
+        Policy.History.KeepAll if keep_all else Policy.History.KeepLast(depth=depth),
         _XCDR1,
     ]
     if user_data is not None:
@@ -45,10 +56,12 @@ def writer_qos(name: str, user_data: bytes | None = None) -> Qos:
 
 
 def reader_qos(name: str, user_data: bytes | None = None, depth: int | None = None,
-               keep_all: bool = False) -> Qos:
+               keep_all: bool = False, reliable: bool | None = None) -> Qos:
     """A reader of profile `name`; `depth` deepens its history, `keep_all` makes it KEEP_ALL
-    (lossless against a reliable writer: the writer waits rather than overwrite)."""
-    reliable, latched, default_depth = profile(name)
+    (lossless against a reliable writer: the writer waits rather than overwrite);
+    `reliable` overrides the profile's reliability (it matches only reliable writers)."""
+    rel, latched, default_depth = profile(name)
+    reliable = rel if reliable is None else reliable
     history = Policy.History.KeepAll if keep_all else Policy.History.KeepLast(depth=depth or default_depth)
     policies = [
         Policy.Reliability.Reliable(max_blocking_time=duration(seconds=1)) if reliable
