@@ -105,13 +105,16 @@ def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):
     assert "stalled or late" in log
 
 
-def foreign_setpoints(count: int) -> int:
-    """In a child process: a foreign Setpoints writer at 50 Hz, stamped with the plant's time
-    (so the stamps look current), asking for g* = P_g* = 2.9 (inside the nodes' input limits)."""
+def foreign_setpoints(count: int, run_id: str) -> int:
+    """In a child process: a rogue Setpoints writer at 50 Hz, stamped with the plant's time (so
+    the stamps look current), asking for g* = P_g* = 2.9 (inside the nodes' input limits). It
+    claims the run's id, as a faulty or hostile writer inside the run could (an outsider is
+    rejected before the plant: test_dds_faults), so only the plant's guard stands between it
+    and the actuators."""
     from vshp_ros.transport.dds import probe
 
     return probe.publish(topics.SETPOINTS, {"g_ref": 2.9, "p_g_ref": 2.9, "source": "mpc"}, count=count,
-                         period_s=0.02, stamp_from=topics.MEASUREMENT, min_matched=3)
+                         period_s=0.02, stamp_from=topics.MEASUREMENT, min_matched=3, run_id=run_id)
 
 
 def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tmp_path):
@@ -120,7 +123,8 @@ def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tm
                                        plots=False))
     try:
         _wait_running(out)
-        sent = Background(f"{__name__}.foreign_setpoints", 250).result(timeout_s=120.0)
+        run_id = json.loads((out.with_name(out.name + ".partial") / "schedule.json").read_text())["run_id"]
+        sent = Background(f"{__name__}.foreign_setpoints", 250, run_id).result(timeout_s=120.0)
     finally:
         res = _finish(thread, result)
     assert sent == 250
