@@ -48,6 +48,7 @@
         G2: {s_mva: 900.0, h_s: 6.5}
         G3: {s_mva: 900.0, h_s: 6.175}
         G4: {s_mva: 900.0, h_s: 6.175}
+      load_buses: [bus7, bus9]  # the two-area system's loads (a load_step names one of them)
     tso:                      # what the TSO tells the estimator and the MPC (paper)
       h_g_s: 25.35
       h_g_base_mva: 900.0

@@ -85,9 +85,8 @@ def test_overrides_apply_and_typos_fail():
         resolve("open-loop-load-step", {"vsg.drop": 0.04})
     with pytest.raises(SettingsError, match="unknown parameter group 'vgs'"):
         resolve("open-loop-load-step", {"vgs.droop": 0.04})
-    _, cfg = resolve("open-loop-load-step", {"vsg.droop": -1})
-    with pytest.raises(SettingsError, match=r"vsg\.droop.*--set"):
-        cfg.shared()
+    with pytest.raises(SettingsError, match=r"vsg\.droop.*--set"):  # resolve validates the shared section
+        resolve("open-loop-load-step", {"vsg.droop": -1})
 
 
 def test_scenarios_of_the_design_exist():

@@ -5,39 +5,16 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from .config import ConfigError, list_scenarios, load_scenario, parse_value
+from .config import list_scenarios, load_scenario, parse_value
+from .errors import InputError, RunError
+from .exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from .progress import ProgressBar
 from .settings.base import SettingsError
-
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
-
-
-class ProgressBar:
-    """A one-line progress bar on stderr (a line per 10 % when stderr is not a terminal)."""
-
-    def __init__(self, label: str, stream: Any = sys.stderr):
-        self.label, self.stream = label, stream
-        self.tty = stream.isatty()
-        self.start = time.perf_counter()
-        self.shown = -1
-
-    def __call__(self, k: int, n: int) -> None:
-        pct = 100 * k // max(n, 1)
-        step = 1 if self.tty else 10
-        if pct // step == self.shown // step and k != n:
-            return
-        self.shown = pct
-        elapsed = time.perf_counter() - self.start
-        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
-        line = f"{self.label} [{bar}] {pct:3d}%  {elapsed:5.1f} s"
-        if self.tty:
-            self.stream.write("\r" + line + ("\n" if k == n else ""))
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+from .settings.scenario import MAX_DURATION_S
+from .transport.backend import BACKENDS
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
@@ -58,28 +35,37 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .orchestrator import RunRequest, run
+    from .orchestrator import RunRequest, execute, plan
 
     if args.scenario == "paper":
         from .paper import run_paper
 
         out = Path(args.out or "runs/paper")
         run_paper(out, backend=args.backend, clock=args.clock, overrides=_overrides(args.set),
-                  overwrite=args.overwrite, quiet=args.quiet, duration_s=args.duration)
+                  overwrite=args.overwrite, quiet=args.quiet, duration_s=args.duration, realtime_factor=args.rtf)
         print(f"paper figures and runs written to {out}/")
         return EXIT_OK
     out = Path(args.out or f"runs/{args.scenario}")
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
                          plots=not args.no_plots, realtime_factor=args.rtf)
-    progress = None if args.quiet else ProgressBar(f"{args.scenario} ({args.backend})")
-    result = run(request, progress)
+    planned = plan(request)  # every input checked; nothing written yet
+    with ProgressBar(f"{args.scenario} ({args.backend})") if not args.quiet else _NoProgress() as progress:
+        result = execute(planned, progress if not args.quiet else None)
     p = result.metrics["paper"]
     print(f"{args.scenario}: {result.metrics['duration_s']:.1f} s simulated in {result.wall_s:.2f} s; "
           f"peak |Δf| {p['peak_abs_delta_f_pct']:.3f} %, ΔP_g(2 s) {p['p_g_change_at_2s']:+.3f} pu, "
           f"h_st max {p['h_st_max']:.4f}, ω [{p['omega_min']:.4f}, {p['omega_max']:.4f}]")
     print(f"outputs in {out}/ (timeseries.csv, metrics.json, plots/)")
     return EXIT_OK
+
+
+class _NoProgress:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *_exc: Any) -> None:
+        pass
 
 
 def cmd_node(args: argparse.Namespace) -> int:
@@ -89,9 +75,13 @@ def cmd_node(args: argparse.Namespace) -> int:
 
 
 def cmd_bag_info(args: argparse.Namespace) -> int:
-    from .bag import info
+    from .bag import BagError, info
 
-    print(info(Path(args.bag)))
+    try:
+        text = info(Path(args.bag))
+    except BagError as err:  # not a readable bag: the path is the user's input
+        raise InputError(str(err)) from None
+    print(text)
     return EXIT_OK
 
 
@@ -112,7 +102,7 @@ def parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario (or 'paper' for all of the paper's cases and figures)")
     r.add_argument("scenario", help="scenario name (see `vshp scenarios`), a scenario .yaml path, or 'paper'")
-    r.add_argument("--backend", default="inproc", choices=("inproc", "dds", "rclpy"),
+    r.add_argument("--backend", default="inproc", choices=tuple(BACKENDS),
                    help="inproc: one process, lockstep; dds: every node its own process over Cyclone DDS")
     r.add_argument("--clock", default="sync", choices=("sync", "realtime"),
                    help="dds/rclpy: sync = plant is time master (lockstep numbers); realtime = wall clock")
@@ -120,7 +110,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output folder (default runs/SCENARIO)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a parameter, e.g. --set vsg.droop=0.04 (repeatable)")
-    r.add_argument("--duration", type=float, metavar="SECONDS", help="simulated time (default: the scenario's)")
+    r.add_argument("--duration", type=float, metavar="SECONDS",
+                   help=f"simulated time (default: the scenario's; at most {MAX_DURATION_S:.0e} s)")
     r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -152,19 +143,16 @@ def main(argv: list[str] | None = None) -> int:
                         format="[%(levelname)s] %(name)s: %(message)s")
     try:
         return args.func(args)
-    except (SettingsError, ConfigError, FileExistsError, ValueError) as err:
+    except InputError as err:  # bad input only: a flag, key, file or variable, named
         print(f"vshp: error: {err}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("vshp: interrupted; no output written", file=sys.stderr)
-        return 130
-    except Exception as err:  # a failed run: say what failed, not only a traceback
-        from .orchestrator import RunError
-
-        if isinstance(err, RunError):
-            print(f"vshp: run failed: {err}", file=sys.stderr)
-            return EXIT_FAILED
-        raise
+    except RunError as err:  # the run failed for a stated reason (not a bug): no traceback
+        print(f"vshp: run failed: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt as err:
+        print(f"vshp: {err or 'interrupted'}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    # any other exception is a bug: Python prints its traceback and exits 1 (EXIT_FAILED)
 
 
 if __name__ == "__main__":

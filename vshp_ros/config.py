@@ -9,12 +9,14 @@ Parameter keys are dotted: `plant.waterway.c_s_s`, `vsg.droop` (the shared `/**`
 from __future__ import annotations
 
 import copy
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from .errors import InputError
 from .paths import config_dir, scenarios_dir
 from .settings.base import SettingsError, build
 from .settings.plant import SharedSettings
@@ -23,15 +25,48 @@ from .settings.scenario import ScenarioSettings
 SHARED = "/**"
 
 
-class ConfigError(ValueError):
+class ConfigError(InputError):
     """A config or scenario file cannot be read; the message names the file."""
+
+
+_FLOAT_TAG = "tag:yaml.org,2002:float"
+
+
+class Yaml12Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 (core schema) floats: `1e-2`, `1E5`, `.5`, `-3.`
+    are numbers (YAML 1.1 reads the first two as strings); `.inf` and `.nan` stay floats so
+    that validation can name them. Integers and everything else resolve as in SafeLoader."""
+
+
+Yaml12Loader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in resolvers if tag != _FLOAT_TAG]
+    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
+}
+Yaml12Loader.add_implicit_resolver(
+    _FLOAT_TAG,
+    re.compile(r"""^(?:[-+]?(?:[0-9]+\.[0-9]*(?:[eE][-+]?[0-9]+)?
+                   |\.[0-9]+(?:[eE][-+]?[0-9]+)?
+                   |[0-9]+[eE][-+]?[0-9]+)
+                 |[-+]?\.(?:inf|Inf|INF)
+                 |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."),
+)
+
+
+def load_yaml(text: str) -> Any:
+    """Parse YAML text with YAML 1.2 floats (see Yaml12Loader)."""
+    return yaml.load(text, Loader=Yaml12Loader)  # a SafeLoader subclass: safe
 
 
 def _read_yaml(path: Path) -> Any:
     try:
-        return yaml.safe_load(path.read_text())
+        return load_yaml(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a YAML file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot be read: {err}") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
 
@@ -45,9 +80,10 @@ def _flatten(tree: Any, prefix: str, out: dict[str, str], origin: str) -> None:
 
 
 def parse_value(text: str) -> Any:
-    """A --set value as YAML (numbers, true/false, lists), so `0.04` is a float, `pid` a string."""
+    """A --set value as YAML 1.2 (numbers, true/false, lists), so `0.04` and `1e-2` are floats,
+    `pid` a string."""
     try:
-        return yaml.safe_load(text)
+        return load_yaml(text)
     except yaml.YAMLError:
         return text
 
@@ -167,13 +203,27 @@ def load_scenario(name: str) -> ScenarioSettings:
     return build(ScenarioSettings, data, "", lambda _k: str(path))
 
 
+def check_events(scenario: ScenarioSettings, shared: SharedSettings, origin: str) -> None:
+    """Every event acts on something the grid has: a unit_trip on one of grid.units, a
+    load_step at one of grid.load_buses; raises SettingsError naming the event and its file."""
+    for i, e in enumerate(scenario.events):
+        known = tuple(shared.grid.units) if e.kind == "unit_trip" else shared.grid.load_buses
+        what = "unit" if e.kind == "unit_trip" else "bus"
+        where = "grid.units" if e.kind == "unit_trip" else "grid.load_buses"
+        if e.target not in known:
+            raise SettingsError(f"events[{i}].target",
+                                f"{e.kind} at unknown {what} '{e.target}'; {where}: {', '.join(known)}", origin)
+
+
 def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
             folder: Path | None = None) -> tuple[ScenarioSettings, Config]:
-    """The scenario and the parameters with its overrides, then command-line ones, applied."""
+    """The scenario and the parameters with its overrides, then command-line ones, applied;
+    the shared parameters and the scenario's events are validated."""
     scenario = load_scenario(scenario_name)
     cfg = Config.load(folder)
     for key, value in scenario.parameters.items():
         cfg.set(key, value, f"scenario {scenario_path(scenario_name)}")
     for key, value in (overrides or {}).items():
         cfg.set(key, value, "--set")
+    check_events(scenario, cfg.shared(), f"scenario {scenario_path(scenario_name)}")
     return scenario, cfg

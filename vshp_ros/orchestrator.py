@@ -1,54 +1,75 @@
-"""Run a scenario on a backend and write its outputs (DESIGN.md §6).
+"""Run a scenario on a backend and write its outputs (docs/architecture.md §6).
 
-A run writes into `<out>.partial/` and renames it to `<out>/` only once timeseries.csv,
-metrics.json and the plots are complete, so a folder named `<out>` is always a whole run.
+`plan()` checks every input (flags, parameters, scenario, output folder, the backend's own
+needs) and builds the nodes, writing nothing; `execute()` then takes the output folder's lock,
+writes into `<out>.partial/` and renames it to `<out>/` only once timeseries.csv, metrics.json
+and the plots are complete, so a folder named `<out>` is always a whole run. A run that fails
+or is interrupted keeps `<out>.partial/` with what was recorded and a failure.json saying what
+happened.
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
+import math
+import os
 import shutil
+import socket
 import time
+import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from .config import Config, resolve
+from .errors import InputError, RunError
 from .nodes.base import Node
 from .nodes.registry import create_nodes
-from .results import Recorder, Timeseries, compute_metrics, write_metrics
+from .results import ResultStream, Timeseries, dump_json, write_metrics
 from .settings.nodes import PlantSimulatorSettings
-from .settings.scenario import ScenarioSettings
-from .transport.inproc import LockstepRuntime
+from .settings.scenario import MAX_DURATION_S, ScenarioSettings
+from .transport.backend import BACKENDS, Backend, BackendJob, RunRequest, check_rtf, get_backend, normalise
 
 Progress = Callable[[int, int], None]
-BACKENDS = ("inproc", "dds", "rclpy")
 CLOCKS = ("sync", "realtime")
 
-
-class RunError(RuntimeError):
-    """The run could not complete (a node failed, a transport problem); the message says why."""
+__all__ = ["BACKENDS", "CLOCKS", "RunError", "RunInterrupted", "RunRequest", "RunResult", "execute", "plan", "run"]
 
 
-@dataclass
-class RunRequest:
-    scenario: str
-    out: Path
-    backend: str = "inproc"
-    clock: str = "sync"
-    overrides: dict[str, Any] = field(default_factory=dict)
-    duration_s: float | None = None
-    overwrite: bool = False
-    plots: bool = True
-    realtime_factor: float = 1.0
+class RunInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM during a run; `kept` is the folder holding what was recorded."""
+
+    def __init__(self, kept: Path):
+        self.kept = kept
+        super().__init__(f"interrupted; what was recorded is kept in {kept}/ (failure.json)")
 
 
 @dataclass
 class RunResult:
     out: Path
     metrics: dict[str, Any]
-    timeseries: Timeseries
     wall_s: float
+
+    @cached_property
+    def timeseries(self) -> Timeseries:
+        """timeseries.csv of the run, read on first use."""
+        return Timeseries.read_csv(self.out / "timeseries.csv")
+
+
+@dataclass
+class RunPlan:
+    """A run whose every input has been checked; nothing has been written yet."""
+
+    request: RunRequest
+    backend: Backend
+    scenario: ScenarioSettings
+    cfg: Config
+    nodes: list[Node]
+    duration_s: float
+    n_ticks: int
 
 
 def tick_s(cfg: Config) -> float:
@@ -65,11 +86,93 @@ def hard_limits(cfg: Config, nodes: list[Node]) -> dict[str, float]:
     return limits
 
 
-def prepare_out(out: Path, overwrite: bool) -> Path:
-    """The `.partial` folder to write into; refuses to clobber a finished run unless asked."""
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise FileExistsError(f"{out} already holds a run; pass --overwrite or choose another --out")
-    partial = out.with_name(out.name + ".partial")
+# -- the output folder -------------------------------------------------------------------------
+def partial_of(out: Path) -> Path:
+    return out.with_name(out.name + ".partial")
+
+
+def lock_of(out: Path) -> Path:
+    return out.with_name(out.name + ".lock")
+
+
+def _nearest_existing(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and not p.is_symlink():
+        p = p.parent
+    return p
+
+
+def check_out(out: Path, overwrite: bool) -> None:
+    """`--out` can take a run: a folder (or nothing yet) in a writable place, not holding a
+    finished or failed run unless --overwrite. Raises InputError naming --out; writes nothing
+    (a probe folder is made and removed to test that the parent is writable)."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"--out {out}: already holds a run; pass --overwrite or choose another --out")
+    partial = partial_of(out)
+    if partial.exists() and not overwrite:
+        raise InputError(f"--out {out}: {partial} holds a failed or unfinished run (see its failure.json); "
+                         "pass --overwrite or move it away")
+    base = _nearest_existing(out.parent)
+    if not base.is_dir():
+        raise InputError(f"--out {out}: {base} is not a folder")
+    try:
+        probe = Path(base) / f".vshp-probe-{os.getpid()}"
+        probe.mkdir()
+        probe.rmdir()
+    except OSError as err:
+        raise InputError(f"--out {out}: cannot write in {base}: {err.strerror or err}") from None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+@contextlib.contextmanager
+def out_lock(out: Path) -> Any:
+    """`<out>.lock` holds this process's pid and host while the run writes `<out>`: a second
+    run into the same --out is refused (InputError) while the first runs. A lock left by a
+    process that no longer exists on this host is stale and taken over."""
+    lock = lock_of(out)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    me = {"pid": os.getpid(), "host": socket.gethostname()}
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except FileExistsError:
+            try:
+                holder = json.loads(lock.read_text())
+                pid, host = int(holder["pid"]), str(holder["host"])
+            except (OSError, ValueError, KeyError, TypeError):
+                pid, host = -1, me["host"]  # unreadable: half-written by a process that died
+            if host != me["host"] or (pid > 0 and _pid_alive(pid)):
+                raise InputError(f"--out {out}: in use by another run (pid {pid} on {host}; lock file {lock}); "
+                                 "wait for it or choose another --out") from None
+            with contextlib.suppress(FileNotFoundError):
+                lock.unlink()  # stale: its process is gone
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(json.dumps(me))
+        break
+    else:
+        raise InputError(f"--out {out}: could not take the lock file {lock}")
+    try:
+        yield lock
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            lock.unlink()
+
+
+def prepare_out(out: Path) -> Path:
+    """The `.partial` folder to write into (its previous content was allowed by check_out)."""
+    partial = partial_of(out)
     if partial.exists():
         shutil.rmtree(partial)
     partial.mkdir(parents=True)
@@ -83,74 +186,100 @@ def finish_out(partial: Path, out: Path) -> None:
     partial.rename(out)
 
 
-def run_inproc(nodes: list[Node], cfg: Config, duration_s: float, progress: Progress | None) -> Recorder:
-    """All nodes in this process, lockstep (DESIGN.md §4)."""
-    rec = Recorder()
-    tick = tick_s(cfg)
-    LockstepRuntime(nodes, tick, rec).run(int(round(duration_s / tick)), progress)
-    return rec
+def _remove_created(out: Path, existed: Path) -> None:
+    """Remove the empty folders between `existed` and `out` that this run created."""
+    p = out.parent.absolute()
+    while p != existed and p != p.parent:
+        try:
+            p.rmdir()
+        except OSError:
+            return
+        p = p.parent
 
 
-def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
-    """Resolve the scenario, run it on the chosen backend, write every output."""
-    if request.backend not in BACKENDS:
-        raise ValueError(f"unknown backend '{request.backend}'; choose one of {', '.join(BACKENDS)}")
+# -- the run -----------------------------------------------------------------------------------
+def plan(request: RunRequest) -> RunPlan:
+    """Every check that needs no output: flags, parameters, scenario, nodes, --out, and the
+    backend's own (InputError naming the flag, key or file). Writes nothing."""
+    backend = get_backend(request.backend)
     if request.clock not in CLOCKS:
-        raise ValueError(f"unknown clock '{request.clock}'; choose one of {', '.join(CLOCKS)}")
+        raise InputError(f"--clock {request.clock}: unknown clock; choose one of {', '.join(CLOCKS)}")
+    check_rtf(request.realtime_factor)
     scenario, cfg = resolve(request.scenario, request.overrides)
     duration = request.duration_s if request.duration_s is not None else scenario.duration_s
-    if duration <= 0:
-        raise ValueError(f"--duration must be positive, got {duration}")
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
+        raise InputError(f"--duration must be positive, finite and at most {MAX_DURATION_S:.0e} s; got {duration}")
     nodes = create_nodes(cfg, scenario)  # builds and validates every node before anything starts
-    partial = prepare_out(request.out, request.overwrite)
+    n_ticks = int(round(duration / nodes[0].tick_s))
+    if n_ticks < 1:
+        raise InputError(f"--duration {duration}: shorter than one tick ({nodes[0].tick_s} s)")
+    backend.check(request)
+    check_out(request.out, request.overwrite)
+    return RunPlan(request, backend, scenario, cfg, nodes, duration, n_ticks)
+
+
+def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> None:
+    """failure.json (what happened) and, where the stream allows, timeseries.csv and
+    metrics.json of what ran."""
+    with contextlib.suppress(Exception):
+        stream.close()
+    note: dict[str, Any] = {"failed": True, "error": type(err).__name__, "message": str(err),
+                            "interrupted": isinstance(err, KeyboardInterrupt),
+                            "ticks_recorded": stream.ticks, "t_last_s": stream.t_last}
+    if not isinstance(err, RunError | KeyboardInterrupt):
+        note["traceback"] = traceback.format_exception(err)
+    try:
+        write_metrics(stream.metrics(), partial / "metrics.json")
+        note["metrics"] = "metrics.json (up to the failure)"
+    except Exception:  # nothing recorded yet: failure.json alone
+        note["metrics"] = None
+    (partial / "failure.json").write_text(dump_json(note))
+
+
+def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
+    """Run a planned run: lock --out, write `<out>.partial/`, rename it to `<out>/`."""
+    out = p.request.out
+    existed = _nearest_existing(out.parent)
+    try:
+        with out_lock(out):
+            return _execute_locked(p, progress)
+    except InputError:  # refused (--out in use): leave no folder this run made
+        _remove_created(out, existed)
+        raise
+
+
+def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
+    request, out = p.request, p.request.out
+    partial = prepare_out(out)
+    stream = ResultStream(hard_limits(p.cfg, p.nodes), {port.topic for n in p.nodes for port in n.outputs},
+                          partial / "timeseries.csv")
+    job = BackendJob(request, p.scenario, p.cfg, p.nodes, p.duration_s, p.n_ticks, partial, stream)
     start = time.perf_counter()
     try:
-        if request.backend == "inproc":
-            rec, extra = run_inproc(nodes, cfg, duration, progress), {}
-        else:
-            rec, extra = _run_distributed(request, scenario, cfg, duration, partial, progress)
+        extra = normalise(p.backend.name, p.backend.run(job, progress))
         wall = time.perf_counter() - start
-        ts = Timeseries.from_recorder(rec)
-        metrics = compute_metrics(ts, rec, hard_limits(cfg, nodes))
+        metrics = stream.metrics()
         metrics.update(scenario=request.scenario, backend=request.backend, wall_time_s=wall,
-                       real_time_factor=duration / wall if wall > 0 else None, **extra)
-        if request.backend == "inproc":
-            metrics["nodes"] = {n.name: n.diagnostics() for n in nodes}
-        ts.write_csv(partial / "timeseries.csv")
+                       real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:
             from .plots import plot_kalman, plot_panels
 
-            plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", scenario.description)
+            ts = Timeseries.read_csv(partial / "timeseries.csv")
+            plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", p.scenario.description)
             plot_kalman(ts, partial / "plots" / "kalman.png")
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
+    except BaseException as err:
+        _write_failure(partial, err, stream)
+        if isinstance(err, KeyboardInterrupt):
+            raise RunInterrupted(partial) from None
+        if isinstance(err, RunError):
+            raise RunError(f"{err}\nwhat was recorded is kept in {partial}/ (failure.json)") from None
+        err.add_note(f"vshp: what was recorded is kept in {partial}/ (failure.json)")
         raise
-    finish_out(partial, request.out)
-    return RunResult(request.out, metrics, ts, wall)
+    finish_out(partial, out)
+    return RunResult(out, metrics, wall)
 
 
-def _run_distributed(request: RunRequest, scenario: ScenarioSettings, cfg: Config, duration: float,
-                     partial: Path, progress: Progress | None) -> tuple[Recorder, dict[str, Any]]:
-    """Every node its own process (dds) or an rclpy node; the recorder writes partial/bag,
-    and the tables are derived from that bag."""
-    from .bag import read_messages
-
-    if request.backend == "dds":
-        from .transport.dds.launcher import LaunchError, run_distributed
-
-        try:
-            extra = run_distributed(request, scenario, cfg, duration, partial, progress)
-        except LaunchError as err:
-            raise RunError(str(err)) from None
-    else:
-        from .transport.rclpy_adapter.launcher import LaunchError as RclpyLaunchError
-        from .transport.rclpy_adapter.launcher import run_distributed as run_rclpy
-
-        try:
-            extra = run_rclpy(request, scenario, cfg, duration, partial, progress)
-        except RclpyLaunchError as err:
-            raise RunError(str(err)) from None
-    rec = Recorder()
-    rec.feed(read_messages(partial / "bag"))
-    return rec, extra
+def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
+    """Check the request, run the scenario on the chosen backend, write every output."""
+    return execute(plan(request), progress)

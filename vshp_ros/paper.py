@@ -6,8 +6,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from .orchestrator import RunRequest, run
+from .errors import InputError
+from .orchestrator import RunRequest, execute, plan
 from .plots import plot_kalman, plot_panels
+from .progress import ProgressBar
 
 LOAD_STEPS = {"1 % droop": "load-step-1pct", "4 % droop": "load-step-4pct",
               "ω ∈ [0.85, 1.10]": "load-step-tight-omega"}
@@ -24,18 +26,26 @@ PAPER_SAYS = {
 
 
 def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides: dict[str, Any] | None = None,
-              overwrite: bool = False, quiet: bool = False, duration_s: float | None = None) -> dict[str, Any]:
+              overwrite: bool = False, quiet: bool = False, duration_s: float | None = None,
+              realtime_factor: float = 1.0) -> dict[str, Any]:
     """Run the paper's five cases into out/<scenario>/, draw out/figures/fig6-8 and write
-    out/summary.json and out/summary.md (the numbers beside the paper's)."""
-    from .cli import ProgressBar
-
+    out/summary.json and out/summary.md (the numbers beside the paper's). Every case is
+    checked before the first runs, so bad input leaves nothing behind."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: is a file, not a folder")
+    names = [*LOAD_STEPS.values(), *GEN_TRIP.values()]
+    plans = [plan(RunRequest(scenario=name, out=out / name, backend=backend, clock=clock,
+                             overrides=dict(overrides or {}), overwrite=overwrite, duration_s=duration_s,
+                             realtime_factor=realtime_factor))
+             for name in names]
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    for name in [*LOAD_STEPS.values(), *GEN_TRIP.values()]:
-        progress = None if quiet else ProgressBar(f"{name} ({backend})")
-        req = RunRequest(scenario=name, out=out / name, backend=backend, clock=clock,
-                         overrides=dict(overrides or {}), overwrite=overwrite, duration_s=duration_s)
-        results[name] = run(req, progress)
+    for name, planned in zip(names, plans, strict=True):
+        if quiet:
+            results[name] = execute(planned)
+        else:
+            with ProgressBar(f"{name} ({backend})") as progress:
+                results[name] = execute(planned, progress)
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
     plot_kalman(results["load-step-1pct"].timeseries, figures / "fig6_kalman.png",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 
 from .config import Config
+from .errors import InputError
 from .settings.base import describe
 from .settings.plant import SharedSettings
 
@@ -43,6 +44,6 @@ def parameter_table(only: str | None = None) -> str:
             full = f"{prefix}.{key}" if prefix else key
             lines.append(f"  {full:44s} = {value!s:18s} {unit:8s} {source:10s} {doc}")
     if only and not lines:
-        raise ValueError(f"no parameter section '{only}'; known: {', '.join(s for s, _, _ in sections)}")
+        raise InputError(f"no parameter section '{only}'; known: {', '.join(s for s, _, _ in sections)}")
     return "\n".join(lines)
 

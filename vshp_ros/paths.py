@@ -10,6 +10,8 @@ import os
 import sys
 from pathlib import Path
 
+from .errors import InputError
+
 _REPO = Path(__file__).resolve().parents[1]
 
 
@@ -25,13 +27,16 @@ def config_dir() -> Path:
     """The folder holding the parameter YAML files and scenarios/."""
     env = os.environ.get("VSHP_CONFIG_DIR")
     if env:
+        if not Path(env).is_dir():
+            raise InputError(f"VSHP_CONFIG_DIR={env}: no such folder (it should hold the parameter "
+                             "YAML files and scenarios/)")
         return Path(env)
     if (_REPO / "config" / "scenarios").is_dir():
         return _REPO / "config"
     for share in _share_candidates():
         if (share / "config").is_dir():
             return share / "config"
-    raise FileNotFoundError("vshp_ros config/ folder not found; set VSHP_CONFIG_DIR")
+    raise InputError("vshp_ros config/ folder not found; set VSHP_CONFIG_DIR")
 
 
 def msg_dir() -> Path:

@@ -1,17 +1,21 @@
 """Turn the message stream of a run into timeseries.csv and metrics.json.
 
-The recorder only keeps messages; the table is aligned afterwards (newest message of each
-topic stamped at or before each plant tick), so the same code serves an in-process run and a
-bag read back from disk.
+`ResultStream` takes the messages as a run publishes them (or a recorded run's, sorted by
+stamp) and aligns each plant tick with the newest message of every other topic stamped at or
+before it; it writes the rows to timeseries.csv in chunks and computes the metrics as it goes,
+so a long run keeps flat memory and the same code serves an in-process run and a bag read
+back from disk. `Recorder` keeps every message (for a bag read back, and for tests).
 """
 
 from __future__ import annotations
 
 import csv
+import heapq
 import json
 import math
+from array import array
 from collections import defaultdict
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +23,7 @@ import numpy as np
 
 from . import messages as m
 from .nodes import base as topics
-from .stats import summary
+from .stats import Samples, summary
 
 # PlantState fields written to timeseries.csv, in this order, after t.
 STATE_COLUMNS = ("delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega",
@@ -147,59 +151,251 @@ def _fmt(v: Any) -> str:
     return repr(v)
 
 
-def compute_metrics(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, Any]:
-    """Extremes, the paper's numbers, hard-constraint violations, slack use, KF errors and
-    MPC timing. `limits`: g_ref_min, g_ref_max, g_ref_rate_max_per_s, p_g_min, p_g_max."""
-    t = ts.t
-    out: dict[str, Any] = {"duration_s": float(t[-1] - t[0]), "ticks": len(t)}
-    out["extremes"] = {
-        name: {"min": float(np.min(ts[name])), "max": float(np.max(ts[name])), "final": float(ts[name][-1]),
-               "t_min": float(t[np.argmin(ts[name])]), "t_max": float(t[np.argmax(ts[name])])}
-        for name in STATE_COLUMNS
-    }
-    p_g0 = float(ts["p_g"][0])
-    out["paper"] = {
-        "peak_abs_delta_f_pct": float(np.max(np.abs(ts["delta_f"])) * 100),
-        "t_peak_abs_delta_f_s": float(t[np.argmax(np.abs(ts["delta_f"]))]),
-        "p_g_change_at_2s": ts.at("p_g", t[0] + 2.0) - p_g0,
-        "h_st_max": float(np.max(ts["h_st"])),
-        "h_st_min": float(np.min(ts["h_st"])),
-        "omega_min": float(np.min(ts["omega"])),
-        "omega_max": float(np.max(ts["omega"])),
-        "q_min": float(np.min(ts["q"])),
-        "g_min": float(np.min(ts["g"])),
-        "g_max": float(np.max(ts["g"])),
-    }
-    out["violations"] = _violations(ts, rec, limits)
-    diag = rec.topics.get(topics.MPC_DIAGNOSTICS, [])
-    if diag:
-        statuses = [f["status"] for _, f in diag]
-        out["mpc"] = {
-            "steps": len(diag),
-            "failures": sum(1 for s in statuses if s != "solved"),
-            "statuses": {s: statuses.count(s) for s in sorted(set(statuses))},
-            "solve_time_ms": summary([f["solve_time_ms"] for _, f in diag]),
-            "step_time_ms": summary([f["step_time_ms"] for _, f in diag]),
-            "iterations_max": int(max(f["iterations"] for _, f in diag)),
-            "slack_max": {k: float(max(f[f"slack_{k}"] for _, f in diag)) for k in ("q", "h_st", "omega")},
+#: rows buffered before they are written to timeseries.csv and folded into the metrics
+CHUNK_ROWS = 2000
+#: timeseries columns kept whole for `_violations` (8 bytes a tick each; everything else streams)
+KEPT_COLUMNS = ("t", "p_g", "g")
+#: message fields kept whole for `_violations`, per topic (a setpoint is 5 Hz with the MPC)
+KEPT_FIELDS = {topics.SETPOINTS: ("g_ref", "p_g_ref")}
+_NUMERIC_STATE = STATE_COLUMNS
+
+
+class _Extreme:
+    """Running min and max of one column with the time of each (first occurrence; a NaN
+    wins, as with numpy's min and argmin), and the final value."""
+
+    def __init__(self) -> None:
+        self.min = self.max = self.final = math.nan
+        self.t_min = self.t_max = math.nan
+        self.seen = False
+
+    def update(self, t: np.ndarray, v: np.ndarray) -> None:
+        i, j = int(np.argmin(v)), int(np.argmax(v))
+        lo, hi = float(v[i]), float(v[j])
+        if not self.seen or (not math.isnan(self.min) and (math.isnan(lo) or lo < self.min)):
+            self.min, self.t_min = lo, float(t[i])
+        if not self.seen or (not math.isnan(self.max) and (math.isnan(hi) or hi > self.max)):
+            self.max, self.t_max = hi, float(t[j])
+        self.final = float(v[-1])
+        self.seen = True
+
+    def as_dict(self) -> dict[str, float]:
+        return {"min": self.min, "max": self.max, "final": self.final, "t_min": self.t_min, "t_max": self.t_max}
+
+
+class _Kept:
+    """Compact whole-run storage of a few fields of one topic: stamps and float columns."""
+
+    def __init__(self, fields: Sequence[str]):
+        self.stamps = array("q")
+        self.fields = {f: array("d") for f in fields}
+
+    def add(self, stamp: int, values: Mapping[str, Any]) -> None:
+        self.stamps.append(stamp)
+        for f, col in self.fields.items():
+            col.append(float(values[f]))
+
+    def messages(self) -> list[tuple[int, dict[str, float]]]:
+        names = list(self.fields)
+        return [(s, dict(zip(names, row, strict=True)))
+                for s, *row in zip(self.stamps, *self.fields.values(), strict=True)]
+
+
+class _KeptRecorder:
+    """What `_violations` reads from a Recorder (`topics`), rebuilt from the kept fields."""
+
+    def __init__(self, kept: Mapping[str, _Kept]):
+        self.topics = {topic: k.messages() for topic, k in kept.items() if len(k.stamps)}
+
+
+class ResultStream:
+    """A run's messages in, timeseries.csv and the metrics out, in bounded memory.
+
+    Feed it every message in time order with the plant's first at each stamp (the lockstep
+    runtime's order; `feed_recorder` sorts a recorded run so). A row of timeseries.csv is the
+    plant state at one tick with the newest message of every other topic stamped at or before
+    it; rows are written in chunks of CHUNK_ROWS and folded into running extremes, so memory
+    does not grow with the run, except KEPT_COLUMNS and KEPT_FIELDS (a few bytes a tick) and
+    the summaries' bounded windows (stats.Samples).
+
+    `columns_of`: topics whose columns timeseries.csv has (ESTIMATE_COLUMNS from other topics
+    appear only if their topic is produced in the run). `csv_path` None: metrics only.
+    """
+
+    def __init__(self, limits: Mapping[str, float], produced: Iterable[str], csv_path: Path | None = None):
+        self.limits = limits
+        produced = set(produced)
+        self.estimates = {c: tf for c, tf in ESTIMATE_COLUMNS.items() if tf[0] in produced}
+        self.columns = ["t", *STATE_COLUMNS, *self.estimates]
+        self._latest: dict[str, dict[str, Any]] = {}
+        self._pending: tuple[int, dict[str, Any]] | None = None
+        self._rows: list[list[Any]] = []
+        self._file = open(csv_path, "w", newline="") if csv_path is not None else None  # noqa: SIM115
+        self._csv = csv.writer(self._file) if self._file is not None else None
+        if self._csv is not None:
+            self._csv.writerow(self.columns)
+        self.ticks = 0
+        self.t0: float | None = None
+        self.t_last: float | None = None
+        self.p_g0 = math.nan
+        self.p_g_at_2s = math.nan
+        self.peak_df, self.t_peak_df = -1.0, math.nan
+        self.extremes = {name: _Extreme() for name in STATE_COLUMNS}
+        self.kept_cols = {c: array("d") for c in KEPT_COLUMNS}
+        self.kept = {topic: _Kept(fields) for topic, fields in KEPT_FIELDS.items()}
+        self.events: list[dict[str, Any]] = []
+        self.mpc_steps = 0
+        self.mpc_statuses: dict[str, int] = {}
+        self.mpc_solve_ms, self.mpc_step_ms = Samples(), Samples()
+        self.mpc_iterations_max = 0
+        self.mpc_slack_max = {k: -math.inf for k in ("q", "h_st", "omega")}
+        self._truth: tuple[int, dict[str, Any]] | None = None
+        self.kf_sq = {s: 0.0 for s in KF_STATES}
+        self.kf_n = 0
+        self.closed = False
+
+    # -- in ------------------------------------------------------------------------------------
+    def __call__(self, topic: str, msg: Any) -> None:
+        """A runtime's recorder callback: one message as published."""
+        if topic != topics.CLOCK:
+            self.message(topic, m.stamp_ns(msg), _scalars(msg))
+
+    def message(self, topic: str, stamp: int, fields: dict[str, Any]) -> None:
+        if topic == topics.STATE:
+            self._row_done()
+            self._pending = (stamp, fields)
+            self._truth = (stamp, fields)
+            return
+        self._latest[topic] = fields
+        if topic in self.kept:
+            self.kept[topic].add(stamp, fields)
+        if topic == topics.EVENTS:
+            self.events.append({"t": stamp * 1e-9, **fields})
+        elif topic == topics.MPC_DIAGNOSTICS:
+            self._mpc(fields)
+        elif topic == topics.KALMAN and self._truth is not None and self._truth[0] == stamp:
+            truth = self._truth[1]
+            for s in KF_STATES:
+                self.kf_sq[s] += (fields[s] - truth[s]) ** 2
+            self.kf_n += 1
+
+    def feed_recorder(self, rec: Recorder) -> None:
+        """Every message a Recorder holds, in stamp order (the plant's first at each stamp)."""
+        rank = {topics.STATE: 0}
+        streams = [[(s, rank.get(topic, 1), i, topic, f) for i, (s, f) in enumerate(sorted(msgs, key=lambda x: x[0]))]
+                   for topic, msgs in rec.topics.items()]
+        for s, _, _, topic, f in heapq.merge(*streams):
+            self.message(topic, s, f)
+
+    def _mpc(self, f: Mapping[str, Any]) -> None:
+        self.mpc_steps += 1
+        self.mpc_statuses[f["status"]] = self.mpc_statuses.get(f["status"], 0) + 1
+        self.mpc_solve_ms.append(f["solve_time_ms"])
+        self.mpc_step_ms.append(f["step_time_ms"])
+        self.mpc_iterations_max = max(self.mpc_iterations_max, int(f["iterations"]))
+        for k in self.mpc_slack_max:
+            self.mpc_slack_max[k] = max(self.mpc_slack_max[k], float(f[f"slack_{k}"]))
+
+    def _row_done(self) -> None:
+        if self._pending is None:
+            return
+        stamp, state = self._pending
+        self._pending = None
+        row: list[Any] = [stamp * 1e-9, *(state[c] for c in STATE_COLUMNS)]
+        for topic, field in self.estimates.values():
+            f = self._latest.get(topic)
+            row.append(f[field] if f is not None else None)
+        self._rows.append(row)
+        if len(self._rows) >= CHUNK_ROWS:
+            self._flush()
+
+    def _flush(self) -> None:
+        rows, self._rows = self._rows, []
+        if not rows:
+            return
+        if self._csv is not None:
+            self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
+            self._file.flush()
+        n_state = 1 + len(STATE_COLUMNS)
+        block = np.array([r[:n_state] for r in rows], dtype=float)
+        t = block[:, 0]
+        if self.t0 is None:
+            self.t0, self.p_g0 = float(t[0]), float(block[0, 1 + STATE_COLUMNS.index("p_g")])
+        self.t_last = float(t[-1])
+        self.ticks += len(rows)
+        for j, name in enumerate(STATE_COLUMNS, start=1):
+            self.extremes[name].update(t, block[:, j])
+        for name in KEPT_COLUMNS:
+            self.kept_cols[name].extend(t if name == "t" else block[:, 1 + STATE_COLUMNS.index(name)])
+        df = np.abs(block[:, 1 + STATE_COLUMNS.index("delta_f")])
+        i = int(np.argmax(df))
+        if float(df[i]) > self.peak_df or math.isnan(df[i]):
+            self.peak_df, self.t_peak_df = float(df[i]), float(t[i])
+        upto = np.nonzero(t <= self.t0 + 2.0 + 1e-9)[0]  # ts.at(): the last row at or before t0 + 2 s
+        if upto.size:
+            self.p_g_at_2s = float(block[upto[-1], 1 + STATE_COLUMNS.index("p_g")])
+
+    def close(self) -> None:
+        """Write the last rows and close timeseries.csv (also after a failed run: it then holds
+        every tick up to the failure)."""
+        if self.closed:
+            return
+        self._row_done()
+        self._flush()
+        if self._file is not None:
+            self._file.close()
+        self.closed = True
+
+    # -- out -----------------------------------------------------------------------------------
+    def metrics(self) -> dict[str, Any]:
+        """Extremes, the paper's numbers, hard-constraint violations, slack use, KF errors and
+        MPC timing (the schema of metrics.json)."""
+        self.close()
+        if not self.ticks:
+            raise ValueError("no PlantState messages were recorded")
+        ex = {name: e.as_dict() for name, e in self.extremes.items()}
+        out: dict[str, Any] = {"duration_s": self.t_last - self.t0, "ticks": self.ticks, "extremes": ex}
+        out["paper"] = {
+            "peak_abs_delta_f_pct": self.peak_df * 100,
+            "t_peak_abs_delta_f_s": self.t_peak_df,
+            "p_g_change_at_2s": self.p_g_at_2s - self.p_g0,
+            "h_st_max": ex["h_st"]["max"], "h_st_min": ex["h_st"]["min"],
+            "omega_min": ex["omega"]["min"], "omega_max": ex["omega"]["max"],
+            "q_min": ex["q"]["min"], "g_min": ex["g"]["min"], "g_max": ex["g"]["max"],
         }
-    kf = kalman_rmse(rec)
-    if kf:
-        out["kalman_rmse"] = kf
-    out["events"] = rec.events
-    return out
+        kept_ts = Timeseries({c: np.frombuffer(col, dtype=float) for c, col in self.kept_cols.items()})
+        out["violations"] = _violations(kept_ts, _KeptRecorder(self.kept), self.limits)
+        if self.mpc_steps:
+            st = self.mpc_statuses
+            failed = sum(n for s, n in st.items() if s.startswith("fallback_") and s != "fallback_stale")
+            out["mpc"] = {
+                "steps": self.mpc_steps,
+                # the solver returned no solution (the controller's own `failures` count)
+                "failures": failed,
+                # steps whose setpoint is not a fresh, in-time solution: failures, late, stale
+                "not_solved": sum(n for s, n in st.items() if s != "solved"),
+                "statuses": dict(sorted(st.items())),
+                "solve_time_ms": summary(self.mpc_solve_ms),
+                "step_time_ms": summary(self.mpc_step_ms),
+                "iterations_max": self.mpc_iterations_max,
+                "slack_max": dict(self.mpc_slack_max),
+            }
+        if self.kf_n:
+            out["kalman_rmse"] = {s: math.sqrt(self.kf_sq[s] / self.kf_n) for s in KF_STATES}
+        out["events"] = self.events
+        return out
 
 
-def kalman_rmse(rec: Recorder) -> dict[str, float]:
-    """RMS error of each Kalman estimate against the true state at the estimate's own stamp
-    (the filter runs every 20 ms; holding its output over the 10 ms ticks would add its lag)."""
-    estimates = rec.topics.get(topics.KALMAN, [])
-    truth = {stamp: f for stamp, f in rec.topics.get(topics.STATE, [])}
-    pairs = [(f, truth[s]) for s, f in estimates if s in truth]
-    if not pairs:
-        return {}
-    return {s: float(np.sqrt(np.mean([(e[s] - x[s]) ** 2 for e, x in pairs]))) for s in KF_STATES}
+def compute_metrics(rec: Recorder, limits: Mapping[str, float], csv_path: Path | None = None) -> dict[str, Any]:
+    """metrics.json of a recorded run (a bag read back), through the same ResultStream as a
+    live run; also writes timeseries.csv to `csv_path` if given."""
+    stream = ResultStream(limits, [t for t, msgs in rec.topics.items() if msgs], csv_path)
+    stream.feed_recorder(rec)
+    return stream.metrics()
 
+
+def _fmt_cell(v: Any) -> str:
+    return "" if v is None else _fmt(v)
 
 def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> dict[str, float]:
     """Amount by which each hard constraint was exceeded (0 = never)."""
@@ -225,8 +421,29 @@ def _violations(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) -> d
     return v
 
 
+def json_safe(o: Any) -> Any:
+    """`o` with every non-finite float as None and numpy values as Python ones, so that
+    json.dumps(allow_nan=False) writes valid JSON (never a bare NaN or Infinity)."""
+    if isinstance(o, Mapping):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [json_safe(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return json_safe(o.tolist())
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def dump_json(data: Any) -> str:
+    """Valid JSON text of `data` (non-finite floats as null)."""
+    return json.dumps(json_safe(data), indent=2, allow_nan=False, default=_json_default) + "\n"
+
+
 def write_metrics(metrics: Mapping[str, Any], path: Path) -> None:
-    path.write_text(json.dumps(metrics, indent=2, default=_json_default) + "\n")
+    path.write_text(dump_json(metrics))
 
 
 def _json_default(o: Any) -> Any:

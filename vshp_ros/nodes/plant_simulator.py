@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 
 from .. import messages as m
+from ..errors import InputError, NumericalInstability
 from ..models.optimal_speed import optimal_speed
-from ..models.plant import ANGLE, DELTA_F, H_ST, OMEGA, Q_HR, G, PlantModel, Q
+from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, Q_HR, STATE_NAMES, G, PlantModel, Q
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from ..settings.scenario import EventSettings
@@ -37,8 +38,29 @@ def period_ticks(period_s: float, tick_s: float) -> int:
     """A node period as a whole number of base ticks (DESIGN.md §2)."""
     n = round(period_s / tick_s)
     if n < 1 or abs(n * tick_s - period_s) > 1e-9:
-        raise ValueError(f"period {period_s} s is not a whole multiple of the {tick_s} s tick")
+        raise InputError(f"period {period_s} s is not a whole multiple of the {tick_s} s tick")
     return n
+
+
+GOVERNOR_STATE_NAMES = ("z", "gate", "w")  # models/grid.py governor_rates: lead-lag, gate, water column
+
+
+def state_name(model: PlantModel, i: int) -> str:
+    """The name of state x[i]: a plant state, or `grid.<unit>.<governor state>`."""
+    if i < N_PLANT:
+        return STATE_NAMES[i]
+    unit, k = divmod(i - N_PLANT, len(GOVERNOR_STATE_NAMES))
+    return f"grid.{model.network.units[unit].name}.{GOVERNOR_STATE_NAMES[k]}"
+
+
+def check_finite(model: PlantModel, t: float, x: Sequence[float], p_g: float) -> None:
+    """Stop a numerically unstable run at the first non-finite state (both transports call it
+    through PlantSimulator.step): raises NumericalInstability naming the state and the time."""
+    for i, v in enumerate(x):
+        if not math.isfinite(v):
+            raise NumericalInstability(state_name(model, i), t, v)
+    if not math.isfinite(p_g):
+        raise NumericalInstability("p_g", t, p_g)
 
 
 class PlantSimulator(Node):
@@ -98,13 +120,19 @@ class PlantSimulator(Node):
         return fired
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
-        if self.t_last is not None:
-            self.x, self.p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
-                                                  t - self.t_last, self.own.substeps)
-        self.t_last = t
-        fired = self._apply_events(t)
-        self._apply_commands(inputs)
-        return self.publish(t, fired)
+        try:
+            if self.t_last is not None:
+                x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
+                                            t - self.t_last, self.own.substeps)
+                check_finite(self.model, t, x, p_g)
+                self.x, self.p_g = x, p_g
+            self.t_last = t
+            fired = self._apply_events(t)
+            self._apply_commands(inputs)
+            return self.publish(t, fired)
+        except (OverflowError, ZeroDivisionError, FloatingPointError) as err:  # the step before was finite
+            worst = max(range(len(self.x)), key=lambda i: abs(self.x[i]))
+            raise NumericalInstability(state_name(self.model, worst), t, float("inf")) from err
 
     def publish(self, t: float, fired: list[Any]) -> dict[str, Any]:
         x, p = self.x, self.shared.plant

@@ -8,6 +8,7 @@ from __future__ import annotations
 import importlib
 
 from ..config import Config
+from ..errors import InputError
 from ..settings.scenario import ScenarioSettings
 from .base import Node
 
@@ -25,7 +26,7 @@ def node_names(scenario: ScenarioSettings) -> list[str]:
 
 def create_node(name: str, cfg: Config, scenario: ScenarioSettings) -> Node:
     if name not in ALL_NODES:
-        raise ValueError(f"unknown node '{name}'; known: {', '.join(ALL_NODES)}")
+        raise InputError(f"unknown node '{name}'; known: {', '.join(ALL_NODES)}")
     return importlib.import_module(f"{__package__}.{name}").create(cfg, scenario)
 
 

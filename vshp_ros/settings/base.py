@@ -13,8 +13,10 @@ import typing
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from ..errors import InputError
 
-class SettingsError(ValueError):
+
+class SettingsError(InputError):
     """A configuration value is missing, unknown, of the wrong type or out of range."""
 
     def __init__(self, key: str, problem: str, origin: str = ""):

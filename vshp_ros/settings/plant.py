@@ -136,6 +136,9 @@ class GridSettings:
     d_l: float = param("load damping D_l on the grid base", lo=0)
     governor: GovernorSettings
     units: dict[str, UnitSettings]
+    load_buses: tuple[str, ...] = param("buses where a scenario's load_step may act (the centre-of-inertia "
+                                        "model adds every load change to one balance)", unit="-",
+                                        source="Kundur")
 
     def __post_init__(self) -> None:
         total = sum(u.s_mva for u in self.units.values())

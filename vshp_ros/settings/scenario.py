@@ -6,6 +6,10 @@ from dataclasses import dataclass
 
 from .base import SettingsError, param
 
+#: longest run accepted (about 116 days of simulated time; 1e9 ticks of 10 ms): longer is a typo,
+#: and an infinite or NaN duration is never meant
+MAX_DURATION_S = 1e7
+
 
 @dataclass(frozen=True)
 class EventSettings:
@@ -20,7 +24,7 @@ class EventSettings:
 @dataclass(frozen=True)
 class ScenarioSettings:
     description: str = param("one line for `vshp scenarios`", unit="-")
-    duration_s: float = param("simulated time", unit="s", lo=0, lo_open=True)
+    duration_s: float = param("simulated time", unit="s", lo=0, lo_open=True, hi=MAX_DURATION_S)
     controller: str = param("turbine controller", unit="-", choices=("mpc", "pid", "none"))
     parameters: dict[str, object] = param("parameter overrides, dotted keys", unit="-")
     events: tuple[EventSettings, ...] = param("disturbances, in time order", unit="-")

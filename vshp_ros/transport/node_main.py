@@ -22,6 +22,7 @@ import ctypes
 import gc
 import json
 import logging
+import math
 import signal
 import sys
 import threading
@@ -30,12 +31,14 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+from ..errors import InputError
+from ..exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+
 log = logging.getLogger("vshp_ros.node")
 
 
-class UsageError(Exception):
-    pass
+class UsageError(InputError):
+    """Bad input to `vshp node` (exit 2)."""
 
 
 def parser() -> argparse.ArgumentParser:
@@ -81,7 +84,7 @@ def _status(line: str) -> None:
 
 
 def _load(args: argparse.Namespace) -> tuple[Any, Any]:
-    from ..config import Config, ConfigError, load_scenario, resolve
+    from ..config import Config, ConfigError, check_events, load_scenario, resolve
     from ..settings.base import SettingsError
 
     try:
@@ -92,6 +95,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
             scenario = load_scenario(args.scenario)
             cfg = Config()
             cfg.add_file(path)
+            check_events(scenario, cfg.shared(), f"scenario {args.scenario}")
         else:
             scenario, cfg = resolve(args.scenario)
     except (ConfigError, SettingsError) as err:
@@ -103,6 +107,7 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
     """The node, the run's schedule and the number of ticks."""
     from ..nodes.registry import ALL_NODES, create_node, node_names
     from ..settings.base import SettingsError
+    from ..settings.scenario import MAX_DURATION_S
     from .schedule import Schedule
 
     if args.name not in ALL_NODES:
@@ -111,7 +116,16 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
     try:
         node = create_node(args.name, cfg, scenario)
         if args.schedule:
-            schedule = Schedule.read(Path(args.schedule))
+            path = Path(args.schedule)
+            try:
+                schedule = Schedule.read(path)
+            except FileNotFoundError:
+                raise UsageError(f"--schedule {path}: no such file") from None
+            except (OSError, UnicodeDecodeError) as err:
+                raise UsageError(f"--schedule {path}: cannot be read: {err}") from None
+            except (ValueError, KeyError, TypeError, IndexError) as err:
+                raise UsageError(f"--schedule {path}: not a schedule written by `vshp run` "
+                                 f"({type(err).__name__}: {err})") from None
         else:
             names = node_names(scenario)
             others = [node if n == args.name else create_node(n, cfg, scenario) for n in names]
@@ -122,8 +136,8 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
         log.warning("%s is not part of scenario '%s' (%s); it runs on its own",
                     args.name, args.scenario, ", ".join(s.name for s in schedule.nodes))
     duration = args.duration if args.duration is not None else scenario.duration_s
-    if not duration > 0:
-        raise UsageError(f"--duration must be positive, got {duration}")
+    if not (math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
+        raise UsageError(f"--duration must be positive, finite and at most {MAX_DURATION_S:.0e} s; got {duration}")
     return node, schedule, int(round(duration / schedule.tick_s))
 
 
@@ -140,6 +154,7 @@ def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
 
 
 def run_dds(args: argparse.Namespace) -> int:
+    from .backend import check_rtf
     from .dds.clocks import run_realtime, run_sync
     from .dds.participant import domain_id_from_env
     from .dds.runner import NodeRunner
@@ -148,8 +163,7 @@ def run_dds(args: argparse.Namespace) -> int:
         domain_id_from_env()
     except ValueError as err:
         raise UsageError(str(err)) from None
-    if not args.rtf > 0:
-        raise UsageError(f"--rtf must be positive, got {args.rtf}")
+    check_rtf(args.rtf)
     node, schedule, n_ticks = _build(args)
     runner = NodeRunner(node, schedule, args.clock, expect_recorder=args.expect_recorder,
                         sync_timeout_s=args.sync_timeout)
@@ -215,15 +229,17 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
                         format=f"[%(levelname)s] {args.name}: %(message)s", stream=sys.stderr,
                         force=True)
+    from .backend import get_backend
+
     try:
-        if args.backend == "rclpy":
-            raise UsageError("rclpy nodes run with `ros2 run vshp_ros NAME --ros-args --params-file FILE`")
-        if args.backend != "dds":
-            raise UsageError(f"unknown backend '{args.backend}'; choose dds")
+        backend = get_backend(args.backend)
+        node_main = getattr(backend, "node_main", None)
+        if node_main is None:
+            raise UsageError(f"--backend {args.backend}: {backend.node_hint}")
         if args.control == "stdin":
             _die_with_parent()
-        return run_dds(args)
-    except UsageError as err:
+        return node_main(args)
+    except InputError as err:
         print(f"vshp node: error: {err}", file=sys.stderr)
         return EXIT_USAGE
 
