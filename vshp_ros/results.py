@@ -276,7 +276,8 @@ class ResultStream:
         elif topic == topics.KALMAN and self._truth is not None and self._truth[0] == stamp:
             truth = self._truth[1]
             for s in KF_STATES:
-                self.kf_sq[s] += (fields[s] - truth[s]) ** 2
+                d = fields[s] - truth[s]
+                self.kf_sq[s] += d * d  # inf, not OverflowError, for a diverged run
             self.kf_n += 1
 
     def feed_recorder(self, rec: Recorder) -> None:

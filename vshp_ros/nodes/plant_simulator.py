@@ -121,15 +121,16 @@ class PlantSimulator(Node):
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         try:
-            if self.t_last is not None:
-                x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
-                                            t - self.t_last, self.own.substeps)
-                check_finite(self.model, t, x, p_g)
-                self.x, self.p_g = x, p_g
-            self.t_last = t
-            fired = self._apply_events(t)
-            self._apply_commands(inputs)
-            return self.publish(t, fired)
+            with np.errstate(over="ignore", invalid="ignore"):  # check_finite says it once, clearly
+                if self.t_last is not None:
+                    x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd,
+                                                t - self.t_last, self.own.substeps)
+                    check_finite(self.model, t, x, p_g)
+                    self.x, self.p_g = x, p_g
+                self.t_last = t
+                fired = self._apply_events(t)
+                self._apply_commands(inputs)
+                return self.publish(t, fired)
         except (OverflowError, ZeroDivisionError, FloatingPointError) as err:  # the step before was finite
             worst = max(range(len(self.x)), key=lambda i: abs(self.x[i]))
             raise NumericalInstability(state_name(self.model, worst), t, float("inf")) from err
