@@ -12,9 +12,8 @@ from __future__ import annotations
 import importlib.util
 import sys
 
+from ..exitcodes import EXIT_NO_ROS
 from ..nodes.registry import ALL_NODES
-
-EXIT_NO_ROS = 3
 
 
 def _no_ros(name: str) -> str | None:
