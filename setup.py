@@ -38,6 +38,7 @@ setup(
         "PyYAML>=6.0",
         "matplotlib>=3.6",
         "rosbags>=0.10",
+        "rich>=13",
         "cyclonedds>=0.10.5",
     ],
     extras_require={
