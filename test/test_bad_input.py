@@ -178,6 +178,17 @@ def test_an_unstable_run_stops_at_the_first_non_finite_state(tmp_path):
     assert res.returncode == 1 and "Traceback" not in res.stderr and "became" in res.stderr, res.stderr
 
 
+def test_an_unstable_dds_run_is_stopped_by_the_plant_with_the_same_message(tmp_path):
+    from test_dds_support import dds_env
+
+    res = vshp("run", "load-step-1pct", "--backend", "dds", "--out", str(tmp_path / "run"), "--duration", "2",
+               "-q", "--set", "grid.governor.t_g_s=1.0e-9", env=dds_env())
+    assert res.returncode == 1, res.stderr
+    assert "Traceback" not in res.stderr, res.stderr
+    assert "plant_simulator" in res.stderr and "'delta_f' became nan at t = 0.0" in res.stderr, res.stderr
+    assert not (tmp_path / "run").exists()
+
+
 def test_metrics_json_is_valid_json_with_null_for_non_finite(tmp_path):
     from vshp_ros.results import write_metrics
 

@@ -15,6 +15,7 @@ The orchestrator, `vshp run` and `vshp node` use only this module to choose a ba
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import math
 import os
@@ -167,6 +168,16 @@ def check_cyclonedds_uri(env: dict[str, str] | None = None) -> None:
             raise InputError(f"CYCLONEDDS_URI={uri}: {path} is not valid XML: {err}") from None
 
 
+def feed_kept_bag(job: BackendJob) -> None:
+    """After a failed distributed run: whatever the bag holds into the sink, so that the kept
+    folder also has timeseries.csv and metrics.json up to the failure (nothing if the bag
+    cannot be read)."""
+    if not (job.partial / "bag").exists():
+        return
+    with contextlib.suppress(Exception):
+        feed_bag(job)
+
+
 def feed_bag(job: BackendJob) -> None:
     """The run's messages, read back from `job.partial/bag`, into the job's sink."""
     from ..bag import read_messages
@@ -193,6 +204,7 @@ class DdsBackend:
         try:
             extra = run_distributed(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
         except LaunchError as err:
+            feed_kept_bag(job)
             raise RunError(str(err)) from None
         feed_bag(job)
         return extra
@@ -229,6 +241,7 @@ class RclpyBackend:
         try:
             extra = run_distributed(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
         except LaunchError as err:
+            feed_kept_bag(job)
             raise RunError(str(err)) from None
         feed_bag(job)
         return extra

@@ -31,7 +31,7 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-from ..errors import InputError
+from ..errors import InputError, RunError
 from ..exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
 
 log = logging.getLogger("vshp_ros.node")
@@ -209,6 +209,10 @@ def run_dds(args: argparse.Namespace) -> int:
                 runner.completed = run_realtime(runner, n_ticks, t0[0], args.rtf)
             report["wall_s"] = time.perf_counter() - start
             runner.flush()
+    except RunError as err:  # a stated failure (e.g. a non-finite plant state): the message says it all
+        log.error("%s failed: %s", node.name, err)
+        report["error"] = f"{type(err).__name__}: {err}"
+        status = EXIT_FAILED
     except Exception as err:  # a failing node says what failed; the launcher shows this log
         log.error("%s failed: %s\n%s", node.name, err, traceback.format_exc())
         report["error"] = f"{type(err).__name__}: {err}"
