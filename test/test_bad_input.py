@@ -218,7 +218,8 @@ def test_a_second_run_into_an_out_in_use_is_refused_and_a_stale_lock_is_taken_ov
     assert (out / "metrics.json").exists() and not lock.exists()
 
 
-def test_an_interrupted_run_keeps_its_folder(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_run_keeps_its_folder(tmp_path, sig):
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--out", str(out),
                              "-q", "--no-plots", "--duration", "600"], stderr=subprocess.PIPE, text=True)
@@ -228,7 +229,7 @@ def test_an_interrupted_run_keeps_its_folder(tmp_path):
         while not (csv_path.exists() and csv_path.stat().st_size > 0) and time.monotonic() < deadline:
             time.sleep(0.2)
         time.sleep(1.0)
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -34,8 +35,19 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _sigterm_interrupts() -> None:
+    """SIGTERM stops a run as Ctrl-C does: the run keeps its folder and says where."""
+
+    def handler(signum: int, _frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    signal.signal(signal.SIGTERM, handler)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from .orchestrator import RunRequest, execute, plan
+
+    _sigterm_interrupts()
 
     if args.scenario == "paper":
         from .paper import run_paper
