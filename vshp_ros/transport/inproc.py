@@ -1,4 +1,4 @@
-"""In-process lockstep runtime (DESIGN.md §4): all nodes in one process, one loop,
+"""In-process lockstep runtime (docs/architecture.md §4): all nodes in one process, one loop,
 deterministic. At tick k the nodes due step in dataflow order, each with the newest inputs;
 a node later in the order therefore sees this tick's outputs of those before it.
 """
