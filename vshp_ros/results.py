@@ -98,6 +98,8 @@ class Timeseries:
 
     @classmethod
     def from_recorder(cls, rec: Recorder) -> Timeseries:
+        """The table aligned at once from every recorded message (numpy searchsorted): the
+        reference ResultStream's streamed rows are checked against."""
         states = rec.topics.get(topics.STATE, [])
         if not states:
             raise ValueError("no PlantState messages were recorded")
@@ -131,15 +133,6 @@ class Timeseries:
             except ValueError:
                 cols[name] = values
         return cls(cols)
-
-    def write_csv(self, path: Path) -> None:
-        names = list(self.cols)
-        with open(path, "w", newline="") as f:
-            w = csv.writer(f)
-            w.writerow(names)
-            columns = [self.cols[n] for n in names]
-            for i in range(len(self.t)):
-                w.writerow([_fmt(c[i]) for c in columns])
 
 
 def _fmt(v: Any) -> str:

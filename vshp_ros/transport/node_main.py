@@ -106,7 +106,6 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
 def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
     """The node, the run's schedule and the number of ticks."""
     from ..nodes.registry import ALL_NODES, create_node, node_names
-    from ..settings.base import SettingsError
     from ..settings.scenario import MAX_DURATION_S
     from .schedule import Schedule
 
@@ -130,7 +129,7 @@ def _build(args: argparse.Namespace) -> tuple[Any, Any, int]:
             names = node_names(scenario)
             others = [node if n == args.name else create_node(n, cfg, scenario) for n in names]
             schedule = Schedule.from_nodes(others, node.tick_s)
-    except (SettingsError, ValueError) as err:
+    except InputError as err:  # SettingsError, ConfigError: a parameter or file, named
         raise UsageError(str(err)) from None
     if not any(s.name == args.name for s in schedule.nodes):
         log.warning("%s is not part of scenario '%s' (%s); it runs on its own",
