@@ -221,7 +221,9 @@ def run_dds(args: argparse.Namespace) -> int:
         report["n_ticks"] = n_ticks
         runner.close()
         if args.report:
-            Path(args.report).write_text(json.dumps(report, indent=1, default=float))
+            from ..results import json_safe  # valid JSON: a non-finite number is null
+
+            Path(args.report).write_text(json.dumps(json_safe(report), indent=1, default=float, allow_nan=False))
     if status == EXIT_OK:
         _status("VSHP_DONE " + json.dumps({"node": node.name, "completed": runner.completed}))
     return status
