@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .. import messages as m
+from ..errors import InputError
 from ..stats import Samples
 
 log = logging.getLogger("vshp_ros")
@@ -63,7 +64,7 @@ def normalize_namespace(namespace: str | None) -> str:
     text = namespace.strip().rstrip("/")
     text = text if text.startswith("/") else "/" + text
     if not _NS_RE.match(text):
-        raise ValueError(f"--namespace '{namespace}' is not a ROS namespace (tokens of letters, digits "
+        raise InputError(f"--namespace '{namespace}' is not a ROS namespace (tokens of letters, digits "
                          "and '_', not starting with a digit, separated by '/')")
     return text
 
