@@ -22,6 +22,7 @@ from .steady_state import hydraulic_steady_state
 G, Q, Q_HR, H_ST = hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST
 OMEGA, DELTA_F, ANGLE = range(hyd.N_STATES, hyd.N_STATES + 3)
 N_PLANT = hyd.N_STATES + 3
+STATE_NAMES = (*hyd.STATES, "omega", "delta_f", "angle")  # x[:N_PLANT], by index
 
 
 @dataclass
