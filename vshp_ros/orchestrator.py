@@ -42,9 +42,10 @@ __all__ = ["BACKENDS", "CLOCKS", "RunError", "RunInterrupted", "RunRequest", "Ru
 class RunInterrupted(KeyboardInterrupt):
     """SIGINT or SIGTERM during a run; `kept` is the folder holding what was recorded."""
 
-    def __init__(self, kept: Path):
+    def __init__(self, kept: Path, detail: str = ""):
         self.kept = kept
-        super().__init__(f"interrupted; what was recorded is kept in {kept}/ (failure.json)")
+        # a launcher's own account (what was interrupted, whether the bag was closed) wins
+        super().__init__(detail or f"interrupted; what was recorded is kept in {kept}/ (failure.json)")
 
 
 @dataclass
@@ -275,7 +276,7 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
     except BaseException as err:
         _write_failure(partial, err, stream)
         if isinstance(err, KeyboardInterrupt):
-            raise RunInterrupted(partial) from None
+            raise RunInterrupted(partial, str(err)) from None
         if isinstance(err, RunError):
             raise RunError(f"{err}\nwhat was recorded is kept in {partial}/ (failure.json)") from None
         err.add_note(f"vshp: what was recorded is kept in {partial}/ (failure.json)")

@@ -21,6 +21,8 @@ DDS Security can give.
 
 from __future__ import annotations
 
+from ..errors import InputError
+
 import json
 import secrets
 from collections.abc import Iterable
@@ -44,7 +46,7 @@ def new_run_id() -> str:
 def run_user_data(run_id: str) -> str:
     """The `key=value;` entry an endpoint of run `run_id` carries in its USER_DATA."""
     if ";" in run_id or "=" in run_id:
-        raise ValueError(f"run id '{run_id}' may not contain ';' or '='")
+        raise InputError(f"--run-id: run id '{run_id}' may not contain ';' or '='")
     return f"{RUN_KEY}={run_id};"
 
 
