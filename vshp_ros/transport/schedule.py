@@ -21,8 +21,6 @@ DDS Security can give.
 
 from __future__ import annotations
 
-from ..errors import InputError
-
 import json
 import secrets
 from collections.abc import Iterable
@@ -30,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..errors import InputError
 from ..nodes.base import NS, Node, normalize_namespace, topic_name
 
 Endpoint = tuple[str, str, str]  # (topic, ROS type, QoS profile)
