@@ -17,18 +17,22 @@
    recorded step matrices and for the whole step (the closed loop run again with the Taylor
    discretiser swapped in).
 
-Importing vshp_ros sets OPENBLAS_NUM_THREADS=1 unless the environment sets it (multithreaded
-OpenBLAS makes small scipy.linalg calls cost milliseconds on 2-core machines); the figure is
-printed with the results.
+OPENBLAS_NUM_THREADS is set to 1 here, before numpy and scipy load their OpenBLAS, unless the
+environment sets it (multithreaded OpenBLAS makes small scipy.linalg calls cost milliseconds on
+2-core machines; importing vshp_ros sets it too, but scipy.linalg is imported first here); the
+figure is printed with the results.
 """
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy and scipy: see the docstring
 
 import argparse
 import copy
 import dataclasses
 import math
-import os
 import sys
 import time
 
