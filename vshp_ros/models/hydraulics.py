@@ -32,7 +32,7 @@ G_REF, OMEGA = range(len(INPUTS))
 
 
 def derivatives(g: float, q: float, q_hr: float, h_st: float, g_ref: float, omega: float,
-                p: PlantSettings) -> tuple[float, float, float, float]:
+                p: PlantSettings, h: float | None = None) -> tuple[float, float, float, float]:
     """Eqs. (1)-(3) on scalars: (dg/dt, dq/dt, dq_hr/dt, dh_st/dt) (the plant's inner loop).
 
     Parameters
@@ -43,13 +43,16 @@ def derivatives(g: float, q: float, q_hr: float, h_st: float, g_ref: float, omeg
         Guide vane reference g* and turbine speed omega (pu).
     p : PlantSettings
         Servo, waterway and turbine parameters.
+    h : float, optional
+        The turbine head of eq. (2) at this state, when the caller has computed it already.
 
     Returns
     -------
     tuple of float
         The four time derivatives (pu/s).
     """
-    h = turbine_head(h_st, q, q_hr, p.waterway)
+    if h is None:
+        h = turbine_head(h_st, q, q_hr, p.waterway)
     return (guide_vane_rate(g, g_ref, p.servo.t_g_s),
             flow_rate(q, g, h, omega, p),
             headrace_flow_rate(h_st, q, q_hr, p.waterway),

@@ -17,6 +17,8 @@ from .generator import speed_rate
 from .grid import GOVERNOR_STATES, GridNetwork, frequency_rate, governor_rates
 from .optimal_speed import optimal_speed
 from .steady_state import hydraulic_steady_state
+from .turbine import mechanical_power
+from .waterway import turbine_head
 
 # the hydraulic block of models.hydraulics first, then the rotor and the grid
 G, Q, Q_HR, H_ST = hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST
@@ -63,12 +65,12 @@ class PlantModel:
         """dx/dt at state x with converter power p_g and guide vane reference g_ref:
         eqs. (1)-(4) for the plant, the centre-of-inertia grid and the unit governors."""
         s = self.s.plant
-        omega, delta_f = x[OMEGA], x[DELTA_F]
-        h = hyd.head(x, s)
-        p_m = hyd.power(x, omega, s)
+        g, q, q_hr, h_st, omega, delta_f = x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA], x[DELTA_F]
+        h = turbine_head(h_st, q, q_hr, s.waterway)
+        p_m = mechanical_power(q, g, omega, s)
         omega_ref = optimal_speed(p_g, s.optimal_speed)
         dx = [
-            *hyd.derivatives(x[G], x[Q], x[Q_HR], x[H_ST], g_ref, omega, s),
+            *hyd.derivatives(g, q, q_hr, h_st, g_ref, omega, s, h),
             speed_rate(omega, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d),
             0.0,
             self.two_pi_f0 * delta_f,
