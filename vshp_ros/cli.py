@@ -138,6 +138,10 @@ def parser() -> argparse.ArgumentParser:
     pa = sub.add_parser("params", help="list every parameter with unit, source and meaning")
     pa.add_argument("node", nargs="?", help="only this node's section")
     pa.set_defaults(func=cmd_params)
+
+    from .studies import add_study_parser
+
+    add_study_parser(sub)
     return p
 
 

@@ -6,12 +6,21 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from .config import resolve
 from .orchestrator import RunRequest, run
-from .plots import plot_kalman, plot_panels
+from .plots import plot_case3, plot_kalman, plot_panels
+from .results import Timeseries
+from .settings.mpc import MpcSettings
 
 LOAD_STEPS = {"1 % droop": "load-step-1pct", "4 % droop": "load-step-4pct",
               "ω ∈ [0.85, 1.10]": "load-step-tight-omega"}
-GEN_TRIP = {"MPC": "gen-trip-mpc", "PID governor": "gen-trip-pid"}
+GEN_TRIP = {"MPC": "gen-trip-mpc", "PID governor (baseline)": "gen-trip-pid"}
+CASE3 = {"ω ∈ [0.85, 1.10] (case 3)": "load-step-tight-omega", "ω ∈ [0.90, 1.05]": "load-step-tighter-omega"}
+# The PID on the load decrease: the other half of the governor comparison (h_st peak).
+EXTRA = ("load-step-tighter-omega", "load-step-1pct-pid")
+P_M_WINDOW_S = 5.0  # "P_m in the first seconds" after the unit loss: mean over [0, 5] s
 
 # What the paper reports (text of Section V), for the table beside ours.
 PAPER_SAYS = {
@@ -20,6 +29,8 @@ PAPER_SAYS = {
     "load-step-tight-omega": "ω kept in [0.85, 1.10]; MPC raises P_g* when h_st and ω both bind",
     "gen-trip-mpc": "g opens faster than the PID governor; smaller ω dip",
     "gen-trip-pid": "conventional governor: same speed opening and closing",
+    "load-step-tighter-omega": "(not in the paper) ω limits the guide vane alone cannot hold",
+    "load-step-1pct-pid": "(not in the paper) case 1 with the baseline PID governor",
 }
 
 
@@ -31,7 +42,7 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
 
     out.mkdir(parents=True, exist_ok=True)
     results = {}
-    for name in [*LOAD_STEPS.values(), *GEN_TRIP.values()]:
+    for name in [*LOAD_STEPS.values(), *GEN_TRIP.values(), *EXTRA]:
         progress = None if quiet else ProgressBar(f"{name} ({backend})")
         req = RunRequest(scenario=name, out=out / name, backend=backend, clock=clock,
                          overrides=dict(overrides or {}), overwrite=overwrite, duration_s=duration_s)
@@ -42,12 +53,68 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
                 "Fig. 6: Kalman filter, 1 % droop load step: true (solid), estimated (dashed)")
     plot_panels({label: results[n].timeseries for label, n in LOAD_STEPS.items()}, figures / "fig7_load_steps.png",
                 "Fig. 7: load -160 MW at 0 s, +160 MW at 60 s")
+    comparison = compare(results["gen-trip-mpc"].timeseries, results["gen-trip-pid"].timeseries,
+                         results["load-step-1pct"].metrics, results["load-step-1pct-pid"].metrics)
     plot_panels({label: results[n].timeseries for label, n in GEN_TRIP.items()}, figures / "fig8_gen_trip.png",
-                "Fig. 8: loss of half of G2 at 0 s, VSG 1 % droop")
+                "Fig. 8: loss of half of G2 at 0 s, VSG 1 % droop", note=comparison_note(comparison))
+    plot_case3({label: (results[n].timeseries, soft_limits(n)) for label, n in CASE3.items()},
+               figures / "fig9_case3.png")
     summary = {name: summarise(r.metrics) for name, r in results.items()}
+    summary["comparison"] = comparison
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "summary.md").write_text(summary_table(summary))
+    (out / "summary.md").write_text(summary_table(summary) + "\n" + comparison_table(comparison))
     return summary
+
+
+def soft_limits(scenario: str) -> dict[str, float]:
+    """The MPC's soft limits (Table II, with the scenario's overrides) on ω and h_st."""
+    _, cfg = resolve(scenario)
+    s = cfg.node("mpc_controller", MpcSettings).slack
+    return {"omega_min": s.omega_min, "omega_max": s.omega_max, "h_st_max": s.h_st_max, "h_st_min": s.h_st_min}
+
+
+def trip_numbers(ts: Timeseries) -> dict[str, float]:
+    """After the unit loss: ω min, time for g to rise half-way to its peak, g at 2 s, P_m mean
+    over the first seconds and at 2 s, integrated |ω − ω*|."""
+    from .studies import half_rise_time
+
+    first = ts.t <= ts.t[0] + P_M_WINDOW_S
+    return {"omega_min": float(np.min(ts["omega"])), "g_half_rise_s": half_rise_time(ts),
+            "g_at_2s": ts.at("g", 2.0), "p_m_mean_first": float(np.mean(ts["p_m"][first])),
+            "p_m_at_2s": ts.at("p_m", 2.0),
+            "speed_error_integral": float(np.trapezoid(np.abs(ts["omega"] - ts["omega_ref"]), ts.t))}
+
+
+def compare(mpc: Timeseries, pid: Timeseries, mpc_load: dict[str, Any], pid_load: dict[str, Any]) -> dict[str, Any]:
+    """MPC against the baseline PID: after the unit loss, and the h_st peak of the load decrease.
+    `margin` is MPC minus PID (for the half-way time, PID minus MPC: positive = MPC faster)."""
+    a, b = trip_numbers(mpc), trip_numbers(pid)
+    out: dict[str, Any] = {"mpc": a, "pid": b, "margin": {}}
+    for k in a:
+        out["margin"][k] = (b[k] - a[k]) if k in ("g_half_rise_s", "speed_error_integral") else (a[k] - b[k])
+    out["mpc"]["load_h_st_max"] = mpc_load["paper"]["h_st_max"]
+    out["pid"]["load_h_st_max"] = pid_load["paper"]["h_st_max"]
+    out["mpc_better"] = {k: v > 0 for k, v in out["margin"].items()}
+    return out
+
+
+def comparison_note(c: dict[str, Any]) -> str:
+    a, b, m = c["mpc"], c["pid"], c["margin"]
+    return (f"unit loss, MPC vs baseline PID:  ω min {a['omega_min']:.4f} vs {b['omega_min']:.4f} "
+            f"({m['omega_min']:+.4f});  g half-way {a['g_half_rise_s']:.2f} vs {b['g_half_rise_s']:.2f} s;  "
+            f"mean P_m 0-{P_M_WINDOW_S:g} s {a['p_m_mean_first']:.3f} vs {b['p_m_mean_first']:.3f}\n"
+            f"load decrease, h_st max: MPC {a['load_h_st_max']:.4f}, PID {b['load_h_st_max']:.4f}")
+
+
+def comparison_table(c: dict[str, Any]) -> str:
+    names = {"omega_min": "ω min", "g_half_rise_s": "g half-way [s]", "g_at_2s": "g at 2 s",
+             "p_m_mean_first": f"mean P_m, 0-{P_M_WINDOW_S:g} s", "p_m_at_2s": "P_m at 2 s",
+             "speed_error_integral": "∫|ω − ω*| dt [pu·s]"}
+    rows = ["| after the unit loss | MPC | baseline PID | margin (+ = MPC better) |", "|---|---|---|---|"]
+    for k, label in names.items():
+        rows.append(f"| {label} | {c['mpc'][k]:.4f} | {c['pid'][k]:.4f} | {c['margin'][k]:+.4f} |")
+    rows.append(f"| h_st max, load decrease | {c['mpc']['load_h_st_max']:.4f} | {c['pid']['load_h_st_max']:.4f} | |")
+    return "\n".join(rows) + "\n"
 
 
 def summarise(metrics: dict[str, Any]) -> dict[str, Any]:

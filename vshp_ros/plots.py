@@ -24,10 +24,11 @@ PANELS = (
 STYLES = ("-", "--")
 
 
-def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "") -> Path:
+def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "", note: str = "") -> Path:
     """Six stacked panels (P_g with P_g*, Δf, ω with ω*, g* with g, P_m, h_st), one colour
-    per run; a second column in a panel (the reference) is dashed."""
-    fig, axes = plt.subplots(3, 2, figsize=(11, 8.5), sharex=True)
+    per run; a second column in a panel (the reference) is dashed. `note` (measured figures)
+    is printed under the panels."""
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9.2 if note else 8.5), sharex=True)
     for ax, (cols, label) in zip(axes.T.flat, PANELS, strict=True):
         for i, (name, ts) in enumerate(runs.items()):
             colour = f"C{i}"
@@ -43,6 +44,46 @@ def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "") -> 
         axes[0, 0].legend(fontsize=8, loc="best")
     if title:
         fig.suptitle(title)
+    if note:
+        fig.text(0.01, 0.005, note, fontsize=8.5, family="monospace", va="bottom")
+        fig.tight_layout(rect=(0, 0.06, 1, 1))
+    else:
+        fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_case3(runs: Mapping[str, tuple[Timeseries, Mapping[str, float]]], path: Path,
+               t_max_s: float = 120.0) -> Path:
+    """Case 3 and its tighter variant: P_g* − P_g0, ω with its soft limits, h_st with its limit,
+    and the slacks the MPC planned (from /vshp/mpc/diagnostics). `runs`: label -> (timeseries,
+    soft limits {omega_min, omega_max, h_st_max})."""
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    for i, (label, (ts, limits)) in enumerate(runs.items()):
+        colour = f"C{i}"
+        m = ts.t <= t_max_s
+        t = ts.t[m]
+        axes[0].plot(t, ts["p_g_ref_cmd"][m] - ts["p_g_ref"][0], color=colour, label=label)
+        axes[1].plot(t, ts["omega"][m], color=colour, label=label)
+        for key in ("omega_min", "omega_max"):
+            if key in limits:
+                axes[1].axhline(limits[key], color=colour, ls=":", lw=0.9)
+        axes[2].plot(t, ts["h_st"][m], color=colour, label=label)
+        if "h_st_max" in limits:
+            axes[2].axhline(limits["h_st_max"], color="r", ls=":", lw=0.9)
+        for style, col in (("-", "mpc_slack_omega"), ("--", "mpc_slack_h_st")):
+            if col in ts:
+                axes[3].plot(t, ts[col][m], style, color=colour, label=f"{label}: {col[10:]} slack")
+    axes[0].set_ylabel("P_g* − P_g0 [pu]")
+    axes[1].set_ylabel("ω [pu] (dotted: soft limits)")
+    axes[2].set_ylabel("h_st [pu]")
+    axes[3].set_ylabel("planned slack [pu]")
+    axes[3].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle("Case 3: does the MPC move P_g* when h_st and ω both bind? (load −160 MW at 0 s, +160 MW at 60 s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -39,8 +39,13 @@ ESTIMATE_COLUMNS = {
     "vsg_saturated": (topics.VSG_COMMAND, "saturated"),
     "mpc_status": (topics.MPC_DIAGNOSTICS, "status"),
     "mpc_solve_ms": (topics.MPC_DIAGNOSTICS, "solve_time_ms"),
+    "mpc_slack_q": (topics.MPC_DIAGNOSTICS, "slack_q"),
+    "mpc_slack_h_st": (topics.MPC_DIAGNOSTICS, "slack_h_st"),
+    "mpc_slack_omega": (topics.MPC_DIAGNOSTICS, "slack_omega"),
 }
 KF_STATES = ("g", "q", "q_hr", "h_st")
+SLACKS = ("q", "h_st", "omega")
+SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 
 
 def _scalars(msg: Any) -> dict[str, Any]:
@@ -182,6 +187,9 @@ def compute_metrics(ts: Timeseries, rec: Recorder, limits: Mapping[str, float]) 
             "step_time_ms": summary([f["step_time_ms"] for _, f in diag]),
             "iterations_max": int(max(f["iterations"] for _, f in diag)),
             "slack_max": {k: float(max(f[f"slack_{k}"] for _, f in diag)) for k in ("q", "h_st", "omega")},
+            # slack use over the run: steps whose plan used a slack, and when the largest was planned
+            "slack_steps": {k: sum(1 for _, f in diag if f[f"slack_{k}"] > SLACK_USED) for k in SLACKS},
+            "slack_t_max_s": {k: max(diag, key=lambda sf: sf[1][f"slack_{k}"])[0] * 1e-9 for k in SLACKS},
         }
     kf = kalman_rmse(rec)
     if kf:

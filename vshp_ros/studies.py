@@ -1,0 +1,294 @@
+"""`vshp study governor-tradeoff`: the conventional governor's design freedom against the MPC.
+
+Each governor design (PI gains K_p, K_i = K_p/T_R and a symmetric g* rate limit) runs the paper's
+two cases in-process: the 1 % droop load decrease and the loss of half of G2. For each design:
+(a) the h_st peak over the load decrease, (b) the h_st minimum and the ω minimum after the unit
+loss, (c) the time for g to rise half-way to its peak after the unit loss, and P_m over the first
+seconds. The MPC runs the same two cases for its point on the same axes. The fair baseline is
+picked from the sweep by a rule that does not need h_st (`pick_baseline`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import _read_yaml, resolve
+from .nodes.registry import create_nodes
+from .orchestrator import run_inproc
+from .paths import config_dir
+from .results import Timeseries
+from .settings.base import SettingsError, build, param
+from .settings.mpc import MpcSettings
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class SweepGrid:
+    k_p: tuple[float, ...] = param("PI proportional gains K_p (= 1/R_T)", unit="pu/pu", lo=0, lo_open=True)
+    reset_time_s: tuple[float, ...] = param("reset times T_R (K_i = K_p/T_R)", unit="s", lo=0, lo_open=True)
+    rate_max_per_s: tuple[float, ...] = param("symmetric g* rate limits", unit="pu/s", lo=0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        for name in ("k_p", "reset_time_s", "rate_max_per_s"):
+            if not getattr(self, name):
+                raise SettingsError(name, "needs at least one value")
+
+
+@dataclass(frozen=True)
+class TradeoffSettings:
+    """config/studies/governor-tradeoff.yaml."""
+
+    k_p: tuple[float, ...] = param("PI proportional gains K_p (= 1/R_T)", unit="pu/pu", lo=0, lo_open=True)
+    reset_time_s: tuple[float, ...] = param("reset times T_R (K_i = K_p/T_R)", unit="s", lo=0, lo_open=True)
+    rate_max_per_s: tuple[float, ...] = param("symmetric g* rate limits", unit="pu/s", lo=0, lo_open=True)
+    coarse: SweepGrid
+    load_scenario: str = param("PID load-decrease scenario", unit="-")
+    mpc_load_scenario: str = param("MPC load-decrease scenario", unit="-")
+    load_window_s: float = param("simulated time of the load decrease", unit="s", lo=0, lo_open=True)
+    trip_scenario: str = param("PID unit-loss scenario", unit="-")
+    mpc_trip_scenario: str = param("MPC unit-loss scenario", unit="-")
+    trip_window_s: float = param("simulated time after the unit loss", unit="s", lo=0, lo_open=True)
+    p_m_window_s: float = param("window of the mean P_m after the unit loss", unit="s", lo=0, lo_open=True)
+
+    def grid(self, coarse: bool) -> SweepGrid:
+        return self.coarse if coarse else SweepGrid(self.k_p, self.reset_time_s, self.rate_max_per_s)
+
+
+def load_settings(path: Path | None = None) -> TradeoffSettings:
+    path = path or config_dir() / "studies" / "governor-tradeoff.yaml"
+    data = _read_yaml(path)
+    if not isinstance(data, dict):
+        raise SettingsError(str(path), "expected a mapping of study settings")
+    return build(TradeoffSettings, data, "", lambda _k: str(path))
+
+
+@dataclass(frozen=True)
+class Design:
+    """One conventional governor: PI gains and a symmetric rate limit."""
+
+    k_p: float
+    reset_time_s: float
+    rate_max_per_s: float
+
+    @property
+    def k_i_per_s(self) -> float:
+        return self.k_p / self.reset_time_s
+
+    def overrides(self) -> dict[str, float]:
+        return {"pid_governor.k_p": self.k_p, "pid_governor.k_i_per_s": self.k_i_per_s,
+                "pid_governor.rate_max_per_s": self.rate_max_per_s}
+
+    def label(self) -> str:
+        return f"K_p {self.k_p:g}, T_R {self.reset_time_s:g} s, {self.rate_max_per_s:g} pu/s"
+
+
+def designs(grid: SweepGrid) -> list[Design]:
+    return [Design(k, tr, r) for k, tr, r in itertools.product(grid.k_p, grid.reset_time_s, grid.rate_max_per_s)]
+
+
+def simulate(scenario: str, overrides: Mapping[str, Any], duration_s: float) -> Timeseries:
+    """One in-process lockstep run, kept in memory (no files)."""
+    sc, cfg = resolve(scenario, dict(overrides))
+    nodes = create_nodes(cfg, sc)
+    return Timeseries.from_recorder(run_inproc(nodes, cfg, duration_s, None))
+
+
+def load_figures(ts: Timeseries) -> dict[str, float]:
+    """(a) Over the load decrease: the h_st peak, and the ω extremes."""
+    return {"load_h_st_max": float(np.max(ts["h_st"])), "load_omega_max": float(np.max(ts["omega"])),
+            "load_omega_min": float(np.min(ts["omega"]))}
+
+
+def half_rise_time(ts: Timeseries, col: str = "g") -> float:
+    """Time for `col` to rise half-way from its initial value to its peak."""
+    x = ts[col]
+    half = x[0] + 0.5 * (np.max(x) - x[0])
+    return float(ts.t[np.argmax(x >= half)] - ts.t[0])
+
+
+def trip_figures(ts: Timeseries, p_m_window_s: float) -> dict[str, float]:
+    """(b), (c) After the unit loss: h_st minimum, ω minimum and its time, the time for g to rise
+    half-way to its peak, g at 2 s and the mean P_m over the first `p_m_window_s`."""
+    first = ts.t <= ts.t[0] + p_m_window_s
+    return {
+        "trip_h_st_min": float(np.min(ts["h_st"])),
+        "trip_h_st_max": float(np.max(ts["h_st"])),
+        "trip_omega_min": float(np.min(ts["omega"])),
+        "trip_t_omega_min_s": float(ts.t[np.argmin(ts["omega"])]),
+        "trip_g_half_rise_s": half_rise_time(ts),
+        "trip_g_at_2s": ts.at("g", ts.t[0] + 2.0),
+        "trip_p_m_mean_first": float(np.mean(ts["p_m"][first])),
+        "trip_p_m_at_2s": ts.at("p_m", ts.t[0] + 2.0),
+    }
+
+
+def h_st_limits(overrides: Mapping[str, Any] | None = None) -> tuple[float, float]:
+    """The surge tank limits (paper, Table II), as the MPC's slack settings hold them."""
+    _, cfg = resolve("steady", dict(overrides or {}))
+    s = cfg.node("mpc_controller", MpcSettings).slack
+    return s.h_st_min, s.h_st_max
+
+
+def with_margin(row: dict[str, Any], limits: tuple[float, float]) -> dict[str, Any]:
+    """h_st margin: the smaller distance to a limit over both cases (negative: a limit crossed)."""
+    lo, hi = limits
+    row["h_st_margin_load"] = hi - row["load_h_st_max"]
+    row["h_st_margin_trip"] = row["trip_h_st_min"] - lo
+    row["h_st_margin"] = min(row["h_st_margin_load"], row["h_st_margin_trip"])
+    row["h_st_within_limits"] = row["h_st_margin"] >= 0.0
+    return row
+
+
+def evaluate(design: Design, st: TradeoffSettings, limits: tuple[float, float],
+             extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Both cases for one governor design."""
+    over = {**dict(extra or {}), **design.overrides()}
+    row: dict[str, Any] = {"controller": "pid", **asdict(design), "k_i_per_s": design.k_i_per_s}
+    row.update(load_figures(simulate(st.load_scenario, over, st.load_window_s)))
+    row.update(trip_figures(simulate(st.trip_scenario, over, st.trip_window_s), st.p_m_window_s))
+    return with_margin(row, limits)
+
+
+def mpc_point(st: TradeoffSettings, limits: tuple[float, float], overrides: Mapping[str, Any] | None = None,
+              label: str = "mpc") -> dict[str, Any]:
+    """The MPC on the same two cases (its own scenarios, optional overrides for variants)."""
+    over = dict(overrides or {})
+    row: dict[str, Any] = {"controller": label}
+    row.update(load_figures(simulate(st.mpc_load_scenario, over, st.load_window_s)))
+    row.update(trip_figures(simulate(st.mpc_trip_scenario, over, st.trip_window_s), st.p_m_window_s))
+    return with_margin(row, limits)
+
+
+def sweep(st: TradeoffSettings, coarse: bool = False, progress: Progress | None = None,
+          extra: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
+    todo = designs(st.grid(coarse))
+    limits = h_st_limits(extra)
+    rows = []
+    for i, d in enumerate(todo):
+        rows.append(evaluate(d, st, limits, extra))
+        if progress is not None:
+            progress(i + 1, len(todo))
+    return rows
+
+
+def pick_baseline(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The fair baseline, as a hydropower engineer commissions a governor: among the designs whose
+    h_st stays within its limits in both the load decrease and the unit loss (checked in design
+    studies of the worst cases, not measured by the governor), the fastest one after the unit
+    loss: the shortest time for g to rise half-way, then the highest ω minimum."""
+    ok = [r for r in rows if r["controller"] == "pid" and r["h_st_within_limits"]]
+    if not ok:
+        return None
+    return min(ok, key=lambda r: (round(r["trip_g_half_rise_s"], 6), -r["trip_omega_min"]))
+
+
+COLUMNS = ("controller", "k_p", "reset_time_s", "k_i_per_s", "rate_max_per_s", "load_h_st_max",
+           "load_omega_min", "load_omega_max", "trip_h_st_min", "trip_h_st_max", "trip_omega_min",
+           "trip_t_omega_min_s", "trip_g_half_rise_s", "trip_g_at_2s", "trip_p_m_mean_first", "trip_p_m_at_2s",
+           "h_st_margin_load", "h_st_margin_trip", "h_st_margin", "h_st_within_limits", "baseline")
+
+
+def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in COLUMNS})
+
+
+def plot_frontier(rows: list[dict[str, Any]], mpc: dict[str, Any], baseline: dict[str, Any] | None,
+                  path: Path) -> Path:
+    """ω min after the unit loss against the h_st margin (both cases), one marker per design,
+    coloured by rate limit; the MPC's point and the baseline marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pid = [r for r in rows if r["controller"] == "pid"]
+    rates = sorted({r["rate_max_per_s"] for r in pid})
+    markers = dict(zip(sorted({r["k_p"] for r in pid}), "ov^sDP*X", strict=False))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12, 5))
+    for i, rate in enumerate(rates):
+        for r in (r for r in pid if r["rate_max_per_s"] == rate):
+            for a, y in ((ax, "trip_omega_min"), (bx, "trip_g_half_rise_s")):
+                a.scatter(r["h_st_margin"], r[y], color=f"C{i}", marker=markers[r["k_p"]], s=36,
+                          edgecolor="k" if r["h_st_within_limits"] else "none", linewidth=0.6)
+    for i, rate in enumerate(rates):
+        ax.scatter([], [], color=f"C{i}", marker="s", label=f"PID, rate {rate:g} pu/s")
+    for k, mk in markers.items():
+        ax.scatter([], [], color="0.5", marker=mk, label=f"PID, K_p {k:g}")
+    for a, y in ((ax, "trip_omega_min"), (bx, "trip_g_half_rise_s")):
+        a.scatter(mpc["h_st_margin"], mpc[y], color="k", marker="*", s=220, label="MPC", zorder=5)
+        if baseline is not None:
+            a.scatter(baseline["h_st_margin"], baseline[y], facecolor="none", edgecolor="r", marker="o", s=240,
+                      linewidth=1.8, label="baseline PID", zorder=6)
+        a.axvline(0.0, color="r", lw=0.8, ls="--")
+        a.set_xlabel("h_st margin to the Table II limits, worst of load decrease and unit loss [pu]")
+        a.grid(True, alpha=0.3)
+    ax.set_ylabel("ω min after the unit loss [pu]")
+    bx.set_ylabel("time for g to rise half-way after the unit loss [s] (lower is faster)")
+    ax.legend(fontsize=7, loc="best")
+    fig.suptitle("Conventional governor designs against the MPC (left of the dashed line: h_st limit crossed)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def governor_tradeoff(out: Path, coarse: bool = False, progress: Progress | None = None,
+                      settings: TradeoffSettings | None = None) -> dict[str, Any]:
+    """Sweep, MPC point, baseline; write out/governor_tradeoff.csv, .json and .png."""
+    st = settings or load_settings()
+    out.mkdir(parents=True, exist_ok=True)
+    rows = sweep(st, coarse, progress)
+    mpc = mpc_point(st, h_st_limits())
+    base = pick_baseline(rows)
+    for r in rows:
+        r["baseline"] = r is base
+    mpc["baseline"] = False
+    write_csv([*rows, mpc], out / "governor_tradeoff.csv")
+    plot_frontier(rows, mpc, base, out / "governor_tradeoff.png")
+    result = {"designs": len(rows), "mpc": mpc, "baseline": base,
+              "within_limits": sum(r["h_st_within_limits"] for r in rows)}
+    (out / "governor_tradeoff.json").write_text(json.dumps(result, indent=2, default=float) + "\n")
+    return result
+
+
+# -- command line (`vshp study ...`) --------------------------------------------------------------
+def add_study_parser(sub: Any) -> None:
+    s = sub.add_parser("study", help="parameter studies: governor-tradeoff (the PID's design freedom vs the MPC)")
+    s.add_argument("name", choices=("governor-tradeoff",), help="which study")
+    s.add_argument("--out", default="runs/governor-tradeoff", help="output folder (CSV, JSON, PNG)")
+    s.add_argument("--coarse", action="store_true", help="the coarse grid (a few designs, as the tests use)")
+    s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_study)
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    from .cli import ProgressBar
+
+    st = load_settings()
+    n = len(designs(st.grid(args.coarse)))
+    progress = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs x 2 cases")
+    res = governor_tradeoff(Path(args.out), args.coarse, progress, st)
+    m, b = res["mpc"], res["baseline"]
+    print(f"{res['designs']} designs, {res['within_limits']} keep h_st within its limits in both cases")
+    if b is not None:
+        print(f"baseline PID: K_p {b['k_p']:g}, K_i {b['k_i_per_s']:.3g} 1/s, rate {b['rate_max_per_s']:g} pu/s: "
+              f"ω min {b['trip_omega_min']:.4f}, g half-way {b['trip_g_half_rise_s']:.2f} s, "
+              f"h_st margin {b['h_st_margin']:+.4f}")
+    print(f"MPC: ω min {m['trip_omega_min']:.4f}, g half-way {m['trip_g_half_rise_s']:.2f} s, "
+          f"h_st margin {m['h_st_margin']:+.4f}")
+    print(f"written to {args.out}/ (governor_tradeoff.csv, .json, .png)")
+    return 0
