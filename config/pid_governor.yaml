@@ -3,12 +3,21 @@ pid_governor:
   ros__parameters:
     period_s: 0.02              # DESIGN.md §3
     stale_after_periods: 10     # measurement older than 10 periods: hold g*
-    # Kundur's temporary-droop rule for a hydro governor (Power System Stability and Control,
-    # §9.1.3): R_T = 2.3 T_W/T_M, T_R = 5 T_W with T_W = T_w1 = 1 s, T_M = 2H = 7 s gives the PI
-    # K_p = 1/R_T = 3.0 and K_i = 1/(R_T T_R) = 0.6 1/s. DESIGN's K_i = 1 (T_R = 3 s) leaves the
-    # governor mode at damping 0.34 at P_g = 1; 0.6 gives 0.56 there and 0.74 at P_g0.
-    k_p: 3.0
-    k_i_per_s: 0.6
+    # The baseline, chosen as a hydropower engineer commissions a governor, without a surge tank
+    # measurement in the loop: from design studies of the worst cases (`vshp study
+    # governor-tradeoff`, 60 designs: K_p in {0.75 .. 12}, T_R in {2.5, 5, 10} s, rate in
+    # {0.05 .. 0.2} pu/s), keep the designs whose h_st stays within the Table II limits
+    # [0.5, 1.1] in both the 1 % load decrease and the unit loss, then take the fastest after the
+    # unit loss (shortest time for g to rise half-way, then the highest omega min). The rule is the
+    # usual one for hydro governors: gains and gate timing are set from the worst-case load
+    # rejection's pressure and surge limits, not from a measurement (IEEE Std 1207-2011, guide for
+    # the application of turbine governing systems for hydroelectric units; Kundur, Power System
+    # Stability and Control, §9.1.3, for the temporary-droop PI form K_p = 1/R_T, K_i = K_p/T_R).
+    # 6 of the 60 designs pass; this one gives h_st max 1.0979 on the load decrease, h_st min
+    # 0.834 and omega min 0.9238 after the unit loss, g half-way in 1.60 s (README, Results).
+    # Before: Kundur's rule R_T = 2.3 T_W/T_M, T_R = 5 T_W (K_p 3, K_i 0.6) peaks h_st at 1.1043.
+    k_p: 6.0                    # = 1/R_T, R_T = 0.167
+    k_i_per_s: 0.6              # = K_p/T_R, T_R = 10 s
     g_ref_min: 0.1              # paper, Table I
     g_ref_max: 1.3              # paper, Table I
-    rate_max_per_s: 0.2         # paper: 0.04 per 0.2 s, the same opening and closing
+    rate_max_per_s: 0.2         # paper: 0.04 per 0.2 s, the servo's speed, the same opening and closing

@@ -6,8 +6,8 @@ k_p: [0.75, 1.5, 3.0, 6.0, 12.0]
 reset_time_s: [2.5, 5.0, 10.0]
 rate_max_per_s: [0.05, 0.1, 0.15, 0.2]
 coarse:                       # `--coarse` and the tests: a corner of the same grid
-  k_p: [3.0, 12.0]
-  reset_time_s: [5.0]
+  k_p: [3.0, 6.0]
+  reset_time_s: [10.0]
   rate_max_per_s: [0.1, 0.2]
 load_scenario: load-step-1pct-pid    # (a): h_st peak over the load decrease
 mpc_load_scenario: load-step-1pct
