@@ -100,10 +100,12 @@ def test_run_paper_draws_the_three_figures_and_the_table(tmp_path):
     out = tmp_path / "paper"
     res = vshp("run", "paper", "--out", str(out), "--duration", "2", "-q")
     assert res.returncode == 0, res.stderr
-    for fig in ("fig6_kalman.png", "fig7_load_steps.png", "fig8_gen_trip.png"):
+    for fig in ("fig6_kalman.png", "fig7_load_steps.png", "fig8_gen_trip.png", "fig9_case3.png"):
         assert (out / "figures" / fig).read_bytes()[:4] == b"\x89PNG"
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == {"load-step-1pct", "load-step-4pct", "load-step-tight-omega", "gen-trip-mpc",
-                            "gen-trip-pid"}
+                            "gen-trip-pid", "load-step-tighter-omega", "load-step-1pct-pid", "comparison"}
+    assert set(summary["comparison"]["margin"]) >= {"omega_min", "g_half_rise_s", "p_m_mean_first"}
+    assert "| after the unit loss | MPC | baseline PID |" in (out / "summary.md").read_text()
     assert summary["load-step-1pct"]["p_g_change_at_2s"] < -0.2
     assert "| load-step-4pct |" in (out / "summary.md").read_text()

@@ -59,10 +59,10 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
                 "Fig. 8: loss of half of G2 at 0 s, VSG 1 % droop", note=comparison_note(comparison))
     plot_case3({label: (results[n].timeseries, soft_limits(n)) for label, n in CASE3.items()},
                figures / "fig9_case3.png")
-    summary = {name: summarise(r.metrics) for name, r in results.items()}
+    summary: dict[str, Any] = {name: summarise(r.metrics) for name, r in results.items()}
+    (out / "summary.md").write_text(summary_table(summary) + "\n" + comparison_table(comparison))
     summary["comparison"] = comparison
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    (out / "summary.md").write_text(summary_table(summary) + "\n" + comparison_table(comparison))
     return summary
 
 
