@@ -109,7 +109,7 @@ def comparison_note(c: dict[str, Any]) -> str:
 def comparison_table(c: dict[str, Any]) -> str:
     names = {"omega_min": "ω min", "g_half_rise_s": "g half-way [s]", "g_at_2s": "g at 2 s",
              "p_m_mean_first": f"mean P_m, 0-{P_M_WINDOW_S:g} s", "p_m_at_2s": "P_m at 2 s",
-             "speed_error_integral": "∫|ω − ω*| dt [pu·s]"}
+             "speed_error_integral": "∫ abs(ω − ω*) dt [pu·s]"}
     rows = ["| after the unit loss | MPC | baseline PID | margin (+ = MPC better) |", "|---|---|---|---|"]
     for k, label in names.items():
         rows.append(f"| {label} | {c['mpc'][k]:.4f} | {c['pid'][k]:.4f} | {c['margin'][k]:+.4f} |")
