@@ -59,6 +59,8 @@ class TradeoffSettings:
     mpc_trip_scenario: str = param("MPC unit-loss scenario", unit="-")
     trip_window_s: float = param("simulated time after the unit loss", unit="s", lo=0, lo_open=True)
     p_m_window_s: float = param("window of the mean P_m after the unit loss", unit="s", lo=0, lo_open=True)
+    first_dip_window_s: float = param("window of the first ω dip after the unit loss", unit="s", lo=0,
+                                      lo_open=True)
 
     def grid(self, coarse: bool) -> SweepGrid:
         return self.coarse if coarse else SweepGrid(self.k_p, self.reset_time_s, self.rate_max_per_s)
@@ -116,11 +118,13 @@ def half_rise_time(ts: Timeseries, col: str = "g") -> float:
     return float(ts.t[np.argmax(x >= half)] - ts.t[0])
 
 
-def trip_figures(ts: Timeseries, p_m_window_s: float) -> dict[str, float]:
-    """(b), (c) After the unit loss: h_st minimum, ω minimum and its time, the time for g to rise
-    half-way to its peak, g at 2 s and the mean P_m over the first `p_m_window_s`."""
-    first = ts.t <= ts.t[0] + p_m_window_s
+def trip_figures(ts: Timeseries, st: TradeoffSettings) -> dict[str, float]:
+    """(b), (c) After the unit loss: h_st minimum, ω minimum and its time, the first ω dip, the
+    time for g to rise half-way to its peak, g at 2 s and the mean P_m over the first seconds."""
+    first = ts.t <= ts.t[0] + st.p_m_window_s
+    dip = ts.t <= ts.t[0] + st.first_dip_window_s
     return {
+        "trip_omega_first_dip": float(np.min(ts["omega"][dip])),
         "trip_h_st_min": float(np.min(ts["h_st"])),
         "trip_h_st_max": float(np.max(ts["h_st"])),
         "trip_omega_min": float(np.min(ts["omega"])),
@@ -155,7 +159,7 @@ def evaluate(design: Design, st: TradeoffSettings, limits: tuple[float, float],
     over = {**dict(extra or {}), **design.overrides()}
     row: dict[str, Any] = {"controller": "pid", **asdict(design), "k_i_per_s": design.k_i_per_s}
     row.update(load_figures(simulate(st.load_scenario, over, st.load_window_s)))
-    row.update(trip_figures(simulate(st.trip_scenario, over, st.trip_window_s), st.p_m_window_s))
+    row.update(trip_figures(simulate(st.trip_scenario, over, st.trip_window_s), st))
     return with_margin(row, limits)
 
 
@@ -165,7 +169,7 @@ def mpc_point(st: TradeoffSettings, limits: tuple[float, float], overrides: Mapp
     over = dict(overrides or {})
     row: dict[str, Any] = {"controller": label}
     row.update(load_figures(simulate(st.mpc_load_scenario, over, st.load_window_s)))
-    row.update(trip_figures(simulate(st.mpc_trip_scenario, over, st.trip_window_s), st.p_m_window_s))
+    row.update(trip_figures(simulate(st.mpc_trip_scenario, over, st.trip_window_s), st))
     return with_margin(row, limits)
 
 
@@ -194,8 +198,9 @@ def pick_baseline(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 COLUMNS = ("controller", "k_p", "reset_time_s", "k_i_per_s", "rate_max_per_s", "load_h_st_max",
            "load_omega_min", "load_omega_max", "trip_h_st_min", "trip_h_st_max", "trip_omega_min",
-           "trip_t_omega_min_s", "trip_g_half_rise_s", "trip_g_at_2s", "trip_p_m_mean_first", "trip_p_m_at_2s",
-           "h_st_margin_load", "h_st_margin_trip", "h_st_margin", "h_st_within_limits", "baseline")
+           "trip_t_omega_min_s", "trip_omega_first_dip", "trip_g_half_rise_s", "trip_g_at_2s",
+           "trip_p_m_mean_first", "trip_p_m_at_2s", "h_st_margin_load", "h_st_margin_trip", "h_st_margin",
+           "h_st_within_limits", "baseline")
 
 
 def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -265,11 +270,46 @@ def governor_tradeoff(out: Path, coarse: bool = False, progress: Progress | None
     return result
 
 
+def load_variants(path: Path | None = None) -> dict[str, dict[str, Any]]:
+    """config/studies/mpc-variants.yaml: variant name -> parameter overrides."""
+    path = path or config_dir() / "studies" / "mpc-variants.yaml"
+    data = _read_yaml(path)
+    variants = data.get("variants") if isinstance(data, dict) else None
+    if not isinstance(variants, dict) or not variants:
+        raise SettingsError("variants", "expected a mapping of variant name -> overrides", str(path))
+    out = {}
+    for name, over in variants.items():
+        over = over or {}
+        if not isinstance(over, dict):
+            raise SettingsError(f"variants.{name}", "expected a mapping of dotted keys -> values", str(path))
+        resolve("gen-trip-mpc", over)  # every key and value checked before anything runs
+        out[str(name)] = over
+    return out
+
+
+def mpc_variants(out: Path, progress: Progress | None = None, settings: TradeoffSettings | None = None,
+                 variants: Mapping[str, Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """Each MPC variant on the study's two cases; out/mpc_variants.csv."""
+    st = settings or load_settings()
+    variants = variants if variants is not None else load_variants()
+    out.mkdir(parents=True, exist_ok=True)
+    limits = h_st_limits()
+    rows = []
+    for i, (name, over) in enumerate(variants.items()):
+        rows.append({**mpc_point(st, limits, over, f"mpc:{name}"), "baseline": False})
+        if progress is not None:
+            progress(i + 1, len(variants))
+    write_csv(rows, out / "mpc_variants.csv")
+    return rows
+
+
 # -- command line (`vshp study ...`) --------------------------------------------------------------
 def add_study_parser(sub: Any) -> None:
     s = sub.add_parser("study", help="parameter studies: governor-tradeoff (the PID's design freedom vs the MPC)")
-    s.add_argument("name", choices=("governor-tradeoff",), help="which study")
-    s.add_argument("--out", default="runs/governor-tradeoff", help="output folder (CSV, JSON, PNG)")
+    s.add_argument("name", choices=("governor-tradeoff", "mpc-variants"),
+                   help="governor-tradeoff: the PID's design freedom vs the MPC; mpc-variants: "
+                        "the MPC formulations of config/studies/mpc-variants.yaml on the same cases")
+    s.add_argument("--out", default="runs/study", help="output folder (CSV, JSON, PNG)")
     s.add_argument("--coarse", action="store_true", help="the coarse grid (a few designs, as the tests use)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_study)
@@ -279,6 +319,16 @@ def cmd_study(args: argparse.Namespace) -> int:
     from .cli import ProgressBar
 
     st = load_settings()
+    if args.name == "mpc-variants":
+        variants = load_variants()
+        bar = None if args.quiet else ProgressBar(f"mpc-variants: {len(variants)} variants x 2 cases")
+        for r in mpc_variants(Path(args.out), bar, st, variants):
+            print(f"{r['controller']:28s} ω first dip {r['trip_omega_first_dip']:.4f}, min {r['trip_omega_min']:.4f} "
+                  f"at {r['trip_t_omega_min_s']:.1f} s; g half-way {r['trip_g_half_rise_s']:.2f} s, "
+                  f"g(2 s) {r['trip_g_at_2s']:.3f}, mean P_m {r['trip_p_m_mean_first']:.3f}; "
+                  f"load h_st max {r['load_h_st_max']:.4f}")
+        print(f"written to {args.out}/mpc_variants.csv")
+        return 0
     n = len(designs(st.grid(args.coarse)))
     progress = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs x 2 cases")
     res = governor_tradeoff(Path(args.out), args.coarse, progress, st)

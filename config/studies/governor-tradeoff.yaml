@@ -16,3 +16,4 @@ trip_scenario: gen-trip-pid          # (b), (c): h_st min, omega min, g half-way
 mpc_trip_scenario: gen-trip-mpc
 trip_window_s: 30.0
 p_m_window_s: 5.0                    # "P_m in the first seconds": mean over [0, 5] s
+first_dip_window_s: 10.0                 # the first ω dip after the unit loss: min over [0, 10] s
