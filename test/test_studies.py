@@ -78,3 +78,17 @@ def test_pick_baseline_needs_a_design_within_the_limits():
     assert pick_baseline([row]) is None
     ok = {**row, "h_st_within_limits": True, "trip_g_half_rise_s": 2.0}
     assert pick_baseline([row, ok]) is ok
+
+
+def test_mpc_variants_are_checked_before_anything_runs(tmp_path):
+    from vshp_ros.settings.base import SettingsError
+    from vshp_ros.studies import load_variants
+
+    assert "default" in load_variants() and load_variants()["default"] == {}
+    bad = tmp_path / "variants.yaml"
+    bad.write_text("variants:\n  typo: {mpc_controller.cost.omegaa: 1.0}\n")
+    with pytest.raises(SettingsError, match="omegaa"):
+        load_variants(bad)
+    bad.write_text("variants: [1, 2]\n")
+    with pytest.raises(SettingsError, match="variants"):
+        load_variants(bad)

@@ -198,17 +198,18 @@ def pick_baseline(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 COLUMNS = ("controller", "k_p", "reset_time_s", "k_i_per_s", "rate_max_per_s", "load_h_st_max",
            "load_omega_min", "load_omega_max", "trip_h_st_min", "trip_h_st_max", "trip_omega_min",
-           "trip_t_omega_min_s", "trip_omega_first_dip", "trip_g_half_rise_s", "trip_g_at_2s",
+           "trip_t_omega_min_s", "trip_g_half_rise_s", "trip_g_at_2s",
            "trip_p_m_mean_first", "trip_p_m_at_2s", "h_st_margin_load", "h_st_margin_trip", "h_st_margin",
            "h_st_within_limits", "baseline")
+VARIANT_COLUMNS = (*COLUMNS[:1], *COLUMNS[5:12], "trip_omega_first_dip", *COLUMNS[12:-1])
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+def write_csv(rows: list[dict[str, Any]], path: Path, columns: tuple[str, ...] = COLUMNS) -> None:
     with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({k: r.get(k, "") for k in COLUMNS})
+            w.writerow({k: r.get(k, "") for k in columns})
 
 
 def plot_frontier(rows: list[dict[str, Any]], mpc: dict[str, Any], baseline: dict[str, Any] | None,
@@ -299,7 +300,7 @@ def mpc_variants(out: Path, progress: Progress | None = None, settings: Tradeoff
         rows.append({**mpc_point(st, limits, over, f"mpc:{name}"), "baseline": False})
         if progress is not None:
             progress(i + 1, len(variants))
-    write_csv(rows, out / "mpc_variants.csv")
+    write_csv(rows, out / "mpc_variants.csv", VARIANT_COLUMNS)
     return rows
 
 
