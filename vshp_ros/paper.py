@@ -20,7 +20,6 @@ GEN_TRIP = {"MPC": "gen-trip-mpc", "PID governor (baseline)": "gen-trip-pid"}
 CASE3 = {"ω ∈ [0.85, 1.10] (case 3)": "load-step-tight-omega", "ω ∈ [0.90, 1.05]": "load-step-tighter-omega"}
 # The PID on the load decrease: the other half of the governor comparison (h_st peak).
 EXTRA = ("load-step-tighter-omega", "load-step-1pct-pid")
-P_M_WINDOW_S = 5.0  # "P_m in the first seconds" after the unit loss: mean over [0, 5] s
 
 # What the paper reports (text of Section V), for the table beside ours.
 PAPER_SAYS = {
@@ -36,8 +35,9 @@ PAPER_SAYS = {
 
 def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides: dict[str, Any] | None = None,
               overwrite: bool = False, quiet: bool = False, duration_s: float | None = None) -> dict[str, Any]:
-    """Run the paper's five cases into out/<scenario>/, draw out/figures/fig6-8 and write
-    out/summary.json and out/summary.md (the numbers beside the paper's)."""
+    """Run the paper's five cases and two more (tighter ω limits; case 1 with the PID) into
+    out/<scenario>/, draw out/figures/fig6-9 and write out/summary.json and out/summary.md (the
+    numbers beside the paper's, and the MPC against the baseline PID)."""
     from .cli import ProgressBar
 
     out.mkdir(parents=True, exist_ok=True)
@@ -57,7 +57,7 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
                          results["load-step-1pct"].metrics, results["load-step-1pct-pid"].metrics)
     plot_panels({label: results[n].timeseries for label, n in GEN_TRIP.items()}, figures / "fig8_gen_trip.png",
                 "Fig. 8: loss of half of G2 at 0 s, VSG 1 % droop", note=comparison_note(comparison))
-    plot_case3({label: (results[n].timeseries, soft_limits(n)) for label, n in CASE3.items()},
+    plot_case3({label: (results[n].timeseries, soft_limits(n, overrides)) for label, n in CASE3.items()},
                figures / "fig9_case3.png")
     summary: dict[str, Any] = {name: summarise(r.metrics) for name, r in results.items()}
     (out / "summary.md").write_text(summary_table(summary) + "\n" + comparison_table(comparison))
@@ -66,9 +66,9 @@ def run_paper(out: Path, backend: str = "inproc", clock: str = "sync", overrides
     return summary
 
 
-def soft_limits(scenario: str) -> dict[str, float]:
-    """The MPC's soft limits (Table II, with the scenario's overrides) on ω and h_st."""
-    _, cfg = resolve(scenario)
+def soft_limits(scenario: str, overrides: dict[str, Any] | None = None) -> dict[str, float]:
+    """The MPC's soft limits (Table II, with the scenario's and the given overrides) on ω and h_st."""
+    _, cfg = resolve(scenario, overrides)
     s = cfg.node("mpc_controller", MpcSettings).slack
     return {"omega_min": s.omega_min, "omega_max": s.omega_max, "h_st_max": s.h_st_max, "h_st_min": s.h_st_min}
 
@@ -76,9 +76,9 @@ def soft_limits(scenario: str) -> dict[str, float]:
 def trip_numbers(ts: Timeseries) -> dict[str, float]:
     """After the unit loss: ω min, time for g to rise half-way to its peak, g at 2 s, P_m mean
     over the first seconds and at 2 s, integrated |ω − ω*|."""
-    from .studies import half_rise_time
+    from .studies import half_rise_time, load_settings
 
-    first = ts.t <= ts.t[0] + P_M_WINDOW_S
+    first = ts.t <= ts.t[0] + load_settings().p_m_window_s
     return {"omega_min": float(np.min(ts["omega"])), "g_half_rise_s": half_rise_time(ts),
             "g_at_2s": ts.at("g", 2.0), "p_m_mean_first": float(np.mean(ts["p_m"][first])),
             "p_m_at_2s": ts.at("p_m", 2.0),
@@ -100,15 +100,22 @@ def compare(mpc: Timeseries, pid: Timeseries, mpc_load: dict[str, Any], pid_load
 
 def comparison_note(c: dict[str, Any]) -> str:
     a, b, m = c["mpc"], c["pid"], c["margin"]
+    window = load_settings_window()
     return (f"unit loss, MPC vs baseline PID:  ω min {a['omega_min']:.4f} vs {b['omega_min']:.4f} "
             f"({m['omega_min']:+.4f});  g half-way {a['g_half_rise_s']:.2f} vs {b['g_half_rise_s']:.2f} s;  "
-            f"mean P_m 0-{P_M_WINDOW_S:g} s {a['p_m_mean_first']:.3f} vs {b['p_m_mean_first']:.3f}\n"
+            f"mean P_m 0-{window:g} s {a['p_m_mean_first']:.3f} vs {b['p_m_mean_first']:.3f}\n"
             f"load decrease, h_st max: MPC {a['load_h_st_max']:.4f}, PID {b['load_h_st_max']:.4f}")
+
+
+def load_settings_window() -> float:
+    from .studies import load_settings
+
+    return load_settings().p_m_window_s
 
 
 def comparison_table(c: dict[str, Any]) -> str:
     names = {"omega_min": "ω min", "g_half_rise_s": "g half-way [s]", "g_at_2s": "g at 2 s",
-             "p_m_mean_first": f"mean P_m, 0-{P_M_WINDOW_S:g} s", "p_m_at_2s": "P_m at 2 s",
+             "p_m_mean_first": f"mean P_m, 0-{load_settings_window():g} s", "p_m_at_2s": "P_m at 2 s",
              "speed_error_integral": "∫ abs(ω − ω*) dt [pu·s]"}
     rows = ["| after the unit loss | MPC | baseline PID | margin (+ = MPC better) |", "|---|---|---|---|"]
     for k, label in names.items():
