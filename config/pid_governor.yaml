@@ -16,6 +16,9 @@ pid_governor:
     # 6 of the 60 designs pass; this one gives h_st max 1.0979 on the load decrease, h_st min
     # 0.834 and omega min 0.9238 after the unit loss, g half-way in 1.60 s (README, Results).
     # Before: Kundur's rule R_T = 2.3 T_W/T_M, T_R = 5 T_W (K_p 3, K_i 0.6) peaks h_st at 1.1043.
+    # Caveat: the rule asks nothing of damping; this design's governor mode is lightly damped
+    # (0.11 at P_g = 1, small-signal). With a damping floor of 0.5 only K_p 0.75, T_R 10 s would
+    # pass (README, Results).
     k_p: 6.0                    # = 1/R_T, R_T = 0.167
     k_i_per_s: 0.6              # = K_p/T_R, T_R = 10 s
     g_ref_min: 0.1              # paper, Table I

@@ -133,26 +133,40 @@ def closed_loop_eigenvalues(plant, p_g: float, omega: float, k_p: float, k_i: fl
     return np.linalg.eigvals(a)
 
 
+def governor_damping(ev: np.ndarray) -> float:
+    """Damping ratio of the governor mode (oscillatory, above 0.3 rad/s); 1 when there is none."""
+    osc = ev[(ev.imag > 1e-6) & (np.abs(ev) > 0.3)]
+    assert len(osc) <= 1
+    return float(-osc[0].real / abs(osc[0])) if len(osc) else 1.0
+
+
 @pytest.mark.parametrize(("p_g", "omega"), [(0.8, 0.985), (1.0, 1.09), (0.6, 0.946)])
-def test_configured_tuning_is_stable_and_well_damped(cfg, shared, p_g, omega):
+def test_configured_tuning_is_stable(cfg, shared, p_g, omega):
     from vshp_ros.settings.controllers import PidGovernorSettings
 
     own = cfg.node("pid_governor", PidGovernorSettings)
     ev = closed_loop_eigenvalues(shared.plant, p_g, omega, own.k_p, own.k_i_per_s)
     assert ev.real.max() < 0
-    # the governor mode (0.3-1 rad/s) well damped; the surge tank mode (~0.12 rad/s, damping
-    # 0.02-0.05, a plant property at constant power) is the only lightly damped one
+    # the surge tank mode (~0.12 rad/s, damping 0.02-0.05, a plant property at constant power)
     osc = ev[ev.imag > 1e-6]
-    governor = osc[np.abs(osc) > 0.3]
-    assert len(governor) <= 1
-    assert all(-z.real / abs(z) > 0.5 for z in governor)
     surge = osc[np.abs(osc) < 0.3]
     assert len(surge) == 1 and 0.1 < abs(surge[0]) < 0.15
     # DESIGN's first proposal K_i = 1 leaves the governor mode at damping 0.34 at P_g = 1
     if p_g == 1.0:
-        ev1 = closed_loop_eigenvalues(shared.plant, p_g, omega, 3.0, 1.0)
-        z1 = ev1[(ev1.imag > 1e-6) & (np.abs(ev1) > 0.3)]
-        assert -z1[0].real / abs(z1[0]) < 0.4
+        assert governor_damping(closed_loop_eigenvalues(shared.plant, p_g, omega, 3.0, 1.0)) < 0.4
+
+
+@pytest.mark.parametrize(("p_g", "omega"), [(0.8, 0.985), (1.0, 1.09), (0.6, 0.946)])
+def test_the_baseline_buys_its_surge_tank_margin_with_damping(cfg, shared, p_g, omega):
+    """README, Results: the h_st rule picks K_p 6, K_i 0.6, whose governor mode is lightly damped
+    (0.11-0.36), while Kundur's rule (K_p 3, K_i 0.6) is well damped (> 0.5) but peaks h_st at
+    1.1043 on the load decrease."""
+    from vshp_ros.settings.controllers import PidGovernorSettings
+
+    own = cfg.node("pid_governor", PidGovernorSettings)
+    baseline = governor_damping(closed_loop_eigenvalues(shared.plant, p_g, omega, own.k_p, own.k_i_per_s))
+    kundur = governor_damping(closed_loop_eigenvalues(shared.plant, p_g, omega, 3.0, 0.6))
+    assert baseline < 0.5 < kundur
 
 
 def test_inverted_g_ref_range_is_rejected():
