@@ -58,7 +58,7 @@ def load_yaml(text: str) -> Any:
     return yaml.load(text, Loader=Yaml12Loader)  # a SafeLoader subclass: safe
 
 
-def _read_yaml(path: Path) -> Any:
+def read_yaml(path: Path) -> Any:
     try:
         return load_yaml(path.read_text())
     except FileNotFoundError:
@@ -108,7 +108,7 @@ class Config:
         return cfg
 
     def add_file(self, path: Path) -> None:
-        data = _read_yaml(path)
+        data = read_yaml(path)
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: expected 'node_name: ros__parameters: ...' sections")
         for node, body in data.items():
@@ -196,7 +196,7 @@ def list_scenarios() -> list[str]:
 
 def load_scenario(name: str) -> ScenarioSettings:
     path = scenario_path(name)
-    data = _read_yaml(path)
+    data = read_yaml(path)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping")
     data = {"parameters": {}, "events": [], **{k: v for k, v in data.items() if v is not None}}

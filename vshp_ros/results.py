@@ -42,8 +42,13 @@ ESTIMATE_COLUMNS = {
     "vsg_saturated": (topics.VSG_COMMAND, "saturated"),
     "mpc_status": (topics.MPC_DIAGNOSTICS, "status"),
     "mpc_solve_ms": (topics.MPC_DIAGNOSTICS, "solve_time_ms"),
+    "mpc_slack_q": (topics.MPC_DIAGNOSTICS, "slack_q"),
+    "mpc_slack_h_st": (topics.MPC_DIAGNOSTICS, "slack_h_st"),
+    "mpc_slack_omega": (topics.MPC_DIAGNOSTICS, "slack_omega"),
 }
 KF_STATES = ("g", "q", "q_hr", "h_st")
+SLACKS = ("q", "h_st", "omega")
+SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 
 
 def _scalars(msg: Any) -> dict[str, Any]:
@@ -210,7 +215,9 @@ class ResultStream:
         self.mpc_statuses: dict[str, int] = {}
         self.mpc_solve_ms, self.mpc_step_ms = Samples(), Samples()
         self.mpc_iterations_max = 0
-        self.mpc_slack_max = {k: -math.inf for k in ("q", "h_st", "omega")}
+        self.mpc_slack_max = {k: -math.inf for k in SLACKS}
+        self.mpc_slack_steps = {k: 0 for k in SLACKS}
+        self.mpc_slack_t_max = {k: math.nan for k in SLACKS}
         self._truth: tuple[int, dict[str, Any]] | None = None
         self.kf_sq = {s: 0.0 for s in KF_STATES}
         self.kf_n = 0
@@ -235,7 +242,7 @@ class ResultStream:
         if topic == topics.EVENTS:
             self.events.append({"t": stamp * 1e-9, **fields})
         elif topic == topics.MPC_DIAGNOSTICS:
-            self._mpc(fields)
+            self._mpc(stamp, fields)
         elif topic == topics.KALMAN and self._truth is not None and self._truth[0] == stamp:
             truth = self._truth[1]
             for s in KF_STATES:
@@ -251,14 +258,17 @@ class ResultStream:
         for s, _, _, topic, f in heapq.merge(*streams):
             self.message(topic, s, f)
 
-    def _mpc(self, f: Mapping[str, Any]) -> None:
+    def _mpc(self, stamp: int, f: Mapping[str, Any]) -> None:
         self.mpc_steps += 1
         self.mpc_statuses[f["status"]] = self.mpc_statuses.get(f["status"], 0) + 1
         self.mpc_solve_ms.append(f["solve_time_ms"])
         self.mpc_step_ms.append(f["step_time_ms"])
         self.mpc_iterations_max = max(self.mpc_iterations_max, int(f["iterations"]))
-        for k in self.mpc_slack_max:
-            self.mpc_slack_max[k] = max(self.mpc_slack_max[k], float(f[f"slack_{k}"]))
+        for k in SLACKS:
+            slack = float(f[f"slack_{k}"])
+            if slack > self.mpc_slack_max[k]:  # when the largest was planned (its first step)
+                self.mpc_slack_max[k], self.mpc_slack_t_max[k] = slack, stamp * 1e-9
+            self.mpc_slack_steps[k] += slack > SLACK_USED
 
     def _row_done(self) -> None:
         if self._pending is None:
@@ -341,6 +351,9 @@ class ResultStream:
                 "step_time_ms": summary(self.mpc_step_ms),
                 "iterations_max": self.mpc_iterations_max,
                 "slack_max": dict(self.mpc_slack_max),
+                # slack use over the run: steps whose plan used a slack, and when the largest was planned
+                "slack_steps": dict(self.mpc_slack_steps),
+                "slack_t_max_s": dict(self.mpc_slack_t_max),
             }
         if self.kf_n:
             out["kalman_rmse"] = {s: math.sqrt(self.kf_sq[s] / self.kf_n) for s in KF_STATES}
