@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import _read_yaml, resolve
+from .config import read_yaml, resolve
 from .nodes.registry import create_nodes
 from .orchestrator import run_inproc
 from .paths import config_dir
