@@ -1,0 +1,1 @@
+"""Settings dataclasses: every parameter once, with unit, source and range (validated on load)."""
