@@ -1,17 +1,38 @@
 """vshp_ros: an ament_python package for ROS 2 Jazzy that also installs with plain pip."""
 
+import ast
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 PACKAGE = "vshp_ros"
-NODES = [
-    "plant_simulator",
-    "pll_estimator",
-    "kalman_filter",
-    "mpc_controller",
-    "pid_governor",
-    "vsg_controller",
+
+
+def registry_nodes() -> list[str]:
+    """The node names of the one node registry (vshp_ros/nodes/registry.py, `NODES`), read by
+    parsing the file: setup.py must not import the package's dependencies."""
+    tree = ast.parse((Path(__file__).resolve().parent / PACKAGE / "nodes" / "registry.py").read_text())
+    for node in tree.body:
+        target = node.target if isinstance(node, ast.AnnAssign) else (node.targets[0] if isinstance(node, ast.Assign)
+                                                                       else None)
+        if getattr(target, "id", None) == "NODES":
+            return list(ast.literal_eval(node.value))
+    raise RuntimeError("vshp_ros/nodes/registry.py defines no NODES table")
+
+
+NODES = registry_nodes()
+
+REQUIRES = [
+    "numpy>=1.24",
+    "scipy>=1.10",
+    "osqp>=1.0",
+    "daqp>=0.5",
+    "filterpy>=1.4",
+    "PyYAML>=6.0",
+    "matplotlib>=3.6",
+    "rosbags>=0.10",
+    "cyclonedds>=0.10.5",
 ]
 
 setup(
@@ -29,23 +50,14 @@ setup(
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
         (f"share/{PACKAGE}/msg", glob("msg_defs/msg/*.msg")),
     ],
-    install_requires=[
-        "numpy>=1.24",
-        "scipy>=1.10",
-        "osqp>=1.0",
-        "daqp>=0.5",
-        "filterpy>=1.4",
-        "PyYAML>=6.0",
-        "matplotlib>=3.6",
-        "rosbags>=0.10",
-        "cyclonedds>=0.10.5",
-    ],
+    install_requires=REQUIRES,
     extras_require={
         "test": ["pytest", "import-linter>=2.0", "ruff", "qpsolvers", "quadprog", "piqp"],
     },
     tests_require=["pytest"],
     zip_safe=True,
     entry_points={
+        # `vshp` also lands in lib/vshp_ros in a colcon workspace: `ros2 run vshp_ros vshp ...`
         "console_scripts": ["vshp = vshp_ros.cli:main"]
         + [f"{name} = vshp_ros.transport.rclpy_entry:{name}" for name in NODES],
     },

@@ -7,10 +7,12 @@ from __future__ import annotations
 import array
 import ast
 import dataclasses
+import importlib
 import importlib.util
 import os
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +22,7 @@ from msg_samples import sample
 
 from vshp_ros import messages as m
 from vshp_ros.config import SHARED, Config, resolve
+from vshp_ros.nodes import registry
 from vshp_ros.nodes.registry import ALL_NODES, create_node
 from vshp_ros.paths import config_dir
 from vshp_ros.settings.base import SettingsError
@@ -247,15 +250,58 @@ def test_entry_points_say_how_to_run_the_node_without_ros(name, capsys):
     assert f"vshp node {name} --backend dds" in err
 
 
-def test_every_console_script_of_setup_py_exists():
-    tree = ast.parse((REPO / "setup.py").read_text())
-    nodes = next(node.value for node in ast.walk(tree) if isinstance(node, ast.Assign)
-                 and any(getattr(t, "id", None) == "NODES" for t in node.targets))
-    names = [elt.value for elt in nodes.elts]
-    assert sorted(names) == sorted(ALL_NODES)
-    for name in names:
+def _setup_py_namespace() -> dict:
+    """setup.py's module namespace without running setup() (its registry_nodes() parses the
+    registry file; setup.py must not import the package)."""
+    source = (REPO / "setup.py").read_text().split("\nsetup(", 1)[0]
+    namespace = {"__file__": str(REPO / "setup.py"), "__name__": "setup_py"}
+    exec(compile(source, "setup.py", "exec"), namespace)
+    return namespace
+
+
+def test_setup_py_reads_its_console_scripts_from_the_node_registry():
+    assert _setup_py_namespace()["NODES"] == list(registry.NODES) == list(ALL_NODES)
+    for name in ALL_NODES:
         assert callable(getattr(rclpy_entry, name))
         assert getattr(rclpy_entry, name).__name__ == name
+
+
+def test_setup_py_reads_the_registry_without_importing_the_package():
+    code = ("import runpy, sys; sys.argv = ['setup.py', '--name']; runpy.run_path('setup.py', run_name='__main__');"
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('vshp_ros', 'numpy', 'scipy', 'yaml'));"
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "vshp_ros"
+
+
+def test_every_registry_node_has_its_settings_yaml_and_module():
+    cfg = Config.load()
+    for name, e in registry.ENTRIES.items():
+        assert (REPO / "config" / e.yaml).is_file(), e.yaml
+        assert name in yaml.safe_load((REPO / "config" / e.yaml).read_text()), e.yaml
+        assert callable(importlib.import_module(e.module).create)
+        cfg.node(name, e.settings_class())  # the YAML section builds the settings class
+    assert set(registry.CONTROLLERS) == {"mpc", "pid"}
+
+
+def test_the_scenario_controller_choices_are_the_registry_controllers(tmp_path):
+    from vshp_ros.settings.scenario import ScenarioSettings
+
+    meta = next(f.metadata for f in dataclasses.fields(ScenarioSettings) if f.name == "controller")
+    assert meta["choices"] == (*registry.CONTROLLERS, registry.NO_CONTROLLER)
+    assert registry.node_names(types.SimpleNamespace(controller="pid"))[3] == "pid_governor"
+    assert registry.node_names(types.SimpleNamespace(controller="none")) == ["plant_simulator"]
+    with pytest.raises(ValueError, match="unknown controller 'lqr'"):
+        registry.node_names(types.SimpleNamespace(controller="lqr"))
+
+
+def test_vshp_params_reads_the_settings_classes_of_the_registry():
+    from vshp_ros.paramdoc import parameter_table
+
+    for name in ALL_NODES:
+        table = parameter_table(name)
+        assert table.startswith(f"[{name}]") and f"{name}.period_s" in table
 
 
 @no_rclpy

@@ -2,21 +2,10 @@
 
 from __future__ import annotations
 
-import importlib
-
 from .config import Config
+from .nodes.registry import ENTRIES
 from .settings.base import describe
 from .settings.plant import SharedSettings
-
-# node name -> (settings module, class name); a node without settings is left out.
-NODE_SETTINGS = {
-    "plant_simulator": ("vshp_ros.settings.nodes", "PlantSimulatorSettings"),
-    "pll_estimator": ("vshp_ros.settings.estimator", "PllEstimatorSettings"),
-    "kalman_filter": ("vshp_ros.settings.kalman", "KalmanFilterSettings"),
-    "mpc_controller": ("vshp_ros.settings.mpc", "MpcSettings"),
-    "pid_governor": ("vshp_ros.settings.controllers", "PidGovernorSettings"),
-    "vsg_controller": ("vshp_ros.settings.controllers", "VsgControllerSettings"),
-}
 
 
 def _lookup(tree: dict, key: str):
@@ -30,9 +19,8 @@ def parameter_table(only: str | None = None) -> str:
     cfg = Config.load()
     sections = [("/**", SharedSettings, "")]
     for node in sorted(set(cfg.sections) - {"/**"}):
-        if node in NODE_SETTINGS:
-            module, cls = NODE_SETTINGS[node]
-            sections.append((node, getattr(importlib.import_module(module), cls), node))
+        if node in ENTRIES:  # the node registry names each node's settings class
+            sections.append((node, ENTRIES[node].settings_class(), node))
     lines = []
     for section, cls, prefix in sections:
         if only and only not in (section, prefix):

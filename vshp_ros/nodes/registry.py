@@ -1,32 +1,93 @@
-"""Which nodes a scenario runs, in dataflow order (DESIGN.md §4), and how each is built.
+"""The one node registry: which nodes exist, how each is built, and which a scenario runs, in
+dataflow order (docs/architecture.md §4).
 
-Every node module `vshp_ros.nodes.<name>` defines `create(cfg, scenario) -> Node`.
+`NODES` is the only list of nodes. setup.py reads it (by parsing this file, without importing
+the package's dependencies) for the console scripts of `ros2 run vshp_ros NAME`; the rclpy
+entry points, `vshp params`, the scenario's `controller` choices and the transports read it
+here. Adding a controller node means writing its control law, its settings class, its YAML
+and its node module (`create(cfg, scenario) -> Node`), plus one line below.
+
+This module imports nothing heavy at load time (settings classes and node modules are
+imported when asked for), so settings/scenario.py can read the controller choices from it.
 """
 
 from __future__ import annotations
 
 import importlib
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-from ..config import Config
-from ..settings.scenario import ScenarioSettings
-from .base import Node
+if TYPE_CHECKING:
+    from ..config import Config
+    from ..settings.scenario import ScenarioSettings
+    from .base import Node
 
-ALL_NODES = ("plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller",
-             "pid_governor", "vsg_controller")
+# name: (settings class "module:Class", parameter file in config/, role, scenario's controller key)
+# role: "plant" | "estimator" | "controller" (turbine controller, one per run, chosen by the
+# scenario's `controller:` key) | "converter"; the table's order is the dataflow order.
+NODES = {
+    "plant_simulator": ("vshp_ros.settings.nodes:PlantSimulatorSettings", "plant.yaml", "plant", ""),
+    "pll_estimator": ("vshp_ros.settings.estimator:PllEstimatorSettings", "pll_estimator.yaml", "estimator", ""),
+    "kalman_filter": ("vshp_ros.settings.kalman:KalmanFilterSettings", "kalman_filter.yaml", "estimator", ""),
+    "mpc_controller": ("vshp_ros.settings.mpc:MpcSettings", "mpc_controller.yaml", "controller", "mpc"),
+    "pid_governor": ("vshp_ros.settings.controllers:PidGovernorSettings", "pid_governor.yaml", "controller", "pid"),
+    "vsg_controller": ("vshp_ros.settings.controllers:VsgControllerSettings", "vsg_controller.yaml", "converter", ""),
+}
+
+#: the scenario's `controller:` value that runs the plant alone, with fixed setpoints
+NO_CONTROLLER = "none"
 
 
-def node_names(scenario: ScenarioSettings) -> list[str]:
-    """The nodes of a run, in dataflow order: plant, estimators, turbine controller, VSG."""
-    if scenario.controller == "none":
-        return ["plant_simulator"]
-    controller = "mpc_controller" if scenario.controller == "mpc" else "pid_governor"
-    return ["plant_simulator", "pll_estimator", "kalman_filter", controller, "vsg_controller"]
+@dataclass(frozen=True)
+class NodeEntry:
+    """One line of the registry."""
+
+    name: str
+    settings_ref: str
+    yaml: str
+    role: str
+    controller: str
+
+    @property
+    def module(self) -> str:
+        return f"{__package__}.{self.name}"
+
+    def settings_class(self) -> type:
+        module, _, cls = self.settings_ref.partition(":")
+        return getattr(importlib.import_module(module), cls)
+
+    def create(self, cfg: Config, scenario: ScenarioSettings) -> Node:
+        return importlib.import_module(self.module).create(cfg, scenario)
+
+
+ENTRIES = {name: NodeEntry(name, *row) for name, row in NODES.items()}
+ALL_NODES = tuple(NODES)
+CONTROLLERS = {e.controller: e.name for e in ENTRIES.values() if e.role == "controller"}
+
+
+def controller_choices() -> tuple[str, ...]:
+    """The values of a scenario's `controller:` key: each controller node's key, and "none"."""
+    return (*CONTROLLERS, NO_CONTROLLER)
+
+
+def entry(name: str) -> NodeEntry:
+    if name not in ENTRIES:
+        raise ValueError(f"unknown node '{name}'; known: {', '.join(ALL_NODES)}")
+    return ENTRIES[name]
+
+
+def node_names(scenario: Any) -> list[str]:
+    """The nodes of a run, in dataflow order: plant, estimators, the scenario's turbine
+    controller, VSG; with controller "none" the plant alone."""
+    if scenario.controller == NO_CONTROLLER:
+        return [n for n, e in ENTRIES.items() if e.role == "plant"]
+    if scenario.controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller '{scenario.controller}'; known: {', '.join(controller_choices())}")
+    return [n for n, e in ENTRIES.items() if e.role != "controller" or e.controller == scenario.controller]
 
 
 def create_node(name: str, cfg: Config, scenario: ScenarioSettings) -> Node:
-    if name not in ALL_NODES:
-        raise ValueError(f"unknown node '{name}'; known: {', '.join(ALL_NODES)}")
-    return importlib.import_module(f"{__package__}.{name}").create(cfg, scenario)
+    return entry(name).create(cfg, scenario)
 
 
 def create_nodes(cfg: Config, scenario: ScenarioSettings) -> list[Node]:

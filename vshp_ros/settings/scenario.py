@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ..nodes.registry import controller_choices
 from .base import SettingsError, param
 
 
@@ -21,7 +22,7 @@ class EventSettings:
 class ScenarioSettings:
     description: str = param("one line for `vshp scenarios`", unit="-")
     duration_s: float = param("simulated time", unit="s", lo=0, lo_open=True)
-    controller: str = param("turbine controller", unit="-", choices=("mpc", "pid", "none"))
+    controller: str = param("turbine controller", unit="-", choices=controller_choices())
     parameters: dict[str, object] = param("parameter overrides, dotted keys", unit="-")
     events: tuple[EventSettings, ...] = param("disturbances, in time order", unit="-")
 

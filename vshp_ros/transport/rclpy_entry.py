@@ -1,6 +1,6 @@
 """Console entry points of the rclpy nodes: after `colcon build`,
 `ros2 run vshp_ros plant_simulator --ros-args --params-file config/plant.yaml ...` calls
-`plant_simulator()` here (setup.py declares one script per node of nodes/registry.ALL_NODES).
+`plant_simulator()` here (setup.py declares one script per node of the registry, nodes/registry.NODES).
 `python -m vshp_ros.transport.rclpy_entry NAME --ros-args ...` does the same (and `recorder`).
 
 Where rclpy is missing each exits with a message that points to the DDS transport, which runs
@@ -57,13 +57,10 @@ def _entry(name: str):
     return entry
 
 
-plant_simulator = _entry("plant_simulator")
-pll_estimator = _entry("pll_estimator")
-kalman_filter = _entry("kalman_filter")
-mpc_controller = _entry("mpc_controller")
-pid_governor = _entry("pid_governor")
-vsg_controller = _entry("vsg_controller")
-recorder = _entry("recorder")
+# one console function per node of the registry (setup.py names them from the same table)
+for _name in (*ALL_NODES, "recorder"):
+    globals()[_name] = _entry(_name)
+del _name
 
 
 def main(argv: list[str] | None = None) -> int:
