@@ -20,7 +20,7 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
 from vshp_ros import messages as m  # noqa: E402
-from vshp_ros.config import Config  # noqa: E402
+from vshp_ros.config import Config, ConfigError  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
 from vshp_ros.orchestrator import RunRequest, run  # noqa: E402
 from vshp_ros.transport.rclpy_adapter import convert  # noqa: E402
@@ -64,15 +64,20 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
         listener = rclpy.create_node("vshp_test_listener")
         nodes += [plant, listener]
         got: list = []
+        clocks: list = []  # (stamp in ns, measurements received by then)
         listener.create_subscription(convert.ros_class(m.PLANT_MEASUREMENT), topics.MEASUREMENT, got.append,
                                      qos_profile("data", 100))
+        listener.create_subscription(convert.ros_class(m.CLOCK), topics.CLOCK,
+                                     lambda c: clocks.append((c.clock.sec * 10**9 + c.clock.nanosec, len(got))),
+                                     qos_profile("clock"))
         assert (plant.get_name(), plant.get_namespace()) == ("plant_simulator", "/")
         assert plant.get_parameter("plant.waterway.c_s_s").value == 25.0
         assert plant.get_parameter("period_s").value == 0.01
         executor = SingleThreadedExecutor()
         executor.add_node(plant)
         executor.add_node(listener)
-        plant.run_sync(executor)
+        executor.spin_until_future_complete(plant.finished, timeout_sec=20.0)
+        assert plant.finished.done() and plant.error is None
         end = time.monotonic() + 5.0
         while len(got) < 6 and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
@@ -85,9 +90,39 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
         assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
         (clock_info,) = listener.get_publishers_info_by_topic(topics.CLOCK)
         assert clock_info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+        # the time master publishes t = 0 while the graph forms, before its first tick, so
+        # `ros2 bag record --use-sim-time` and use_sim_time nodes can start (issue 9, item 2)
+        assert clocks and clocks[0] == (0, 0)
     finally:
         for node in nodes:
             node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def test_parameters_are_declared_with_descriptors_from_the_settings(params_file):
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file)])
+    try:
+        plant = VshpNode("plant_simulator")
+        (c_s,) = plant.describe_parameters(["plant.waterway.c_s_s"])
+        assert "surge tank" in c_s.description
+        assert "unit: s" in c_s.additional_constraints and "range: (0, inf]" in c_s.additional_constraints
+        assert c_s.floating_point_range[0].from_value == 0.0
+        (seed,) = plant.describe_parameters(["noise.seed"])
+        assert seed.integer_range[0].from_value == 0
+        (clock,) = plant.describe_parameters(["runtime.clock"])
+        assert "one of: sync, realtime" in clock.additional_constraints
+        assert plant.get_parameter("use_sim_time").value is False
+        plant.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_an_out_of_range_parameter_fails_naming_it(params_file):
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file), "-p", "plant.waterway.c_s_s:=-1.0"])
+    try:
+        with pytest.raises(ConfigError, match=r"plant\.waterway\.c_s_s"):
+            VshpNode("plant_simulator")
+    finally:
         rclpy.try_shutdown()
 
 

@@ -34,6 +34,7 @@ from ..logs import log_tail
 
 STOP_GRACE_S = 5.0
 FINISH_GRACE_S = 30.0
+USE_SIM_TIME = True  # the nodes follow /clock, as ROS users expect of a simulation
 
 
 class LaunchError(RuntimeError):
@@ -96,7 +97,7 @@ def _fmt(value: Any) -> str:
 def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
     """The command that runs node `name` (or the recorder) with rclpy."""
     cmd = [sys.executable, "-m", "vshp_ros.transport.rclpy_entry", name, "--ros-args",
-           "--params-file", str(params_file), "-p", "use_sim_time:=true"]
+           "--params-file", str(params_file), "-p", f"use_sim_time:={_fmt(USE_SIM_TIME)}"]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd

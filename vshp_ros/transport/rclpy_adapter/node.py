@@ -3,15 +3,23 @@ where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
 
 - Name: the node's own (`plant_simulator`, ...), no namespace; topics as in nodes/base.py.
 - QoS as DESIGN.md §5 (bag.QOS_PROFILES); readers keep a deeper history than writers offer.
-- Parameters: declared from the overrides (`--ros-args --params-file FILE ...`), turned back
-  into the Config by params.config_from_parameters; `runtime.*` parameters drive the adapter.
+- Parameters: every parameter of the node's shared and own sections is declared with a
+  ParameterDescriptor (meaning, unit, source and range from the settings classes, so `ros2
+  param describe` explains it), the config folder's value as default and `--params-file` or
+  `-p` overrides winning; they are turned back into the Config by
+  params.config_from_parameters; `runtime.*` parameters drive the adapter.
+- Executor-driven, as the ros2/examples nodes: subscription callbacks step the node as soon as
+  what it is owed has arrived, steady-clock timers watch discovery, timeouts and (realtime)
+  the plant's wall clock; `main` spins a SingleThreadedExecutor until the node has finished.
 - Messages travel as CDR bytes (raw subscriptions, `publish(bytes)`): the rosbags dataclasses
   of messages.py and the rosidl classes share the wire format, so nothing is copied by hand.
 - Clock: the plant publishes /clock and is the time master. `sync`: every node steps its due
   ticks as soon as the messages it is owed have arrived (sync.SyncStepper), the plant once the
   commands of the previous tick are in: the numbers equal the in-process run. `realtime`: the
-  plant ticks on the wall clock times the real-time factor; the others step on their period
-  of sim time as /clock advances (use_sim_time), with the newest inputs.
+  plant ticks on a wall-clock timer times the real-time factor; the others step on their
+  period of sim time as /clock advances (use_sim_time), with the newest inputs. While it
+  waits for the graph the plant already publishes /clock at t = 0, as a simulator's time
+  master does, so `ros2 bag record --use-sim-time` and use_sim_time nodes start.
 """
 
 from __future__ import annotations
@@ -24,25 +32,34 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node as RosNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 
 from ... import messages as m
 from ...bag import QOS_PROFILES, stamp_from_cdr
-from ...config import ConfigError, load_scenario
+from ...config import Config, ConfigError, load_scenario
 from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
 from ..schedule import Schedule, tick_at_ns
 from .convert import ros_class
-from .params import config_from_parameters
+from .params import ROS_OWN, Declaration, config_from_parameters, declarations
 from .sync import RealtimeStepper, SyncStepper, step_time_stats
 
 log = logging.getLogger("vshp_ros")
 
 PLANT = "plant_simulator"
 READER_DEPTH = 100  # local to the reader; does not affect matching
+WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock
+SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
+LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
+INT_MAX = 2**63 - 1
 
 
 def qos_profile(name: str, depth: int | None = None) -> QoSProfile:
@@ -63,11 +80,49 @@ def parameters_of(node: RosNode) -> dict[str, Any]:
     return {name: p.value for name, p in node.get_parameters_by_prefix("").items()}
 
 
-class VshpNode(RosNode):
-    """A node of nodes/ on rclpy."""
+def descriptor(d: Declaration) -> ParameterDescriptor:
+    """What `ros2 param describe` shows: the meaning, then unit, source and range; numeric
+    ranges are also given to ROS 2 (inclusive: an open lower bound is checked by the settings)."""
+    desc = ParameterDescriptor(name=d.name, description=d.description, additional_constraints=d.constraints,
+                               dynamic_typing=True)
+    if isinstance(d.value, float) and (d.lo is not None or d.hi is not None):
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float("-inf") if d.lo is None else float(d.lo),
+            to_value=float("inf") if d.hi is None else float(d.hi), step=0.0)]
+    elif isinstance(d.value, int) and not isinstance(d.value, bool) and (d.lo is not None or d.hi is not None):
+        desc.integer_range = [IntegerRange(from_value=-INT_MAX if d.lo is None else int(d.lo),
+                                           to_value=INT_MAX if d.hi is None else int(d.hi), step=0)]
+    return desc
+
+
+def steady_clock() -> Clock:
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class DeclaringNode(RosNode):
+    """An rclpy node that declares its parameters from the settings (with descriptors); a
+    parameter given but not known is declared too, so the settings name it in their error."""
 
     def __init__(self, name: str):
-        super().__init__(name, automatically_declare_parameters_from_overrides=True)
+        super().__init__(name)
+        overrides = dict(self._parameter_overrides)
+        folder = overrides.get("runtime.config_dir")
+        base = Config.load(Path(folder.value) if folder is not None and folder.value else None)
+        try:
+            for d in declarations(name, base):
+                self.declare_parameter(d.name, d.value, descriptor(d))
+        except ParameterException as err:  # out of a declared range, or of the wrong type
+            raise ConfigError(str(err)) from None
+        for pname, param in overrides.items():
+            if not self.has_parameter(pname) and pname not in ROS_OWN:
+                self.declare_parameter(pname, param.value)
+
+
+class VshpNode(DeclaringNode):
+    """A node of nodes/ on rclpy, driven by its executor's callbacks."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
         cfg, self.runtime = config_from_parameters(name, parameters_of(self))
         scenario = load_scenario(self.runtime.scenario)
         names = node_names(scenario)
@@ -83,25 +138,36 @@ class VshpNode(RosNode):
         self.sync = self.runtime.clock == "sync"
         self.stepper = (SyncStepper(self.core, self.schedule, self.n, self.runtime.timeout_s) if self.sync
                         else RealtimeStepper(self.core, self.schedule))
-        self.received = 0
         self.interrupted = False
-        self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(ros_class(p.msg_type), p.topic,
-                                                                    qos_profile(p.qos)))
-                            for p in self.core.outputs}
+        self.finished = Future()  # main() spins until it is done
+        self.error: str | None = None
+        # QoS-event handlers on the subscriptions only: each is a waitable the executor polls
+        # on every wake-up (profiled: half the executor's time with one on every endpoint)
+        self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
+            ros_class(p.msg_type), p.topic, qos_profile(p.qos),
+            event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
         for port in self.core.inputs:
             self.create_subscription(ros_class(port.msg_type), port.topic, self._receiver(port.topic, port.msg_type),
-                                     reader_profile(port.qos), raw=True)
+                                     reader_profile(port.qos), raw=True,
+                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._last_k = -1
         self._clock_seen: float | None = None
         if not self.sync and not self.is_plant:
             self.create_subscription(ros_class(m.CLOCK), CLOCK, self._on_clock, reader_profile("clock"), raw=True)
+        # phases: "discovery" (plant) -> "running" -> "ending" (plant: last commands) -> "linger"
+        self.phase = "discovery" if self.is_plant else "running"
+        self._deadline = time.monotonic() + self.runtime.discovery_timeout_s
+        self._zero_clock = m.serialize(m.clock(0.0)) if self.is_plant else b""
+        self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
+        self._wall_timer = None
+        self._k = 0
+        self._t0 = 0.0
         self.get_logger().info(f"{name}: {self.runtime.clock} clock, ticks 0..{self.n} of "
                                f"{self.core.tick_s} s, period {self.core.period_ticks} ticks")
 
     # -- messages ---------------------------------------------------------------------------
     def _receiver(self, topic: str, typename: str):
         def callback(data: bytes) -> None:
-            self.received += 1
             try:
                 msg = m.deserialize(data, typename)
             except Exception as err:  # undecodable bytes: count as a rejected input
@@ -109,6 +175,8 @@ class VshpNode(RosNode):
                 self.get_logger().warning(f"undecodable message on {topic}: {err}", throttle_duration_sec=1.0)
                 return
             self.stepper.offer(topic, msg)
+            if self.sync:
+                self._advance()
         return callback
 
     def publish(self, outputs: dict[str, Any]) -> None:
@@ -119,89 +187,116 @@ class VshpNode(RosNode):
             for msg in out if isinstance(out, list) else (out,):
                 self._vshp_pubs[topic][1].publish(m.serialize(msg))
 
-    def _drain(self, executor: SingleThreadedExecutor, timeout_s: float) -> None:
-        """Wait up to timeout_s for something to happen, then take every message already there."""
-        executor.spin_once(timeout_sec=timeout_s)
-        for _ in range(1000):
-            before = self.received
-            executor.spin_once(timeout_sec=0.0)
-            if self.received == before:
-                break
+    # -- the watch timer: discovery, timeouts, end of run ------------------------------------
+    def _on_watch(self) -> None:
+        now = time.monotonic()
+        if self.phase == "discovery":
+            self._clock_pub_zero()
+            if now < self._deadline and self._missing_endpoints():
+                return
+            missing = self._missing_endpoints()
+            if missing:
+                self._fail("discovery timed out; still missing: " + ", ".join(missing))
+                return
+            self.phase, self._deadline = "settle", now + SETTLE_S
+        elif self.phase == "settle":
+            self._clock_pub_zero()
+            if now >= self._deadline:
+                self._start()
+        elif self.phase == "running":
+            if self.sync:
+                self._advance()  # steps a tick whose owed input timed out
+            elif not self.is_plant and self._clock_seen is not None \
+                    and now - self._clock_seen > self.runtime.timeout_s:
+                self.get_logger().warning(f"/clock stopped at tick {self._last_k}; stopping")
+                self._end()
+        elif self.phase == "ending":
+            if not self.stepper.missing(self.n + 1) or now >= self._deadline:
+                self._end()
+        elif self.phase == "linger" and now >= self._deadline and not self.finished.done():
+            self.finished.set_result(True)
 
-    # -- sync clock -------------------------------------------------------------------------
-    def wait_for_graph(self, executor: SingleThreadedExecutor) -> None:
+    def _clock_pub_zero(self) -> None:
+        """The time master publishes t = 0 while the graph forms."""
+        self._vshp_pubs[CLOCK][1].publish(self._zero_clock)
+
+    def _missing_endpoints(self) -> list[str]:
         """The plant starts the run once every node's readers and writers are matched."""
         extra = 1 if self.runtime.expect_recorder else 0
         need_subs = {t: len(self.schedule.consumers(t)) + extra for t, _, _ in self.schedule.topics()}
         need_pubs = {t: len(self.schedule.producers(t)) for s in self.schedule.nodes for t, _, _ in s.inputs}
-        deadline = time.monotonic() + self.runtime.discovery_timeout_s
-        while True:
-            missing = [f"{t} (subscribers {self.count_subscribers(t)}/{n})" for t, n in need_subs.items()
-                       if self.count_subscribers(t) < n]
-            missing += [f"{t} (publishers {self.count_publishers(t)}/{n})" for t, n in need_pubs.items()
-                        if self.count_publishers(t) < n]
-            if not missing:
-                break
-            if time.monotonic() > deadline:
-                raise RuntimeError("discovery timed out; still missing: " + ", ".join(missing))
-            executor.spin_once(timeout_sec=0.05)
-        settle = time.monotonic() + 0.5  # let every pair of endpoints match, not only ours
-        while time.monotonic() < settle:
-            executor.spin_once(timeout_sec=0.05)
+        missing = [f"{t} (subscribers {self.count_subscribers(t)}/{n})" for t, n in need_subs.items()
+                   if self.count_subscribers(t) < n]
+        missing += [f"{t} (publishers {self.count_publishers(t)}/{n})" for t, n in need_pubs.items()
+                    if self.count_publishers(t) < n]
+        return missing
 
-    def run_sync(self, executor: SingleThreadedExecutor) -> None:
+    def _start(self) -> None:
+        self.phase = "running"
+        if self.sync:
+            self.stepper.start_waiting()
+            self._advance()
+        else:
+            self._t0 = time.monotonic()
+            self._wall_timer = self.create_timer(self.core.tick_s / self.runtime.rtf, self._on_wall_tick,
+                                                 clock=steady_clock())
+            self._on_wall_tick()
+
+    def _end(self) -> None:
+        if self.phase in ("linger", "done"):
+            return
+        if self._wall_timer is not None:
+            self._wall_timer.cancel()
+        self.phase, self._deadline = "linger", time.monotonic() + LINGER_S
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        self.phase = "done"
+        if not self.finished.done():
+            self.finished.set_result(False)
+
+    # -- sync clock -------------------------------------------------------------------------
+    def _advance(self) -> None:
+        """Step every due tick whose owed inputs are in (or timed out) and publish."""
+        if self.phase != "running":
+            return
         stepper = self.stepper
         assert isinstance(stepper, SyncStepper)
-        if self.is_plant:
-            self.wait_for_graph(executor)
-            stepper.start_waiting()
-        while not stepper.done and rclpy.ok():
-            for k, outputs in stepper.poll():
-                self.publish(outputs)
-                self._progress(k)
-                if self.is_plant:
-                    stepper.start_waiting()
-            if stepper.done:
-                break
-            wait = stepper.seconds_to_timeout()
-            self._drain(executor, 0.05 if wait is None else min(wait, 0.05))
-        if self.is_plant:  # wait for the commands of the last tick, so every node finished it
-            end = time.monotonic() + self.runtime.timeout_s
-            while stepper.missing(self.n + 1) and time.monotonic() < end and rclpy.ok():
-                self._drain(executor, 0.05)
-
-    # -- realtime clock ---------------------------------------------------------------------
-    def run_realtime(self, executor: SingleThreadedExecutor) -> None:
-        stepper = self.stepper
-        assert isinstance(stepper, RealtimeStepper)
-        if not self.is_plant:
-            # until the last due tick, or the clock has stopped (a dropped last /clock, a gone plant)
-            while self._last_k < self._last_due() and rclpy.ok():
-                self._drain(executor, 0.1)
-                if self._clock_seen is not None and time.monotonic() - self._clock_seen > self.runtime.timeout_s:
-                    self.get_logger().warning(f"/clock stopped at tick {self._last_k}; stopping")
-                    break
-            return
-        self.wait_for_graph(executor)
-        wall_period = self.core.tick_s / self.runtime.rtf
-        t0 = time.monotonic()
-        for k in range(self.n + 1):
-            target = t0 + k * wall_period
-            while (remaining := target - time.monotonic()) > 0:
-                self._drain(executor, remaining)
-            if time.monotonic() - target > wall_period:
-                stepper.stats.deadline_misses += 1
-            _, outputs = stepper.step(k * self.core.tick_s)
+        for k, outputs in stepper.poll():
             self.publish(outputs)
             self._progress(k)
-            if not rclpy.ok():
-                return
+            if self.is_plant:
+                stepper.start_waiting()
+        if stepper.done:
+            if self.is_plant:  # wait for the commands of the last tick, so every node finished it
+                self.phase, self._deadline = "ending", time.monotonic() + self.runtime.timeout_s
+            else:
+                self._end()
+
+    # -- realtime clock ---------------------------------------------------------------------
+    def _on_wall_tick(self) -> None:
+        """The plant's wall-clock timer: one tick per period of tick_s / rtf."""
+        if self.phase != "running":
+            return
+        stepper = self.stepper
+        assert isinstance(stepper, RealtimeStepper)
+        wall_period = self.core.tick_s / self.runtime.rtf
+        if time.monotonic() - (self._t0 + self._k * wall_period) > wall_period:
+            stepper.stats.deadline_misses += 1
+        _, outputs = stepper.step(self._k * self.core.tick_s)
+        self.publish(outputs)
+        self._progress(self._k)
+        self._k += 1
+        if self._k > self.n:
+            self._end()
 
     def _last_due(self) -> int:
         return self.n - self.n % self.core.period_ticks
 
     def _on_clock(self, data: bytes) -> None:
         self._clock_seen = time.monotonic()
+        if self.phase != "running":
+            return
         k = tick_at_ns(stamp_from_cdr(data), self.core.tick_s)
         k -= k % self.core.period_ticks
         if k <= self._last_k or k > self._last_due():
@@ -214,6 +309,8 @@ class VshpNode(RosNode):
         self.publish(outputs)
         if time.monotonic() - start > self.core.period_s / self.runtime.rtf:
             self.stepper.stats.deadline_misses += 1
+        if k >= self._last_due():
+            self._end()
 
     # -- reporting --------------------------------------------------------------------------
     def _progress(self, k: int) -> None:
@@ -231,6 +328,7 @@ class VshpNode(RosNode):
             "deadline_misses": stats.deadline_misses,
             "step_time": step_time_stats(self.core.step_times_ms),
             "interrupted": self.interrupted,
+            "cpu_s": time.process_time(),
         }
 
     def write_diagnostics(self) -> None:
@@ -249,14 +347,11 @@ def main(name: str, argv: list[str] | None = None) -> int:
         node = VshpNode(name)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        if node.sync:
-            node.run_sync(executor)
-        else:
-            node.run_realtime(executor)
+        executor.spin_until_future_complete(node.finished)
         node.interrupted = not rclpy.ok()  # rclpy's SIGINT/SIGTERM handler shut the context down
-        linger = time.monotonic() + 0.5  # let the last messages reach their readers
-        while time.monotonic() < linger and rclpy.ok():
-            executor.spin_once(timeout_sec=0.05)
+        if node.error:
+            print(f"{name}: failed: {node.error}", file=sys.stderr)
+            return 1
         return 0
     except (SettingsError, ConfigError, ValueError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
@@ -273,4 +368,3 @@ def main(name: str, argv: list[str] | None = None) -> int:
             node.write_diagnostics()
             node.destroy_node()
         rclpy.try_shutdown()
-

@@ -14,6 +14,7 @@ import array
 import copy
 import dataclasses
 import logging
+import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,9 @@ from typing import Any
 import yaml
 
 from ...config import SHARED, Config, load_scenario
+from ...nodes.registry import entry
 from ...settings.base import SettingsError
+from ...settings.plant import SharedSettings
 
 log = logging.getLogger("vshp_ros")
 
@@ -54,6 +57,89 @@ class RuntimeSettings:
         for name in ("rtf", "timeout_s", "discovery_timeout_s"):
             if not getattr(self, name) > 0:
                 raise SettingsError(f"{RUNTIME}.{name}", f"must be > 0, got {getattr(self, name)}", ORIGIN)
+
+
+#: what each runtime.* parameter means, for `ros2 param describe`
+RUNTIME_DOCS = {
+    "scenario": ("scenario name in config/scenarios or a scenario .yaml path: events, controller, duration", "-"),
+    "clock": ("sync: every node steps once its owed inputs are in (lockstep numbers); realtime: wall clock", "-"),
+    "rtf": ("realtime clock: real-time factor of the plant's wall timer", "-"),
+    "duration_s": ("simulated time; <= 0: the scenario's", "s"),
+    "timeout_s": ("sync: longest wait for an owed input before stepping anyway (counted)", "s"),
+    "discovery_timeout_s": ("plant: longest wait for every reader and writer of the run", "s"),
+    "config_dir": ("folder of the other nodes' parameter files; empty: the installed config/", "-"),
+    "diagnostics_dir": ("write <node>.json (step times, rejected inputs, timeouts) there at exit; empty: don't", "-"),
+    "expect_recorder": ("plant: also wait for a recorder subscribing to every topic", "-"),
+    "bag_path": ("recorder: the bag folder to write", "-"),
+    "progress": ("plant: print 'VSHP_PROGRESS k n' lines on stdout", "-"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Declaration:
+    """One ROS 2 parameter a node declares, with what `ros2 param describe` shows of it."""
+
+    name: str
+    value: Any
+    description: str
+    unit: str = ""
+    source: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple[str, ...] | None = None
+
+    @property
+    def constraints(self) -> str:
+        """The additional_constraints text: unit, source, range and choices in words."""
+        parts = [f"unit: {self.unit}"] if self.unit else []
+        if self.source:
+            parts.append(f"source: {self.source}")
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else repr(self.lo)
+            hi = "inf" if self.hi is None else repr(self.hi)
+            parts.append(f"range: {'(' if self.lo_open else '['}{lo}, {hi}]")
+        if self.choices:
+            parts.append(f"one of: {', '.join(self.choices)}")
+        return "; ".join(parts)
+
+
+def _field_meta(cls: type, prefix: str = "") -> dict[str, Mapping[str, Any]]:
+    """dotted parameter name -> the param() metadata of its settings field (nested groups
+    flattened; entries of dict-typed fields have no metadata of their own)."""
+    out: dict[str, Mapping[str, Any]] = {}
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        key = f"{prefix}.{f.name}" if prefix else f.name
+        if dataclasses.is_dataclass(hints[f.name]):
+            out.update(_field_meta(hints[f.name], key))
+        else:
+            out[key] = f.metadata
+    return out
+
+
+def declarations(node_name: str, base: Config) -> list[Declaration]:
+    """Every parameter `node_name` declares: its shared (`/**`) and own sections' values in
+    `base` as defaults (a --params-file override wins), documented from the settings classes
+    of the node registry, then the runtime.* parameters."""
+    out: list[Declaration] = []
+    sections = [(SHARED, SharedSettings)]
+    if node_name in base.sections:
+        sections.append((node_name, entry(node_name).settings_class()))
+    for section, cls in sections:
+        meta = _field_meta(cls)
+        for name, value in flatten(base.sections.get(section, {})).items():
+            field_meta = meta.get(name) or next((v for k, v in meta.items() if name.startswith(k + ".")), {})
+            numeric = isinstance(value, int | float) and not isinstance(value, bool)
+            out.append(Declaration(
+                name, value, field_meta.get("doc", ""), field_meta.get("unit", ""), field_meta.get("source", ""),
+                field_meta.get("lo") if numeric else None, field_meta.get("hi") if numeric else None,
+                bool(field_meta.get("lo_open")), field_meta.get("choices") if isinstance(value, str) else None))
+    for f in dataclasses.fields(RuntimeSettings):
+        doc, unit = RUNTIME_DOCS[f.name]
+        out.append(Declaration(f"{RUNTIME}.{f.name}", f.default, doc, unit, "vshp_ros rclpy adapter",
+                               choices=("sync", "realtime") if f.name == "clock" else None))
+    return out
 
 
 def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
