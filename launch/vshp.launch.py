@@ -41,6 +41,9 @@ ARGUMENTS = {
     "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
 }
 RECORD_REGEX = r"^/vshp/.*|^/clock$"
+# on a loaded machine six Python processes need more than launch's default 5 s to exit after
+# SIGINT (interpreter teardown); they exit 0 on SIGTERM too, but say so only when it is late
+SIGTERM_TIMEOUT_S = "20"
 
 
 def _setup(context, *_args, **_kwargs):
@@ -70,7 +73,7 @@ def _setup(context, *_args, **_kwargs):
         if name == "plant_simulator":
             params["runtime.expect_recorder"] = record
         node = Node(package="vshp_ros", executable=name, name=name, output="screen",
-                    parameters=[*files, str(overrides), params])
+                    parameters=[*files, str(overrides), params], sigterm_timeout=SIGTERM_TIMEOUT_S)
         actions.append(node)
         if name == "plant_simulator":
             actions.append(RegisterEventHandler(OnProcessExit(
@@ -80,7 +83,7 @@ def _setup(context, *_args, **_kwargs):
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
         actions.insert(0, ExecuteProcess(
             cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
-            output="screen"))
+            output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S))
     return actions
 
 

@@ -90,9 +90,10 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
         assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE
         (clock_info,) = listener.get_publishers_info_by_topic(topics.CLOCK)
         assert clock_info.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-        # the time master publishes t = 0 while the graph forms, before its first tick, so
-        # `ros2 bag record --use-sim-time` and use_sim_time nodes can start (issue 9, item 2)
-        assert clocks and clocks[0] == (0, 0)
+        # the time master publishes a started clock (non-zero: rclcpp counts 0 as not started)
+        # while the graph forms, before its first tick, so `ros2 bag record --use-sim-time`
+        # subscribes and the plant's wait for the recorder ends (issue 9, item 2)
+        assert clocks and clocks[0] == (1, 0)
     finally:
         for node in nodes:
             node.destroy_node()

@@ -17,9 +17,12 @@ where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
   ticks as soon as the messages it is owed have arrived (sync.SyncStepper), the plant once the
   commands of the previous tick are in: the numbers equal the in-process run. `realtime`: the
   plant ticks on a wall-clock timer times the real-time factor; the others step on their
-  period of sim time as /clock advances (use_sim_time), with the newest inputs. While it
-  waits for the graph the plant already publishes /clock at t = 0, as a simulator's time
-  master does, so `ros2 bag record --use-sim-time` and use_sim_time nodes start.
+  period of sim time as /clock advances (use_sim_time), with the newest inputs.
+- While it waits for the graph the plant already publishes /clock, at 1 ns (DISCOVERY_CLOCK_NS):
+  rclcpp and rclpy count a ROS time of 0 as "not started", and `ros2 bag record
+  --use-sim-time` subscribes to nothing until the clock has started, while the plant waits for
+  the recorder's subscriptions before its first tick. 1 ns is still tick 0; the nodes do not
+  step on it.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped
 SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
 LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
 INT_MAX = 2**63 - 1
+DISCOVERY_CLOCK_NS = 1  # the plant's /clock while the graph forms: started (non-zero), before tick 0
 
 
 def qos_profile(name: str, depth: int | None = None) -> QoSProfile:
@@ -157,7 +161,7 @@ class VshpNode(DeclaringNode):
         # phases: "discovery" (plant) -> "running" -> "ending" (plant: last commands) -> "linger"
         self.phase = "discovery" if self.is_plant else "running"
         self._deadline = time.monotonic() + self.runtime.discovery_timeout_s
-        self._zero_clock = m.serialize(m.clock(0.0)) if self.is_plant else b""
+        self._discovery_clock = m.serialize(m.clock(DISCOVERY_CLOCK_NS * 1e-9)) if self.is_plant else b""
         self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
         self._wall_timer = None
         self._k = 0
@@ -217,8 +221,8 @@ class VshpNode(DeclaringNode):
             self.finished.set_result(True)
 
     def _clock_pub_zero(self) -> None:
-        """The time master publishes t = 0 while the graph forms."""
-        self._vshp_pubs[CLOCK][1].publish(self._zero_clock)
+        """The time master publishes its discovery clock (1 ns) while the graph forms."""
+        self._vshp_pubs[CLOCK][1].publish(self._discovery_clock)
 
     def _missing_endpoints(self) -> list[str]:
         """The plant starts the run once every node's readers and writers are matched."""
@@ -295,9 +299,10 @@ class VshpNode(DeclaringNode):
 
     def _on_clock(self, data: bytes) -> None:
         self._clock_seen = time.monotonic()
-        if self.phase != "running":
+        stamp = stamp_from_cdr(data)
+        if self.phase != "running" or stamp == DISCOVERY_CLOCK_NS:
             return
-        k = tick_at_ns(stamp_from_cdr(data), self.core.tick_s)
+        k = tick_at_ns(stamp, self.core.tick_s)
         k -= k % self.core.period_ticks
         if k <= self._last_k or k > self._last_due():
             return
