@@ -153,7 +153,7 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
             c.kill()
         if in_main:
             signal.signal(signal.SIGTERM, old)
-    return _metrics(names, reports, request.clock, wall, duration_s / cfg_tick(cfg))
+    return _metrics(names, reports, request.clock, wall, duration_s / cfg_tick(cfg), cfg_tick(cfg))
 
 
 def cfg_tick(cfg: Any) -> float:
@@ -199,7 +199,8 @@ def _finish(children: list[_Child]) -> None:
         raise LaunchError(f"still running {FINISH_GRACE_S:.0f} s after the plant's last tick: {', '.join(late)}")
 
 
-def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: float) -> dict[str, Any]:
+def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: float, tick_s: float
+             ) -> dict[str, Any]:
     nodes: dict[str, Any] = {}
     for name in names:
         path = reports / f"{name}.json"
@@ -211,11 +212,16 @@ def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: fl
     transport = {
         "backend": "rclpy", "clock": clock, "processes": len(names) + 1, "ticks": int(round(ticks)),
         "run_wall_s": wall,
+        # the plant's ticks phase, tick 0 to the last commands (start-up and discovery excluded)
+        "ticks_wall_s": nodes.get("plant_simulator", {}).get("ticks_wall_s"),
+        "simulated_per_wall": (ticks * tick_s / nodes["plant_simulator"]["ticks_wall_s"]
+                               if nodes.get("plant_simulator", {}).get("ticks_wall_s") else None),
         "missed_deadlines": {n: e.get("deadline_misses", 0) for n, e in nodes.items()},
         "sync_timeouts": {n: sum(e.get("sync_timeouts", {}).values()) for n, e in nodes.items()},
         "rejected": {n: e["rejected"] for n, e in nodes.items()},
         "stale_steps": {n: e["stale_steps"] for n, e in nodes.items()},
         "step_time_ms": {n: e.get("step_time") for n, e in nodes.items()},
+        "cpu_s": {n: e.get("cpu_s") for n, e in nodes.items()},
         "latency_ms": None,  # not measured on rclpy (the dds transport measures it)
     }
     return {"clock": clock, "nodes": nodes, "transport": transport}

@@ -166,6 +166,8 @@ class VshpNode(DeclaringNode):
         self._wall_timer = None
         self._k = 0
         self._t0 = 0.0
+        self._ticks_start: float | None = None
+        self.ticks_wall_s: float | None = None  # plant: wall time from tick 0 to the end of the run
         self.get_logger().info(f"{name}: {self.runtime.clock} clock, ticks 0..{self.n} of "
                                f"{self.core.tick_s} s, period {self.core.period_ticks} ticks")
 
@@ -237,6 +239,7 @@ class VshpNode(DeclaringNode):
 
     def _start(self) -> None:
         self.phase = "running"
+        self._ticks_start = time.monotonic()
         if self.sync:
             self.stepper.start_waiting()
             self._advance()
@@ -249,6 +252,8 @@ class VshpNode(DeclaringNode):
     def _end(self) -> None:
         if self.phase in ("linger", "done"):
             return
+        if self._ticks_start is not None:
+            self.ticks_wall_s = time.monotonic() - self._ticks_start
         if self._wall_timer is not None:
             self._wall_timer.cancel()
         self.phase, self._deadline = "linger", time.monotonic() + LINGER_S
@@ -334,6 +339,7 @@ class VshpNode(DeclaringNode):
             "step_time": step_time_stats(self.core.step_times_ms),
             "interrupted": self.interrupted,
             "cpu_s": time.process_time(),
+            "ticks_wall_s": self.ticks_wall_s,
         }
 
     def write_diagnostics(self) -> None:
