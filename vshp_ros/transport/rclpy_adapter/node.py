@@ -158,6 +158,7 @@ class VshpNode(DeclaringNode):
         self._clock_seen: float | None = None
         if not self.sync and not self.is_plant:
             self.create_subscription(ros_class(m.CLOCK), CLOCK, self._on_clock, reader_profile("clock"), raw=True)
+        self._warm_up()
         # phases: "discovery" (plant) -> "running" -> "ending" (plant: last commands) -> "linger"
         self.phase = "discovery" if self.is_plant else "running"
         self._deadline = time.monotonic() + self.runtime.discovery_timeout_s
@@ -172,6 +173,13 @@ class VshpNode(DeclaringNode):
                                f"{self.core.tick_s} s, period {self.core.period_ticks} ticks")
 
     # -- messages ---------------------------------------------------------------------------
+    def _warm_up(self) -> None:
+        """Build the (de)serializers of every type now (rosbags' typestore loads lazily, which
+        took seconds inside the first callback on a loaded machine), not in the first ticks."""
+        for port in (*self.core.inputs, *self.core.outputs):
+            msg = m.clock(0.0) if port.msg_type == m.CLOCK else m.make(port.msg_type, 0.0)
+            m.stamp_ns(m.deserialize(m.serialize(msg), port.msg_type))
+
     def _receiver(self, topic: str, typename: str):
         def callback(data: bytes) -> None:
             try:
