@@ -10,6 +10,8 @@ the same node without ROS.
 from __future__ import annotations
 
 import importlib.util
+import os
+import signal
 import sys
 
 from ..nodes.registry import ALL_NODES
@@ -48,9 +50,23 @@ def run(name: str, argv: list[str] | None = None) -> int:
     return node_main(name, argv)
 
 
+def exit_now(code: int) -> None:
+    """Leave with `code`. After an rclpy node ran (and closed everything it wrote), at once:
+    skip the interpreter's teardown, which took seconds on a loaded machine, so a `ros2
+    launch` SIGINT at shutdown found the process half torn down (killed by the signal, or
+    exit 255). Without rclpy (nothing ran) an ordinary sys.exit."""
+    if "rclpy" not in sys.modules:
+        sys.exit(code)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _entry(name: str):
     def entry() -> None:
-        sys.exit(run(name))
+        exit_now(run(name))
 
     entry.__name__ = entry.__qualname__ = name
     entry.__doc__ = f"`ros2 run vshp_ros {name}`: the {name} node on rclpy."
@@ -75,4 +91,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

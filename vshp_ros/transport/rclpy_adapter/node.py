@@ -145,8 +145,9 @@ class VshpNode(DeclaringNode):
         self.interrupted = False
         self.finished = Future()  # main() spins until it is done
         self.error: str | None = None
-        # QoS-event handlers on the subscriptions only: each is a waitable the executor polls
-        # on every wake-up (profiled: half the executor's time with one on every endpoint)
+        # no default QoS-event handlers (incompatible QoS/type warnings): each is a waitable the
+        # executor walks on every wake-up, two per endpoint; a ROS tool or node joining with an
+        # incompatible QoS still gets the warning from its own endpoint
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
             ros_class(p.msg_type), p.topic, qos_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
