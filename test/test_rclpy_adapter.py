@@ -10,6 +10,7 @@ import dataclasses
 import importlib
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 import types
@@ -294,6 +295,21 @@ def test_the_scenario_controller_choices_are_the_registry_controllers(tmp_path):
     assert registry.node_names(types.SimpleNamespace(controller="none")) == ["plant_simulator"]
     with pytest.raises(ValueError, match="unknown controller 'lqr'"):
         registry.node_names(types.SimpleNamespace(controller="lqr"))
+
+
+def test_docs_run_vshp_in_a_colcon_workspace_through_ros2_run():
+    """In a colcon workspace `vshp` is in lib/vshp_ros, not on PATH (issue 9, item 4): every
+    rclpy-backend `vshp` command of docs/ros2.md is `ros2 run vshp_ros vshp ...`, and colcon
+    installs the `vshp` console script there."""
+    text = (REPO / "docs" / "ros2.md").read_text()
+    spans = re.findall(r"```(?:bash|sh)\n(.*?)```", text, re.S) + re.findall(r"`([^`\n]+)`", text)
+    commands = [line.strip() for span in spans for line in span.splitlines()]
+    rclpy_runs = [c for c in commands if re.search(r"(^|\s)vshp \w", c) and "--backend rclpy" in c]
+    assert rclpy_runs
+    assert all(re.search(r"ros2 run vshp_ros vshp \w", c) for c in rclpy_runs), rclpy_runs
+    assert "ros2 run vshp_ros vshp scenarios" in commands
+    assert "install_scripts=$base/lib/vshp_ros" in (REPO / "setup.cfg").read_text()
+    assert "vshp = vshp_ros.cli:main" in (REPO / "setup.py").read_text()
 
 
 def test_vshp_params_reads_the_settings_classes_of_the_registry():

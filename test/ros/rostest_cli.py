@@ -123,6 +123,16 @@ def _check_qos_table() -> None:
     assert "Reliability: RELIABLE" in events and "Durability: TRANSIENT_LOCAL" in events, events
 
 
+def test_vshp_runs_in_the_workspace_through_ros2_run(tmp_path):
+    """`vshp` is not on PATH in a colcon workspace; `ros2 run vshp_ros vshp` is (docs/ros2.md)."""
+    assert "vshp_ros vshp" in _ros2("pkg", "executables", "vshp_ros").splitlines()
+    out = tmp_path / "rclpy_run"
+    proc = subprocess.run(["ros2", "run", "vshp_ros", "vshp", "run", "steady", "--backend", "rclpy", "--duration", "1",
+                           "--out", str(out), "--no-plots", "-q"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 101
+
+
 def test_ros2_bag_play_of_a_dds_run_reaches_an_rclpy_subscriber(tmp_path):
     out = tmp_path / "dds_run"
     subprocess.run([sys.executable, "-m", "vshp_ros.cli", "run", "steady", "--backend", "dds", "--duration", "2",
