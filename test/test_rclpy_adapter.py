@@ -297,6 +297,17 @@ def test_the_scenario_controller_choices_are_the_registry_controllers(tmp_path):
         registry.node_names(types.SimpleNamespace(controller="lqr"))
 
 
+def test_every_package_folder_is_installed():
+    """setup.py's find_packages installs only folders with an __init__.py: a folder of modules
+    without one (settings/ was) is missing from colcon and non-editable pip installs (issue 9,
+    item 1). .ci/run also installs non-editably and runs `vshp run steady`."""
+    from setuptools import find_packages
+
+    installed = set(find_packages(str(REPO), include=["vshp_ros", "vshp_ros.*"]))
+    folders = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "vshp_ros").rglob("*.py")}
+    assert folders <= installed, sorted(folders - installed)
+
+
 def test_docs_run_vshp_in_a_colcon_workspace_through_ros2_run():
     """In a colcon workspace `vshp` is in lib/vshp_ros, not on PATH (issue 9, item 4): every
     rclpy-backend `vshp` command of docs/ros2.md is `ros2 run vshp_ros vshp ...`, and colcon
