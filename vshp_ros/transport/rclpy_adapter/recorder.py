@@ -16,6 +16,7 @@ from pathlib import Path
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node as RosNode
+from rclpy.task import Future
 
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
@@ -23,7 +24,7 @@ from ...nodes.registry import create_nodes
 from ...settings.base import SettingsError
 from ..schedule import Schedule, tick_at_ns
 from .convert import ros_class
-from .node import parameters_of, qos_profile
+from .node import WATCH_PERIOD_S, parameters_of, qos_profile, steady_clock
 from .params import config_from_parameters
 from .sync import final_ticks
 
@@ -57,6 +58,12 @@ class Recorder(RosNode):
         except BaseException:
             self.bag.close()
             raise
+        self.finished = Future()  # main() spins until the run is recorded (or has gone quiet)
+        self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
+
+    def _on_watch(self) -> None:
+        if (self.complete or self.idle) and not self.finished.done():
+            self.finished.set_result(self.complete)
 
     def _writer(self, topic: str):
         def callback(data: bytes) -> None:
@@ -82,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         node = Recorder()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok() and not node.complete and not node.idle:
-            executor.spin_once(timeout_sec=0.1)
+        executor.spin_until_future_complete(node.finished)
         if not node.complete:
             short = {t: (node.newest.get(t, -1), k) for t, k in node.final.items() if node.newest.get(t, -1) < k}
             print(f"{NAME}: stopped before the last tick of {short}", file=sys.stderr)
