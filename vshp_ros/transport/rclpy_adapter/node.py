@@ -381,6 +381,11 @@ def main(name: str, argv: list[str] | None = None) -> int:
             node.interrupted = True
         return 0
     except RuntimeError as err:
+        if node is not None and not rclpy.ok():
+            # SIGINT/SIGTERM shut the context down under a running callback: rclpy then raises
+            # from the handle in use (seen: "Unable to convert call argument to Python object")
+            node.interrupted = True
+            return 0
         print(f"{name}: failed: {err}", file=sys.stderr)
         return 1
     finally:
