@@ -1,4 +1,4 @@
-"""The rclpy transport: every node an `rclpy.node.Node` for ROS 2 Jazzy machines (DESIGN.md §2).
+"""The rclpy transport: every node an `rclpy.node.Node` for ROS 2 Jazzy machines (docs/architecture.md §2).
 
 Modules without rclpy (importable anywhere, tested everywhere): params (ROS 2 parameters <->
 Config), convert (field copy to and from rosidl message classes), sync (the clock modes for

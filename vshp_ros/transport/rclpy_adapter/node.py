@@ -2,7 +2,7 @@
 where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
 
 - Name: the node's own (`plant_simulator`, ...), no namespace; topics as in nodes/base.py.
-- QoS as DESIGN.md §5 (bag.QOS_PROFILES); readers keep a deeper history than writers offer.
+- QoS as docs/architecture.md §5 (bag.QOS_PROFILES); readers keep a deeper history than writers offer.
 - Parameters: every parameter of the node's shared and own sections is declared with a
   ParameterDescriptor (meaning, unit, source and range from the settings classes, so `ros2
   param describe` explains it), the config folder's value as default and `--params-file` or

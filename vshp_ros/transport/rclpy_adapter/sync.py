@@ -1,4 +1,4 @@
-"""The clock modes of DESIGN.md §4 for one node among others, independent of rclpy.
+"""The clock modes of docs/architecture.md §4 for one node among others, independent of rclpy.
 
 The run's `Schedule` (transport/schedule.py, shared with the dds transport) knows who produces
 and who consumes each topic, with periods and dataflow order. A node due at tick k is *owed*,
