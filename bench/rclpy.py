@@ -5,7 +5,9 @@ it prints, for the same scenario and duration,
 - the real-time factor of the sync clock (ticks phase: tick 0 to the last commands, and with
   start-up), target for rclpy >= 3x;
 - missed deadlines of the realtime clock at real-time factor 1 (target 0);
-- each run's largest difference to the in-process lockstep run, and each node's CPU time.
+- each run's largest difference to the in-process lockstep run, and each node's CPU time;
+- with --per-message: the CPU time rclpy's SingleThreadedExecutor spends per delivered message
+  (a raw subscription fed at 1 kHz from another process), the profile behind the figures.
 
     source /opt/ros/jazzy/env.sh && source <ws>/install/setup.bash
     python bench/rclpy.py                    # 20 s simulated per run, four runs
@@ -54,6 +56,41 @@ def _run(scenario: str, duration: float, out: Path, backend: str, clock: str = "
     return json.loads((out / "metrics.json").read_text()), time.perf_counter() - t0
 
 
+PER_MESSAGE = """
+import sys, time, rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Header
+rclpy.init()
+node = rclpy.create_node("vshp_bench_" + sys.argv[1])
+if sys.argv[1] == "pub":
+    pub = node.create_publisher(Header, "/vshp_bench", QoSProfile(depth=10))
+    time.sleep(3.0)
+    end = time.monotonic() + 8.0
+    while time.monotonic() < end:
+        pub.publish(Header())
+        time.sleep(0.001)
+else:
+    got = [0]
+    node.create_subscription(Header, "/vshp_bench", lambda _: got.__setitem__(0, got[0] + 1), QoSProfile(depth=100),
+                             raw=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    cpu0, end = time.process_time(), time.monotonic() + 13.0
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.1)
+    cpu = time.process_time() - cpu0
+    print(f"{got[0]} messages, {cpu:.2f} s CPU: {1e6 * cpu / max(1, got[0]):.0f} us per message")
+"""
+
+
+def per_message() -> None:
+    sub = subprocess.Popen([sys.executable, "-c", PER_MESSAGE, "sub"], stdout=subprocess.PIPE, text=True)
+    subprocess.run([sys.executable, "-c", PER_MESSAGE, "pub"], check=True)
+    out, _ = sub.communicate(timeout=60)
+    print(f"\n== rclpy executor, per delivered message (raw std_msgs/Header at 1 kHz): {out.strip()}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="load-step-1pct")
@@ -61,6 +98,7 @@ def main() -> int:
     ap.add_argument("--only", choices=("sync", "realtime"))
     ap.add_argument("--backends", default="rclpy,dds", help="comma-separated (default rclpy,dds)")
     ap.add_argument("--out", help="keep the runs here (default: a temporary folder)")
+    ap.add_argument("--per-message", action="store_true", help="also measure rclpy's CPU time per message")
     args = ap.parse_args()
     os.environ.setdefault("CYCLONEDDS_URI", (REPO / "config" / "cyclonedds-loopback.xml").as_uri())
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
@@ -85,6 +123,8 @@ def main() -> int:
             print(f"{backend:8s} {clock:9s} {'n/a' if rtf is None else f'{rtf:.2f}x':>9s} "
                   f"{args.duration / wall:8.2f}x {sum(t['missed_deadlines'].values()):6d} "
                   f"{sum(t['sync_timeouts'].values()):8d} {diff:9.2g}  {cpu_text}")
+    if args.per_message:
+        per_message()
     print(f"\nload average now {os.getloadavg()[0]:.2f}. Targets: rclpy sync >= 3x (ticks); realtime at factor 1 "
           f"with 0 missed deadlines; sync max diff 0 (lockstep numbers; realtime differs by design).")
     return 0
