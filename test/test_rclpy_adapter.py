@@ -360,8 +360,10 @@ def test_launcher_commands_pass_parameters_the_ros_way(tmp_path):
     assert cmd[1:5] == ["-m", "vshp_ros.transport.rclpy_entry", "vsg_controller", "--ros-args"]
     assert cmd[cmd.index("--params-file") + 1] == str(tmp_path / "params.yaml")
     ps = [cmd[i + 1] for i, a in enumerate(cmd) if a == "-p"]
-    assert ps == ["use_sim_time:=true", "runtime.scenario:=load-step-1pct", "runtime.rtf:=1.0",
+    assert ps == ["use_sim_time:=false", "runtime.scenario:=load-step-1pct", "runtime.rtf:=1.0",
                   "runtime.progress:=false"]
+    realtime = launcher.command("vsg_controller", tmp_path / "params.yaml", {"clock": "realtime"})
+    assert realtime[realtime.index("-p") + 1] == "use_sim_time:=true"  # nodes follow /clock
     # every runtime.* name the launcher passes is one the nodes know
     known = {f.name for f in dataclasses.fields(params.RuntimeSettings)}
     assert {"scenario", "clock", "rtf", "duration_s", "config_dir", "diagnostics_dir", "bag_path",

@@ -34,7 +34,6 @@ from ..logs import log_tail
 
 STOP_GRACE_S = 5.0
 FINISH_GRACE_S = 30.0
-USE_SIM_TIME = True  # the nodes follow /clock, as ROS users expect of a simulation
 
 
 class LaunchError(RuntimeError):
@@ -96,8 +95,13 @@ def _fmt(value: Any) -> str:
 
 def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
     """The command that runs node `name` (or the recorder) with rclpy."""
+    # realtime: every node's ROS clock follows the plant's /clock (use_sim_time), as ROS users
+    # expect. sync: the nodes step on message stamps and never read their ROS clock, and
+    # use_sim_time would add one /clock delivery per node and tick (a fifth of the run's
+    # rclpy work, bench/rclpy.py), so it is off; the launch file keeps it on in both clocks.
+    use_sim_time = runtime.get("clock", "sync") == "realtime"
     cmd = [sys.executable, "-m", "vshp_ros.transport.rclpy_entry", name, "--ros-args",
-           "--params-file", str(params_file), "-p", f"use_sim_time:={_fmt(USE_SIM_TIME)}"]
+           "--params-file", str(params_file), "-p", f"use_sim_time:={_fmt(use_sim_time)}"]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd
