@@ -116,13 +116,16 @@ def main() -> int:
             metrics, wall = _run(args.scenario, args.duration, folder, backend, clock)
             t = metrics["transport"]
             ts = _table(folder / "timeseries.csv")
-            diff = max(float(np.nanmax(np.abs(ts[c] - ref[c]))) for c in ref if c != "mpc_solve_ms" and c in ts)
+            n = min(len(ts["t"]), len(ref["t"]))
+            diff = max(float(np.nanmax(np.abs(ts[c][:n] - ref[c][:n]))) for c in ref if c != "mpc_solve_ms" and c in ts)
             rtf = t.get("simulated_per_wall")
             cpu = t.get("cpu_s") or {n: e.get("cpu_s") for n, e in metrics.get("nodes", {}).items()}
             cpu_text = " ".join(f"{n.split('_')[0]} {v:.1f}" for n, v in cpu.items() if v is not None)
             print(f"{backend:8s} {clock:9s} {'n/a' if rtf is None else f'{rtf:.2f}x':>9s} "
                   f"{args.duration / wall:8.2f}x {sum(t['missed_deadlines'].values()):6d} "
                   f"{sum(t['sync_timeouts'].values()):8d} {diff:9.2g}  {cpu_text}")
+            if clock == "realtime":
+                print(f"{'':19s} missed per node: {t['missed_deadlines']}")
     if args.per_message:
         per_message()
     print(f"\nload average now {os.getloadavg()[0]:.2f}. Targets: rclpy sync >= 3x (ticks); realtime at factor 1 "

@@ -293,18 +293,21 @@ class VshpNode(DeclaringNode):
 
     # -- realtime clock ---------------------------------------------------------------------
     def _on_wall_tick(self) -> None:
-        """The plant's wall-clock timer: one tick per period of tick_s / rtf."""
+        """The plant's wall-clock timer (period tick_s / rtf): step every tick whose wall time
+        t0 + k * period has come. A late timer (rcl skips the periods it missed) catches up
+        with the ticks due meanwhile; a tick stepped more than a period late is a missed deadline."""
         if self.phase != "running":
             return
         stepper = self.stepper
         assert isinstance(stepper, RealtimeStepper)
         wall_period = self.core.tick_s / self.runtime.rtf
-        if time.monotonic() - (self._t0 + self._k * wall_period) > wall_period:
-            stepper.stats.deadline_misses += 1
-        _, outputs = stepper.step(self._k * self.core.tick_s)
-        self.publish(outputs)
-        self._progress(self._k)
-        self._k += 1
+        while self._k <= self.n and (late := time.monotonic() - (self._t0 + self._k * wall_period)) >= 0:
+            if late > wall_period:
+                stepper.stats.deadline_misses += 1
+            _, outputs = stepper.step(self._k * self.core.tick_s)
+            self.publish(outputs)
+            self._progress(self._k)
+            self._k += 1
         if self._k > self.n:
             self._end()
 
