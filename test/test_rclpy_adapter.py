@@ -7,10 +7,13 @@ from __future__ import annotations
 import array
 import ast
 import dataclasses
+import importlib
 import importlib.util
 import os
+import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +23,7 @@ from msg_samples import sample
 
 from vshp_ros import messages as m
 from vshp_ros.config import SHARED, Config, resolve
+from vshp_ros.nodes import registry
 from vshp_ros.nodes.registry import ALL_NODES, create_node
 from vshp_ros.paths import config_dir
 from vshp_ros.settings.base import SettingsError
@@ -247,15 +251,84 @@ def test_entry_points_say_how_to_run_the_node_without_ros(name, capsys):
     assert f"vshp node {name} --backend dds" in err
 
 
-def test_every_console_script_of_setup_py_exists():
-    tree = ast.parse((REPO / "setup.py").read_text())
-    nodes = next(node.value for node in ast.walk(tree) if isinstance(node, ast.Assign)
-                 and any(getattr(t, "id", None) == "NODES" for t in node.targets))
-    names = [elt.value for elt in nodes.elts]
-    assert sorted(names) == sorted(ALL_NODES)
-    for name in names:
+def _setup_py_namespace() -> dict:
+    """setup.py's module namespace without running setup() (its registry_nodes() parses the
+    registry file; setup.py must not import the package)."""
+    source = (REPO / "setup.py").read_text().split("\nsetup(", 1)[0]
+    namespace = {"__file__": str(REPO / "setup.py"), "__name__": "setup_py"}
+    exec(compile(source, "setup.py", "exec"), namespace)
+    return namespace
+
+
+def test_setup_py_reads_its_console_scripts_from_the_node_registry():
+    assert _setup_py_namespace()["NODES"] == list(registry.NODES) == list(ALL_NODES)
+    for name in ALL_NODES:
         assert callable(getattr(rclpy_entry, name))
         assert getattr(rclpy_entry, name).__name__ == name
+
+
+def test_setup_py_reads_the_registry_without_importing_the_package():
+    code = ("import runpy, sys; sys.argv = ['setup.py', '--name']; runpy.run_path('setup.py', run_name='__main__');"
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('vshp_ros', 'numpy', 'scipy', 'yaml'));"
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "vshp_ros"
+
+
+def test_every_registry_node_has_its_settings_yaml_and_module():
+    cfg = Config.load()
+    for name, e in registry.ENTRIES.items():
+        assert (REPO / "config" / e.yaml).is_file(), e.yaml
+        assert name in yaml.safe_load((REPO / "config" / e.yaml).read_text()), e.yaml
+        assert callable(importlib.import_module(e.module).create)
+        cfg.node(name, e.settings_class())  # the YAML section builds the settings class
+    assert set(registry.CONTROLLERS) == {"mpc", "pid"}
+
+
+def test_the_scenario_controller_choices_are_the_registry_controllers(tmp_path):
+    from vshp_ros.settings.scenario import ScenarioSettings
+
+    meta = next(f.metadata for f in dataclasses.fields(ScenarioSettings) if f.name == "controller")
+    assert meta["choices"] == (*registry.CONTROLLERS, registry.NO_CONTROLLER)
+    assert registry.node_names(types.SimpleNamespace(controller="pid"))[3] == "pid_governor"
+    assert registry.node_names(types.SimpleNamespace(controller="none")) == ["plant_simulator"]
+    with pytest.raises(ValueError, match="unknown controller 'lqr'"):
+        registry.node_names(types.SimpleNamespace(controller="lqr"))
+
+
+def test_every_package_folder_is_installed():
+    """setup.py's find_packages installs only folders with an __init__.py: a folder of modules
+    without one (settings/ was) is missing from colcon and non-editable pip installs (issue 9,
+    item 1). .ci/run also installs non-editably and runs `vshp run steady`."""
+    from setuptools import find_packages
+
+    installed = set(find_packages(str(REPO), include=["vshp_ros", "vshp_ros.*"]))
+    folders = {".".join(p.parent.relative_to(REPO).parts) for p in (REPO / "vshp_ros").rglob("*.py")}
+    assert folders <= installed, sorted(folders - installed)
+
+
+def test_docs_run_vshp_in_a_colcon_workspace_through_ros2_run():
+    """In a colcon workspace `vshp` is in lib/vshp_ros, not on PATH (issue 9, item 4): every
+    rclpy-backend `vshp` command of docs/ros2.md is `ros2 run vshp_ros vshp ...`, and colcon
+    installs the `vshp` console script there."""
+    text = (REPO / "docs" / "ros2.md").read_text()
+    spans = re.findall(r"```(?:bash|sh)\n(.*?)```", text, re.S) + re.findall(r"`([^`\n]+)`", text)
+    commands = [line.strip() for span in spans for line in span.splitlines()]
+    rclpy_runs = [c for c in commands if re.search(r"(^|\s)vshp \w", c) and "--backend rclpy" in c]
+    assert rclpy_runs
+    assert all(re.search(r"ros2 run vshp_ros vshp \w", c) for c in rclpy_runs), rclpy_runs
+    assert "ros2 run vshp_ros vshp scenarios" in commands
+    assert "install_scripts=$base/lib/vshp_ros" in (REPO / "setup.cfg").read_text()
+    assert "vshp = vshp_ros.cli:main" in (REPO / "setup.py").read_text()
+
+
+def test_vshp_params_reads_the_settings_classes_of_the_registry():
+    from vshp_ros.paramdoc import parameter_table
+
+    for name in ALL_NODES:
+        table = parameter_table(name)
+        assert table.startswith(f"[{name}]") and f"{name}.period_s" in table
 
 
 @no_rclpy
@@ -287,8 +360,10 @@ def test_launcher_commands_pass_parameters_the_ros_way(tmp_path):
     assert cmd[1:5] == ["-m", "vshp_ros.transport.rclpy_entry", "vsg_controller", "--ros-args"]
     assert cmd[cmd.index("--params-file") + 1] == str(tmp_path / "params.yaml")
     ps = [cmd[i + 1] for i, a in enumerate(cmd) if a == "-p"]
-    assert ps == ["use_sim_time:=true", "runtime.scenario:=load-step-1pct", "runtime.rtf:=1.0",
+    assert ps == ["use_sim_time:=false", "runtime.scenario:=load-step-1pct", "runtime.rtf:=1.0",
                   "runtime.progress:=false"]
+    realtime = launcher.command("vsg_controller", tmp_path / "params.yaml", {"clock": "realtime"})
+    assert realtime[realtime.index("-p") + 1] == "use_sim_time:=true"  # nodes follow /clock
     # every runtime.* name the launcher passes is one the nodes know
     known = {f.name for f in dataclasses.fields(params.RuntimeSettings)}
     assert {"scenario", "clock", "rtf", "duration_s", "config_dir", "diagnostics_dir", "bag_path",
