@@ -89,3 +89,25 @@ def test_short_closed_loop_load_drop():
     assert all(0.0 <= s.p_g_ref <= 1.0 for s in got[SETPOINTS])
     mpc = next(n for n in nodes if n.name == "mpc_controller")
     assert mpc.diagnostics()["solves"] == 16 and mpc.diagnostics()["failures"] == 0
+
+
+@pytest.mark.parametrize("clock, status", [("lockstep", "solved"), ("sync", "solved"), ("realtime", "fallback_late")])
+def test_a_slow_solve_is_late_only_on_the_realtime_clock(node, cfg, monkeypatch, clock, status):
+    """Lockstep and sync runs give the same numbers whatever the machine's load, so a solve
+    slower than solver.time_limit_ms counts as late (shifted plan) only in realtime."""
+    ctl = node.controller
+    node.set_clock(clock)
+    shared = cfg.shared()
+    feed(node, 0.0, shared)
+    node.step(0.0, {p.topic: node._latest.get(p.topic) for p in node.inputs})
+    real = ctl.path.solve
+
+    def slow(data):
+        res = real(data)
+        res.solve_ms = ctl.s.solver.time_limit_ms * 3  # as if the machine had stalled the solve
+        return res
+
+    monkeypatch.setattr(ctl.path, "solve", slow)
+    feed(node, 0.2, shared)
+    out = node.step(0.2, {p.topic: node._latest.get(p.topic) for p in node.inputs})
+    assert out[MPC_DIAGNOSTICS].status == status

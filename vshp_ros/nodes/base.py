@@ -160,10 +160,17 @@ class Node:
         self._ports = {p.topic: p for p in self.inputs}
         self.stale: set[str] = set()
         self.step_times_ms = Samples()
+        self.clock = "lockstep"
 
     @property
     def period_s(self) -> float:
         return self.period_ticks * self.tick_s
+
+    def set_clock(self, clock: str) -> None:
+        """Told by the runtime before tick 0: "lockstep" (inproc), "sync" or "realtime"
+        (docs/architecture.md §4). Only in realtime does wall-clock time count in a node's
+        logic (deadlines); lockstep and sync give the same numbers whatever the load."""
+        self.clock = clock
 
     # -- called by runtimes ----------------------------------------------------------------
     def receive(self, topic: str, msg: Any) -> bool:

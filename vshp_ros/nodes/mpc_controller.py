@@ -42,8 +42,13 @@ class MpcControllerNode(Node):
         self.period_ticks = period_ticks(own.period_s, tick_s)
         self.stale_after_s = own.stale_after_periods * own.period_s
         self.controller = MpcController(shared, own, solver)
+        self.controller.deadlines = False  # until set_clock says realtime
         self.waiting_steps = 0
         self._t_last: float | None = None
+
+    def set_clock(self, clock: str) -> None:
+        super().set_clock(clock)
+        self.controller.deadlines = clock == "realtime"
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         kf, fr, pb, meas = (inputs[p.topic] for p in self.inputs)

@@ -16,6 +16,8 @@ Recorder = Callable[[str, Any], None]
 class LockstepRuntime:
     def __init__(self, nodes: Sequence[Node], tick_s: float, recorder: Recorder | None = None):
         self.nodes = list(nodes)
+        for node in self.nodes:
+            node.set_clock("lockstep")
         self.tick_s = tick_s
         self.recorder = recorder
         self._subscribers: dict[str, list[Node]] = {}

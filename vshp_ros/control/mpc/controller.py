@@ -73,6 +73,10 @@ class MpcController:
         self.model = MpcModel(shared, settings.stationary.p_g_min, settings.stationary.p_g_max)
         self.discretise = METHODS[settings.horizon.discretisation]
         self.path = PATHS[solver or settings.solver.name](self.layout, settings.solver)
+        #: a solve slower than solver.time_limit_ms is "late" (shifted plan applied). Off where
+        #: results must not depend on the machine's load (lockstep and sync clocks; the solvers'
+        #: own time limit stays as the guard against a runaway solve).
+        self.deadlines = True
         self.u_applied: np.ndarray | None = None
         self.plan: np.ndarray | None = None  # per-step inputs (N × 2)
         self.pred: np.ndarray | None = None  # predicted states (N × 6)
@@ -113,7 +117,7 @@ class MpcController:
         except Exception as err:  # never leave the plant without a setpoint
             log.warning("mpc_controller: step failed (%s: %s)", type(err).__name__, err)
             data, res = None, SolveResult(None, "failed", 0, 0.0, 0.0, float("nan"))
-        if res.ok and res.solve_ms > self.s.solver.time_limit_ms:
+        if res.ok and self.deadlines and res.solve_ms > self.s.solver.time_limit_ms:
             res.status = "late"
         self.counts["solves"] += 1
         self.counts["vsg_saturated"] += self.model.p_g_saturated is not None

@@ -97,6 +97,7 @@ class NodeRunner:
         if clock not in ("sync", "realtime"):
             raise ValueError(f"unknown clock '{clock}'; choose sync or realtime")
         self.node, self.schedule, self.clock = node, schedule, clock
+        node.set_clock(clock)
         self.tick_s = schedule.tick_s
         self.run_id = schedule.run_id
         node_ns = "/" if schedule.namespace == "/vshp" else schedule.namespace

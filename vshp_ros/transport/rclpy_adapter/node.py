@@ -134,6 +134,7 @@ class VshpNode(DeclaringNode):
             raise ConfigError(f"{name} does not run in scenario '{self.runtime.scenario}' "
                               f"(its nodes: {', '.join(names)}); set runtime.scenario")
         self.core = create_node(name, cfg, scenario)
+        self.core.set_clock(self.runtime.clock)
         nodes = [self.core if n == name else create_node(n, cfg, scenario) for n in names]
         self.schedule = Schedule.from_nodes(nodes, self.core.tick_s)
         duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
