@@ -1,4 +1,4 @@
-# MPC controller (DESIGN.md §9): x = [delta_f, g, q, q_hr, h_st, omega], u = [P_g*, g*],
+# MPC controller (docs/architecture.md §9): x = [delta_f, g, q, q_hr, h_st, omega], u = [P_g*, g*],
 # P_pb a measured disturbance held over the horizon. Per unit unless a key names a unit.
 # P_g soft limits are plant.converter.p_min/p_max; the P_g* reference is plant.rating.p_g0.
 mpc_controller:
@@ -14,7 +14,7 @@ mpc_controller:
       delta_f: 0.01
       omega: 100.0              # reference omega*(measured P_g), eq. (8)
       p_g_ref: 1000.0           # reference plant.rating.p_g0
-      delta_g_ref: 30.0         # per block boundary; DESIGN ~1 stops jitter, 30 also damps the
+      delta_g_ref: 30.0         # per block boundary; a cost of ~1 stops jitter, 30 also damps the
                                 # bang-bang reversal after the unit loss (README, MPC tuning)
       delta_p_g_ref: 0.0
     slack:                      # Table II; one slack per variable over the horizon, (1/2) S eps^2
@@ -27,7 +27,7 @@ mpc_controller:
       omega_min: 0.7            # case 3 (load-step-tight-omega): 0.85
       omega_max: 2.0            # case 3: 1.10
       omega_cost: 1.0e+5
-      p_g_cost: 1.0e+4          # soft rows P_g in [0, 1] (hard rows wind P_g* up, DESIGN.md §9)
+      p_g_cost: 1.0e+4          # soft rows P_g in [0, 1] (hard rows wind P_g* up, docs/architecture.md §9)
     limits:                     # hard
       g_ref_min: 0.1            # Table I
       g_ref_max: 1.3

@@ -1,7 +1,7 @@
 # PLL (type-2 tracking loop on the voltage angle) and the power-balance estimator, eq. (7).
 pll_estimator:
   ros__parameters:
-    period_s: 0.01              # DESIGN.md §3
+    period_s: 0.01              # docs/architecture.md §3
     stale_after_periods: 10     # voltage or measurement older than 10 periods: hold the estimates
     pll:                        # continuous type-2 loop, discretised by pole matching at period_s
       bandwidth_rad_s: 15.0     # natural frequency w_n (about 2.4 Hz): 20x the VSG-grid pole (~0.8 rad/s)

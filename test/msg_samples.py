@@ -9,7 +9,7 @@ import numpy as np
 
 from vshp_ros import messages as m
 
-TICK_S = 0.01  # the base tick (DESIGN.md §4)
+TICK_S = 0.01  # the base tick (docs/architecture.md §4)
 
 
 def sample(typename: str, k: int = 1, t: float | None = None) -> Any:

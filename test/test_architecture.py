@@ -1,4 +1,4 @@
-"""The layer contract (DESIGN.md §1) and lint are part of the test command."""
+"""The layer contract (docs/architecture.md §1) and lint are part of the test command."""
 
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ from vshp_ros.nodes import base as topics
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Every message type on the topic of DESIGN.md §3 (or a test topic), with its QoS.
+# Every message type on the topic of docs/architecture.md §3 (or a test topic), with its QoS.
 TOPICS = [
     (topics.CLOCK, m.CLOCK, "clock"),
     (topics.MEASUREMENT, m.PLANT_MEASUREMENT, "data"),

@@ -1,6 +1,6 @@
 """Helpers of the dds integration tests (no tests here).
 
-Cyclone is pinned to loopback (DESIGN.md §5) and every test session gets its own
+Cyclone is pinned to loopback (docs/architecture.md §5) and every test session gets its own
 ROS_DOMAIN_ID, derived from the pid. cyclonedds is never loaded in the pytest process (rclpy
 may be): whatever talks DDS from the test side runs in a spawned child (`in_child`), and
 every process a test starts is stopped by a fixture with timeouts.

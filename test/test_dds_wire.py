@@ -1,4 +1,4 @@
-"""ROS 2 wire conventions of the dds transport (DESIGN.md §5): names, type names, generated
+"""ROS 2 wire conventions of the dds transport (docs/architecture.md §5): names, type names, generated
 final keyless XCDR1 types whose bytes equal rosbags' CDR, USER_DATA, QoS, ROS_DOMAIN_ID; and the
 sync clock's rule of which message a node is owed. DDS work runs in a spawned child."""
 

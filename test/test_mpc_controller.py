@@ -135,7 +135,7 @@ def test_no_stationary_point_gives_finite_feasible_result(ctl, shared, settings,
 
 def test_saturated_vsg_does_not_wind_down_p_g_ref(shared, settings):
     """Unit loss: the VSG asks for far more than the converter gives. The MPC opens the vane
-    and leaves P_g* near its reference instead of driving it to 0 (DESIGN.md §9)."""
+    and leaves P_g* near its reference instead of driving it to 0 (docs/architecture.md §9)."""
     ctl = MpcController(shared, settings)
     inp = dataclasses.replace(stationary_inputs(shared), delta_f=-0.02, rocof=-0.01, p_g=1.0, p_pb=-1.6)
     out = ctl.step(inp)

@@ -85,7 +85,7 @@ def test_stationary_point(model, shared):
         np.testing.assert_allclose(model.rhs(op.x, op.u, op.d, w), 0.0, atol=1e-11)
         hp = hydraulic_steady_state(-p_pb, w, shared.plant)
         np.testing.assert_allclose(op.x[1:5], [hp.g, hp.q, hp.q_hr, hp.h_st], atol=1e-10)
-    # the default operating point is the plant's initial state (DESIGN.md §8)
+    # the default operating point is the plant's initial state (docs/architecture.md §8)
     op = model.operating_point(-0.8, 0.8, 0.985, 0.0)
     np.testing.assert_allclose(op.x[1:], [0.7597, 0.7767, 0.7767, 0.9578, 0.985], atol=1e-3)
 

@@ -151,7 +151,7 @@ def test_configured_tuning_is_stable(cfg, shared, p_g, omega):
     osc = ev[ev.imag > 1e-6]
     surge = osc[np.abs(osc) < 0.3]
     assert len(surge) == 1 and 0.1 < abs(surge[0]) < 0.15
-    # DESIGN's first proposal K_i = 1 leaves the governor mode at damping 0.34 at P_g = 1
+    # the first proposal, K_i = 1, leaves the governor mode at damping 0.34 at P_g = 1
     if p_g == 1.0:
         assert governor_damping(closed_loop_eigenvalues(shared.plant, p_g, omega, 3.0, 1.0)) < 0.4
 

@@ -1,4 +1,4 @@
-"""rosbag2 bags (DESIGN.md §6): version 9, MCAP storage, written with `rosbags`.
+"""rosbag2 bags (docs/architecture.md §6): version 9, MCAP storage, written with `rosbags`.
 
 Every connection carries what `ros2 bag record` of ROS 2 Jazzy writes: the offered QoS
 profiles, the message definition (the .msg text of the type followed by those of its
@@ -39,7 +39,7 @@ INFINITE = QosTime(9223372036, 854775807)
 
 @dataclass(frozen=True)
 class QosSettings:
-    """One of the project's QoS profiles (DESIGN.md §5), transport-neutral."""
+    """One of the project's QoS profiles (docs/architecture.md §5), transport-neutral."""
 
     reliable: bool
     transient_local: bool

@@ -31,7 +31,7 @@ class PowerBalanceOutput:
 
 
 class PowerBalanceEstimator:
-    """Eq. (7) with delta_f = f - f* (DESIGN.md §7), on the VSHP base (no omega_s in per unit):
+    """Eq. (7) with delta_f = f - f* (docs/architecture.md §7), on the VSHP base (no omega_s in per unit):
     P_pb = -P_g + 2 H_g,v LPF_w_fdot(d(delta_f)/dt) + D_m LPF_w_f(delta_f).
     The filters start at zero, so at t = 0 (grid at rest) P_pb = -P_g."""
 

@@ -30,7 +30,7 @@ def governor_rates(z: float, gate: float, w: float, delta_f: float,
 
 def frequency_rate(h_sys_s: float, dp_units: float, dp_vshp: float, dp_load: float,
                    delta_f: float, d_l: float) -> float:
-    """Centre-of-inertia swing equation on the grid base (DESIGN.md §7; paper eq. (6) with the
+    """Centre-of-inertia swing equation on the grid base (docs/architecture.md §7; paper eq. (6) with the
     sign convention delta_f = f - f*):
       2 H_sys d(delta_f)/dt = sum dP_m,i + (S_v/S_sys)(P_g - P_g0) - dP_load - D_l delta_f,
     where `dp_vshp` is already scaled to the grid base."""

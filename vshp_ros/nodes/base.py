@@ -1,4 +1,4 @@
-"""The node contract (DESIGN.md §2).
+"""The node contract (docs/architecture.md §2).
 
 A node has a name, a period (an integer number of base ticks), typed input and output ports,
 and `step(t, inputs) -> outputs`, keeping its own state. A runtime (transport/) delivers to
@@ -38,7 +38,7 @@ log = logging.getLogger("vshp_ros")
 
 NS = "/vshp"
 
-# Topic names (DESIGN.md §3).
+# Topic names (docs/architecture.md §3).
 CLOCK = "/clock"
 MEASUREMENT = f"{NS}/plant/measurement"
 VOLTAGE = f"{NS}/plant/voltage"

@@ -1,4 +1,4 @@
-"""mpc_controller: the MPC of DESIGN.md §9 every 200 ms. Reads the KF's hydraulic estimate, the
+"""mpc_controller: the MPC of docs/architecture.md §9 every 200 ms. Reads the KF's hydraulic estimate, the
 PLL's Δf, the power balance P_pb (with H_g,v, so a unit trip updates the model) and the
 measured ω and P_g; publishes the setpoints (P_g*, g*) and its diagnostics."""
 

@@ -49,7 +49,7 @@ log = logging.getLogger("vshp_ros")
 
 
 def period_ticks(period_s: float, tick_s: float) -> int:
-    """A node period as a whole number of base ticks (DESIGN.md §2)."""
+    """A node period as a whole number of base ticks (docs/architecture.md §2)."""
     n = round(period_s / tick_s)
     if n < 1 or abs(n * tick_s - period_s) > 1e-9:
         raise InputError(f"period {period_s} s is not a whole multiple of the {tick_s} s tick")

@@ -1,4 +1,4 @@
-"""Settings of the kalman_filter node (paper, Section V; DESIGN.md §8-9)."""
+"""Settings of the kalman_filter node (paper, Section V; docs/architecture.md §8-9)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Settings of the MPC controller node (config/mpc_controller.yaml), DESIGN.md §8-§9."""
+"""Settings of the MPC controller node (config/mpc_controller.yaml), docs/architecture.md §8-§9."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ class CostSettings:
     p_g_ref: float = param("weight of P_g* - P_g0 (the scheduled power, plant.rating.p_g0)",
                            source="paper, Table III", lo=0, lo_open=True)
     delta_g_ref: float = param("weight of the change of g* between blocks (stops jitter)",
-                               source="proposed (DESIGN.md §9)", lo=0, lo_open=True)
+                               source="proposed (docs/architecture.md §9)", lo=0, lo_open=True)
     delta_p_g_ref: float = param("weight of the change of P_g* between blocks", lo=0)
 
 
@@ -43,7 +43,7 @@ class SlackSettings:
     q_min: float = param("lower soft limit of the turbine flow q", source="paper, Table II")
     q_max: float = param("upper soft limit of q", source="paper, Table II")
     q_cost: float = param("slack cost S_q (the paper's 1 lets q fall to 0.1; see README)",
-                          source="recalibrated (DESIGN.md §9)", lo=0, lo_open=True)
+                          source="recalibrated (docs/architecture.md §9)", lo=0, lo_open=True)
     h_st_min: float = param("lower soft limit of the surge tank head h_st", source="paper, Table II")
     h_st_max: float = param("upper soft limit of h_st", source="paper, Table II")
     h_st_cost: float = param("slack cost S_h_st", source="paper, Table II", lo=0, lo_open=True)
@@ -67,8 +67,8 @@ class LimitSettings:
     g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I")
     delta_g_ref_max: float = param("largest change of g* per MPC step and at every block boundary",
                                    source="paper (0.2 pu/s x 0.2 s)", lo=0, lo_open=True)
-    p_g_ref_min: float = param("lowest VSG power reference P_g*", source="added (DESIGN.md §9)")
-    p_g_ref_max: float = param("highest VSG power reference P_g*", source="added (DESIGN.md §9)")
+    p_g_ref_min: float = param("lowest VSG power reference P_g*", source="added (docs/architecture.md §9)")
+    p_g_ref_max: float = param("highest VSG power reference P_g*", source="added (docs/architecture.md §9)")
 
     def __post_init__(self) -> None:
         if self.g_ref_min >= self.g_ref_max:

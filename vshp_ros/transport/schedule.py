@@ -1,5 +1,5 @@
 """Who produces and who consumes each topic, each node's period and place in the dataflow
-order (DESIGN.md §4): what the sync clock of either transport (dds, rclpy) needs to know which
+order (docs/architecture.md §4): what the sync clock of either transport (dds, rclpy) needs to know which
 message a node is owed. Plain Python: importable in a DDS process and in an rclpy one.
 
 A node due at tick k is owed, on each input with a producer in the run, the message that

@@ -1,4 +1,4 @@
-"""The MPC of DESIGN.md §9 (paper Sections II-III), split as do-mpc splits model and controller:
+"""The MPC of docs/architecture.md §9 (paper Sections II-III), split as do-mpc splits model and controller:
 
 - `model`: the continuous model f(x, u, d), x = [Δf, g, q, q_hr, h_st, ω], u = [P_g*, g*],
   d = P_pb, its analytic Jacobians and the linearisation point (the hydraulic block is the

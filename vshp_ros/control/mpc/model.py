@@ -1,4 +1,4 @@
-"""Continuous-time MPC model (paper Section III, DESIGN.md §7 sign convention Δf = f − f*).
+"""Continuous-time MPC model (paper Section III, docs/architecture.md §7 sign convention Δf = f − f*).
 
 x = [Δf, g, q, q_hr, h_st, ω], u = [P_g*, g*], d = P_pb (measured, held over the horizon).
 The hydraulics (rates, Jacobians, stationary point) are the shared models.hydraulics and

@@ -1,5 +1,5 @@
 """The dds transport: every node its own OS process over Eclipse Cyclone DDS, with ROS 2
-Jazzy's wire conventions (DESIGN.md §5), so `ros2 topic echo` and `ros2 node list` on a ROS 2
+Jazzy's wire conventions (docs/architecture.md §5), so `ros2 topic echo` and `ros2 node list` on a ROS 2
 machine in the same domain see these nodes without a bridge.
 
 Modules: names (topic and type names), idl (final keyless XCDR1 IdlStruct types generated from

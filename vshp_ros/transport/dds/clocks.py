@@ -1,4 +1,4 @@
-"""The two clocks of the dds transport (DESIGN.md §4).
+"""The two clocks of the dds transport (docs/architecture.md §4).
 
 sync:     the plant is the time master: it steps tick k once the commands owed at t_(k-1)
           are in, and publishes /clock and its outputs stamped t_k; every other node steps

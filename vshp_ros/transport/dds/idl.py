@@ -2,7 +2,7 @@
 message type (msg_defs/ and the ROS 2 Jazzy built-ins they use), the same way rosidl generates
 the DDS IDL: module `pkg::msg::dds_`, struct `T_`, final (not @appendable), keyless, no
 @optional members, so a writer sends XCDR1 (`00 01 00 00` header) and the bytes equal rosbags'
-CDR (DESIGN.md §5; test_dds_wire checks it).
+CDR (docs/architecture.md §5; test_dds_wire checks it).
 
 The transport writes and reads raw CDR bytes (rosbags serializes and deserializes); the
 classes define the DDS topic type: its name, its XTypes type information and its (empty) key.

@@ -1,4 +1,4 @@
-"""ROS 2 name mangling on DDS (DESIGN.md §5), as rmw_cyclonedds_cpp does it."""
+"""ROS 2 name mangling on DDS (docs/architecture.md §5), as rmw_cyclonedds_cpp does it."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A Cyclone DDS participant that looks like a ROS 2 Jazzy node on the wire (DESIGN.md §5).
+"""A Cyclone DDS participant that looks like a ROS 2 Jazzy node on the wire (docs/architecture.md §5).
 
 USER_DATA `enclave=/;` on the participant and `typehash=RIHS01_<hex>;` on every endpoint,
 `rt/` topic names and `pkg::msg::dds_::T_` type names, `vshp_run=<run id>;` appended to

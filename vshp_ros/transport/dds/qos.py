@@ -1,4 +1,4 @@
-"""QoS profiles, set explicitly on every reader and writer (DESIGN.md §5): cyclonedds-python's
+"""QoS profiles, set explicitly on every reader and writer (docs/architecture.md §5): cyclonedds-python's
 reader default (best effort, depth 1) would drop samples, and a ROS 2 peer matches on these.
 
 - data:    RELIABLE, VOLATILE, KEEP_LAST 10 (ROS 2's default profile)
