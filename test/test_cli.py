@@ -109,3 +109,24 @@ def test_run_paper_draws_the_three_figures_and_the_table(tmp_path):
     assert "| after the unit loss | MPC | baseline PID |" in (out / "summary.md").read_text()
     assert summary["load-step-1pct"]["p_g_change_at_2s"] < -0.2
     assert "| load-step-4pct |" in (out / "summary.md").read_text()
+
+
+def test_an_interrupt_stops_a_run_started_with_sigint_ignored(tmp_path):
+    """A non-interactive shell's `vshp run ... &` starts with SIGINT ignored; `kill -INT` must
+    still stop the run, keep what it recorded and exit 130."""
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--duration", "3000",
+                             "--out", str(out), "-q"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    partial = out.with_name("run.partial")
+    deadline = time.monotonic() + 120
+    while not (partial / "timeseries.csv").exists():  # the run is under way
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "kept in" in err and (partial / "failure.json").exists()

@@ -157,6 +157,10 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    # A job a non-interactive shell starts with `&` inherits SIGINT as ignored, and Python then
+    # installs no handler: `kill -INT` would do nothing. An operator's interrupt must stop a run.
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     if argv[:1] == ["node"]:  # everything after `node` belongs to the node's own parser
         from .transport.node_main import main as node_main
 

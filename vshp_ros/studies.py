@@ -23,11 +23,11 @@ import numpy as np
 
 from .config import read_yaml, resolve
 from .nodes.registry import create_nodes
-from .orchestrator import run_inproc
 from .paths import config_dir
-from .results import Timeseries
+from .results import Recorder, Timeseries
 from .settings.base import SettingsError, build, param
 from .settings.mpc import MpcSettings
+from .transport.inproc import LockstepRuntime
 
 Progress = Callable[[int, int], None]
 
@@ -102,7 +102,9 @@ def simulate(scenario: str, overrides: Mapping[str, Any], duration_s: float) -> 
     """One in-process lockstep run, kept in memory (no files)."""
     sc, cfg = resolve(scenario, dict(overrides))
     nodes = create_nodes(cfg, sc)
-    return Timeseries.from_recorder(run_inproc(nodes, cfg, duration_s, None))
+    rec = Recorder()
+    LockstepRuntime(nodes, nodes[0].tick_s, rec).run(int(round(duration_s / nodes[0].tick_s)))
+    return Timeseries.from_recorder(rec)
 
 
 def load_figures(ts: Timeseries) -> dict[str, float]:
