@@ -297,7 +297,7 @@ def test_stalled_recorder_in_sync_is_waited_for_or_fails_the_run(tmp_path):
     partial = out.with_name("run.partial")
     pids = wait_for(partial / "logs" / "pids.json")
     wait_until(lambda: (partial / "logs" / "running").exists(), what="run started")
-    time.sleep(1.0)
+    time.sleep(0.3)  # early: an idle machine runs the 20 s in a few seconds
     os.kill(pids["recorder"], signal.SIGSTOP)
     time.sleep(4.0)
     os.kill(pids["recorder"], signal.SIGCONT)
@@ -315,12 +315,14 @@ def test_stalled_recorder_in_sync_is_waited_for_or_fails_the_run(tmp_path):
 # -- 5. a stall longer than the sync timeout -----------------------------------------------------
 def test_stall_beyond_the_sync_timeout_is_loud_and_fails_the_run(tmp_path):
     out = tmp_path / "run"
-    proc = cli("load-step-1pct", "--backend", "dds", "--clock", "sync", "--duration", "6", "--out", str(out),
+    # long enough that an idle machine (sync runs at several times real time) is still running
+    # when the VSG is stopped: the failure must come from the stall, whatever the load
+    proc = cli("load-step-1pct", "--backend", "dds", "--clock", "sync", "--duration", "60", "--out", str(out),
                "--set", "dds_transport.sync_timeout_s=0.5")
     partial = out.with_name("run.partial")
     pids = wait_for(partial / "logs" / "pids.json")
     wait_until(lambda: (partial / "logs" / "running").exists(), what="run started")
-    time.sleep(1.0)
+    time.sleep(0.2)
     os.kill(pids["vsg_controller"], signal.SIGSTOP)
     time.sleep(2.5)
     os.kill(pids["vsg_controller"], signal.SIGCONT)

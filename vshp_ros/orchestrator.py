@@ -44,8 +44,12 @@ class RunInterrupted(KeyboardInterrupt):
 
     def __init__(self, kept: Path, detail: str = ""):
         self.kept = kept
-        # a launcher's own account (what was interrupted, whether the bag was closed) wins
-        super().__init__(detail or f"interrupted; what was recorded is kept in {kept}/ (failure.json)")
+        # a launcher's own account (what was interrupted, whether the bag was closed) names the
+        # kept folder already; any other interrupt gets it named here
+        kept_note = f"what was recorded is kept in {kept}/ (failure.json)"
+        text = detail if str(kept) in detail else f"interrupted ({detail}); {kept_note}" if detail else \
+            f"interrupted; {kept_note}"
+        super().__init__(text)
 
 
 @dataclass
