@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_dds_support import REPO, Background, alive, dds_env, dds_environment
+from test_dds_support import REPO, Background, alive, dds_env, dds_environment, wait_for, wait_until
 
 from vshp_ros import bag
 from vshp_ros import messages as m
@@ -40,22 +40,6 @@ def _env():
         yield env
 
 
-def wait_for(path: Path, timeout_s: float = 90.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            return json.loads(path.read_text())
-        except (OSError, ValueError):
-            time.sleep(0.05)
-    raise AssertionError(f"{path} did not appear within {timeout_s} s")
-
-
-def wait_until(cond, timeout_s: float = 90.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not reached within {timeout_s} s")
-        time.sleep(0.05)
 
 
 def assert_same_run(cols: dict, ref: dict) -> None:

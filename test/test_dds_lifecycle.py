@@ -12,10 +12,9 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
-from test_dds_support import REPO, NodeProcess, alive, dds_env, dds_environment, in_child
+from test_dds_support import REPO, NodeProcess, alive, dds_env, dds_environment, in_child, wait_for, wait_until
 
 from vshp_ros.nodes import base as topics
 from vshp_ros.orchestrator import RunError, RunRequest, run
@@ -29,22 +28,6 @@ def _env():
         yield env
 
 
-def wait_for(path: Path, timeout_s: float = 60.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            return json.loads(path.read_text())
-        except (OSError, ValueError):
-            time.sleep(0.05)
-    raise AssertionError(f"{path} did not appear within {timeout_s} s")
-
-
-def wait_until(cond, timeout_s: float = 60.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not reached within {timeout_s} s")
-        time.sleep(0.05)
 
 
 def test_a_node_that_dies_fails_the_run_naming_it(tmp_path):
