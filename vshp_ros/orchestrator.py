@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .config import Config, resolve
-from .nodes.base import Node
+from .nodes.base import Node, normalize_namespace
 from .nodes.registry import create_nodes
 from .results import Recorder, Timeseries, compute_metrics, write_metrics
 from .settings.nodes import PlantSimulatorSettings
@@ -41,6 +41,7 @@ class RunRequest:
     overwrite: bool = False
     plots: bool = True
     realtime_factor: float = 1.0
+    namespace: str | None = None  # dds: topics under /NS/... instead of /vshp/...
 
 
 @dataclass
@@ -102,6 +103,7 @@ def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
     if duration <= 0:
         raise ValueError(f"--duration must be positive, got {duration}")
     nodes = create_nodes(cfg, scenario)  # builds and validates every node before anything starts
+    normalize_namespace(request.namespace)  # a bad --namespace: ValueError naming it, nothing written
     partial = prepare_out(request.out, request.overwrite)
     start = time.perf_counter()
     try:
@@ -124,7 +126,8 @@ def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
             plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", scenario.description)
             plot_kalman(ts, partial / "plots" / "kalman.png")
     except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
+        if request.backend != "dds":  # a dds run keeps its folder (bag, logs, failure.json)
+            shutil.rmtree(partial, ignore_errors=True)
         raise
     finish_out(partial, request.out)
     return RunResult(request.out, metrics, ts, wall)
@@ -152,5 +155,5 @@ def _run_distributed(request: RunRequest, scenario: ScenarioSettings, cfg: Confi
         except RclpyLaunchError as err:
             raise RunError(str(err)) from None
     rec = Recorder()
-    rec.feed(read_messages(partial / "bag"))
+    rec.feed(read_messages(partial / "bag", namespace=request.namespace))
     return rec, extra
