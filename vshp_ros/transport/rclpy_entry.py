@@ -1,6 +1,6 @@
 """Console entry points of the rclpy nodes: after `colcon build`,
 `ros2 run vshp_ros plant_simulator --ros-args --params-file config/plant.yaml ...` calls
-`plant_simulator()` here (setup.py declares one script per node of nodes/registry.ALL_NODES).
+`plant_simulator()` here (setup.py declares one script per node of the registry, nodes/registry.NODES).
 `python -m vshp_ros.transport.rclpy_entry NAME --ros-args ...` does the same (and `recorder`).
 
 Where rclpy is missing each exits with a message that points to the DDS transport, which runs
@@ -10,6 +10,8 @@ the same node without ROS.
 from __future__ import annotations
 
 import importlib.util
+import os
+import signal
 import sys
 
 from ..nodes.registry import ALL_NODES
@@ -48,22 +50,33 @@ def run(name: str, argv: list[str] | None = None) -> int:
     return node_main(name, argv)
 
 
+def exit_now(code: int) -> None:
+    """Leave with `code`. After an rclpy node ran (and closed everything it wrote), at once:
+    skip the interpreter's teardown, which took seconds on a loaded machine, so a `ros2
+    launch` SIGINT at shutdown found the process half torn down (killed by the signal, or
+    exit 255). Without rclpy (nothing ran) an ordinary sys.exit."""
+    if "rclpy" not in sys.modules:
+        sys.exit(code)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _entry(name: str):
     def entry() -> None:
-        sys.exit(run(name))
+        exit_now(run(name))
 
     entry.__name__ = entry.__qualname__ = name
     entry.__doc__ = f"`ros2 run vshp_ros {name}`: the {name} node on rclpy."
     return entry
 
 
-plant_simulator = _entry("plant_simulator")
-pll_estimator = _entry("pll_estimator")
-kalman_filter = _entry("kalman_filter")
-mpc_controller = _entry("mpc_controller")
-pid_governor = _entry("pid_governor")
-vsg_controller = _entry("vsg_controller")
-recorder = _entry("recorder")
+# one console function per node of the registry (setup.py names them from the same table)
+for _name in (*ALL_NODES, "recorder"):
+    globals()[_name] = _entry(_name)
+del _name
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,4 +91,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())
