@@ -9,7 +9,6 @@ import ast
 import dataclasses
 import importlib
 import importlib.util
-import os
 import re
 import subprocess
 import sys
@@ -404,33 +403,39 @@ def test_launch_file_builds_its_description_where_launch_is_installed():
 # -- the launcher's process handling (with plain Python children, no ROS) ------------------------
 def test_launcher_relays_the_plants_progress_and_keeps_its_other_output(tmp_path):
     from vshp_ros.transport.rclpy_adapter import launcher
+    from vshp_ros.transport.supervisor import Supervisor
 
     script = ("import time; print('VSHP_PROGRESS 1 2', flush=True); print('plant says hello', flush=True); "
               "time.sleep(0.1); print('VSHP_PROGRESS 2 2', flush=True)")
-    plant = launcher._Child("plant_simulator", [sys.executable, "-c", script], tmp_path / "plant.log",
-                            dict(os.environ), capture=True)
     seen: list[tuple[int, int]] = []
-    try:
-        launcher._follow(plant, [plant], lambda k, n: seen.append((k, n)))
-    finally:
-        plant.kill()
+    with Supervisor() as sup:
+        plant = sup.start("plant_simulator", [sys.executable, "-c", script], tmp_path / "plant.log", protocol=True)
+        launcher.follow(sup, plant, lambda k, n: seen.append((k, n)), limit_s=60.0)
     assert seen == [(1, 2), (2, 2)]
     assert "plant says hello" in (tmp_path / "plant.log").read_text()
 
 
 def test_launcher_fails_the_run_naming_the_process_that_died(tmp_path):
     from vshp_ros.transport.rclpy_adapter import launcher
+    from vshp_ros.transport.supervisor import LaunchError, Supervisor
 
-    env = dict(os.environ)
-    bad = launcher._Child("kalman_filter", [sys.executable, "-c", "import sys; print('boom: bad input', "
-                                            "file=sys.stderr); sys.exit(3)"], tmp_path / "kf.log", env, capture=False)
-    plant = launcher._Child("plant_simulator", [sys.executable, "-c", "import time; time.sleep(60)"],
-                            tmp_path / "plant.log", env, capture=True)
-    try:
-        with pytest.raises(launcher.LaunchError, match=r"(?s)kalman_filter exited early \(exit status 3\).*boom"):
-            launcher._follow(plant, [bad, plant], None)
-    finally:
-        for c in (bad, plant):
-            c.stop()
-            c.kill()
-    assert plant.rc is not None  # stopped, no orphan left behind
+    with Supervisor(sigterm_timeout_s=1.0, sigkill_timeout_s=1.0) as sup:
+        bad = sup.start("kalman_filter", [sys.executable, "-c", "import sys; print('boom: bad input', "
+                                          "file=sys.stderr); sys.exit(3)"], tmp_path / "kf.log")
+        plant = sup.start("plant_simulator", [sys.executable, "-c", "import time; time.sleep(60)"],
+                          tmp_path / "plant.log", protocol=True)
+        with pytest.raises(LaunchError, match=r"(?s)kalman_filter exited early \(exit status 3\).*boom"):
+            launcher.follow(sup, plant, None, limit_s=60.0)
+    assert bad.returncode == 3 and plant.returncode is not None  # stopped, no orphan left behind
+
+
+def test_launcher_fails_a_process_left_running_after_the_plants_last_tick(tmp_path):
+    from vshp_ros.transport.rclpy_adapter import launcher
+    from vshp_ros.transport.supervisor import LaunchError, Supervisor
+
+    with Supervisor(sigterm_timeout_s=1.0, sigkill_timeout_s=1.0) as sup:
+        stuck = sup.start("kalman_filter", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path / "kf.log")
+        plant = sup.start("plant_simulator", [sys.executable, "-c", "pass"], tmp_path / "plant.log", protocol=True)
+        with pytest.raises(LaunchError, match=r"did not end after the plant's last tick.*kalman_filter"):
+            launcher.follow(sup, plant, None, limit_s=60.0, finish_grace_s=0.5)
+    assert plant.returncode == 0 and stuck.returncode is not None

@@ -138,22 +138,16 @@ def _run_distributed(request: RunRequest, scenario: ScenarioSettings, cfg: Confi
     """Every node its own process (dds) or an rclpy node; the recorder writes partial/bag,
     and the tables are derived from that bag."""
     from .bag import read_messages
+    from .transport.supervisor import LaunchError
 
     if request.backend == "dds":
-        from .transport.dds.launcher import LaunchError, run_distributed
-
-        try:
-            extra = run_distributed(request, scenario, cfg, duration, partial, progress)
-        except LaunchError as err:
-            raise RunError(str(err)) from None
+        from .transport.dds.launcher import run_distributed
     else:
-        from .transport.rclpy_adapter.launcher import LaunchError as RclpyLaunchError
-        from .transport.rclpy_adapter.launcher import run_distributed as run_rclpy
-
-        try:
-            extra = run_rclpy(request, scenario, cfg, duration, partial, progress)
-        except RclpyLaunchError as err:
-            raise RunError(str(err)) from None
+        from .transport.rclpy_adapter.launcher import run_distributed
+    try:
+        extra = run_distributed(request, scenario, cfg, duration, partial, progress)
+    except LaunchError as err:  # one error class for both launchers (transport/supervisor.py)
+        raise RunError(str(err)) from None
     rec = Recorder()
     rec.feed(read_messages(partial / "bag", namespace=request.namespace))
     return rec, extra

@@ -173,18 +173,22 @@ class ChildProcess:
     death_signal: what the child gets when the thread that started it ends (PR_SET_PDEATHSIG).
         Start children from a thread that lives as long as the run, e.g. the main thread.
     expect_exit: how the child is expected to end (`Exit`), for `failure_reason()`.
-    report_path: where the child writes its JSON report, for `report()`.
+    report_path: where the child writes its JSON report, for `report()`; its "error", if any,
+        is quoted by `failure()`.
+    on_status: called (in the reader thread) with every status line of the protocol, e.g. to
+        show a node's `VSHP_WARN` lines to the operator.
     """
 
     def __init__(self, name: str, cmd: Sequence[str], log_path: Path, env: Mapping[str, str] | None = None, *,
                  protocol: bool = False, stop_request: str | signal.Signals | None = signal.SIGINT,
                  sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
                  sigkill_timeout_s: float = SIGKILL_TIMEOUT_S, death_signal: int = signal.SIGTERM,
-                 expect_exit: Exit = Exit.ZERO, report_path: Path | None = None):
+                 expect_exit: Exit = Exit.ZERO, report_path: Path | None = None,
+                 on_status: Callable[[str], None] | None = None):
         if sigterm_timeout_s < 0 or sigkill_timeout_s < 0:
             raise ValueError(f"{name}: stop timeouts must be >= 0, got {sigterm_timeout_s}, {sigkill_timeout_s}")
         self.name, self.cmd, self.log_path, self.report_path = name, list(cmd), Path(log_path), report_path
-        self.protocol, self.expect_exit = protocol, expect_exit
+        self.protocol, self.expect_exit, self.on_status = protocol, expect_exit, on_status
         self.stop_request = stop_request
         self.sigterm_timeout_s, self.sigkill_timeout_s = sigterm_timeout_s, sigkill_timeout_s
         self.ready = threading.Event()
@@ -231,6 +235,11 @@ class ChildProcess:
                 self.status_lines.append(line)
                 with contextlib.suppress(OSError, ValueError):  # the log closed under a stray writer
                     self._log.write(raw if raw.endswith(b"\n") else raw + b"\n")
+                if self.on_status is not None:
+                    try:
+                        self.on_status(line)
+                    except Exception:  # a broken callback must not stop the reading (the child would block)
+                        log.exception("%s: on_status failed", self.name)
 
     def send(self, line: str) -> None:
         """One line to the child's stdin; a child that has gone is not an error."""
@@ -280,9 +289,12 @@ class ChildProcess:
         return "stopped before the end of the run"
 
     def failure(self, what: str) -> str:
-        """A message for the run's error: the process, what happened, its log's last lines."""
+        """A message for the run's error: the process, what happened, the error its report
+        names (if any), its log's last lines."""
         self._drain()
-        return (f"{self.name} {what} (exit status {self.returncode}); "
+        error = self.report().get("error")
+        said = f": {error}" if error else ""
+        return (f"{self.name} {what} (exit status {self.returncode}){said}; "
                 f"last lines of {self.log_path}:\n{log_tail(self.log_path)}")
 
     def report(self) -> dict[str, Any]:

@@ -7,9 +7,9 @@ the nodes (logs in logs/NAME.log); wait until every process reports its peers ma
 (VSHP_READY); send "GO <t0>" to every node; follow the plant's progress; wait for every node
 to finish its ticks; stop the recorder (it drains its readers and closes the bag); gather the
 nodes' reports into the metrics. A node that exits early fails the run with its name and the
-tail of its log. SIGINT or SIGTERM to this process stops every child (STOP, then SIGTERM,
-then SIGKILL), closes the bag and leaves no orphan; children also die with this process
-(PR_SET_PDEATHSIG, and stdin closing).
+tail of its log. The processes run under transport/supervisor.py: SIGINT or SIGTERM to this
+process stops every child (STOP, then SIGTERM, then SIGKILL), closes the bag and leaves no
+orphan; children also die with this process (PR_SET_PDEATHSIG, and stdin closing).
 
 Nothing is lost: on any failure or interrupt the run folder stays (`DIR.partial/`) with the
 closed bag, the logs and failure.json (what happened, when, which process); the error names
@@ -26,30 +26,26 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import vshp_ros
-
 from ...nodes.registry import create_nodes
 from ...stats import summary
-from ..logs import log_tail
 from ..schedule import Schedule, new_run_id
+from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env, sigterm_raises
+from ..timeouts import (
+    REALTIME_START_DELAY_S,
+    RECORDER_CLOSE_TIMEOUT_S,
+    SIGKILL_TIMEOUT_S,
+    SIGTERM_TIMEOUT_S,
+    run_limit_s,
+)
 
-READY_TIMEOUT_S = 90.0
-STOP_GRACE_S = 5.0
-
-
-class LaunchError(RuntimeError):
-    """The distributed run failed; the message names the process and quotes its log. (The
-    orchestrator turns it into its RunError: transport may not import the orchestrator.)"""
+#: a node's VSHP_WARN lines shown on this process's stderr (the rest: a pointer to its log)
+WARNINGS_SHOWN = 20
 
 
 def warn(text: str) -> None:
@@ -59,98 +55,21 @@ def warn(text: str) -> None:
         sys.stderr.flush()
 
 
-def _run_error(msg: str) -> Exception:
-    return LaunchError(msg)
+def _warnings_of(name: str, log_path: Path) -> Callable[[str], None]:
+    """A ChildProcess on_status that shows the child's first VSHP_WARN lines on stderr."""
+    count = 0
 
+    def on_status(line: str) -> None:
+        nonlocal count
+        if not line.startswith("VSHP_WARN"):
+            return
+        count += 1
+        if count <= WARNINGS_SHOWN:
+            warn(line[len("VSHP_WARN"):].strip())
+        elif count == WARNINGS_SHOWN + 1:
+            warn(f"{name}: more warnings in {log_path}")
 
-class Child:
-    """One child process, its log, its status lines and its report."""
-
-    def __init__(self, name: str, cmd: list[str], log_path: Path, report_path: Path, env: dict[str, str]):
-        self.name, self.cmd, self.log_path, self.report_path = name, cmd, log_path, report_path
-        self.ready = threading.Event()
-        self.done = False
-        self.progress = (0, 0)
-        self.status_lines: list[str] = []
-        self.warnings = 0
-        self._log = open(log_path, "wb")  # noqa: SIM115 - open for the child's lifetime
-        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
-                                     env=env, start_new_session=True)
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for raw in self.proc.stdout:
-            line = raw.decode(errors="replace").strip()
-            if line.startswith("VSHP_READY"):
-                self.ready.set()
-            elif line.startswith("VSHP_PROGRESS"):
-                _, k, n = line.split()
-                self.progress = (int(k), int(n))
-            elif line.startswith("VSHP_DONE"):
-                self.done = True
-            elif line.startswith("VSHP_WARN"):
-                self.warnings += 1
-                if self.warnings <= 20:
-                    warn(line[len("VSHP_WARN"):].strip())
-                elif self.warnings == 21:
-                    warn(f"{self.name}: more warnings in {self.log_path}")
-            else:
-                self.status_lines.append(line)
-
-    def send(self, line: str) -> None:
-        try:
-            assert self.proc.stdin is not None
-            self.proc.stdin.write((line + "\n").encode())
-            self.proc.stdin.flush()
-        except (BrokenPipeError, OSError, ValueError):
-            pass
-
-    @property
-    def returncode(self) -> int | None:
-        return self.proc.poll()
-
-    def failure(self, what: str) -> str:
-        error = self.report().get("error")
-        said = f": {error}" if error else ""
-        return (f"{self.name} {what} (exit status {self.returncode}){said}; "
-                f"last lines of {self.log_path}:\n{log_tail(self.log_path)}")
-
-    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        """STOP, then SIGTERM, then SIGKILL to its process group; never leaves it running."""
-        if self.returncode is None:
-            self.send("STOP")
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(grace_s)
-        for sig, wait_s in ((signal.SIGTERM, grace_s), (signal.SIGKILL, grace_s)):
-            if self.returncode is not None:
-                break
-            with contextlib.suppress(ProcessLookupError, PermissionError):
-                os.killpg(self.proc.pid, sig)
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(wait_s)
-        with contextlib.suppress(OSError, ValueError):
-            if self.proc.stdin:
-                self.proc.stdin.close()
-        self._reader.join(1.0)
-        self._log.close()
-
-    def report(self) -> dict[str, Any]:
-        try:
-            return json.loads(self.report_path.read_text())
-        except (OSError, ValueError):
-            return {}
-
-
-def child_env() -> dict[str, str]:
-    env = os.environ.copy()
-    root = str(Path(vshp_ros.__file__).resolve().parent.parent)
-    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-    # one process per node already: BLAS thread pools in each would only fight for the cores
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        env.setdefault(var, "1")
-    return env
+    return on_status
 
 
 def node_command(name: str, params: Path, scenario: str, clock: str, rtf: float, duration_s: float,
@@ -167,35 +86,17 @@ def node_command(name: str, params: Path, scenario: str, clock: str, rtf: float,
     return cmd
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C: every child is stopped on the way out."""
-
-
-@contextlib.contextmanager
-def _sigterm_raises() -> Any:
-    """SIGTERM raises in the main thread, so the finally clauses stop the children."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, _frame: Any) -> None:
-        raise Terminated(f"signal {signum}")
-
-    old = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, partial_dir: Path,
                     progress: Callable[[int, int], None] | None = None,
-                    sync_timeout_s: float | None = None) -> dict[str, Any]:
+                    sync_timeout_s: float | None = None, *, sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
+                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
     """Run the scenario as separate processes; leave the bag at partial_dir/bag; return the
     transport's metrics (per node: step times, latency, missed deadlines or sync timeouts,
     rejected and stale counts; recorder counts against what was sent). On any failure or
     interrupt, partial_dir is kept with failure.json and the closed bag, and the error (a
-    LaunchError, or KeyboardInterrupt for SIGINT/SIGTERM) names it."""
+    LaunchError, or KeyboardInterrupt for SIGINT/SIGTERM) names it. Every process is stopped
+    as transport/supervisor.py does: STOP on stdin, SIGTERM to its group after
+    `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
     from ...settings.transport import SECTION, DdsTransportSettings
 
     partial = Path(partial_dir)
@@ -215,48 +116,53 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
     clock = request.clock
     rtf = float(getattr(request, "realtime_factor", 1.0) or 1.0)
     env = child_env()
-    children: list[Child] = []
-    recorder: Child | None = None
+    children: list[ChildProcess] = []
+    recorder: ChildProcess | None = None
     start_wall = time.perf_counter()
     state = {"phase": "start-up"}
-    with _sigterm_raises():
+
+    def start(sup: Supervisor, name: str, cmd: list[str], expect_exit: Exit) -> ChildProcess:
+        log_path = logs / f"{name}.log"
+        return sup.start(name, cmd, log_path, env, protocol=True, stop_request=STOP_LINE, expect_exit=expect_exit,
+                         report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path))
+
+    with sigterm_raises():
         try:
-            try:
-                recorder = Child("recorder",
+            with Supervisor(handle_sigterm=False, sigterm_timeout_s=sigterm_timeout_s,
+                            sigkill_timeout_s=sigkill_timeout_s) as sup:
+                recorder = start(sup, "recorder",
                                  [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
                                   str(partial / "bag"), "--schedule", str(schedule_path), "--control", "stdin",
                                   "--report", str(logs / "recorder.json"),
-                                  "--flush-s", repr(transport.recorder_flush_s), "--clock", clock],
-                                 logs / "recorder.log", logs / "recorder.json", env)
+                                  "--flush-s", repr(transport.recorder_flush_s), "--clock", clock], Exit.NEVER)
                 for node in nodes:
-                    children.append(Child(node.name, node_command(
+                    children.append(start(sup, node.name, node_command(
                         node.name, params, request.scenario, clock, rtf, duration_s, schedule_path,
-                        logs / f"{node.name}.json", sync_timeout_s), logs / f"{node.name}.log",
-                        logs / f"{node.name}.json", env))
-                everyone = [recorder, *children]
-                (logs / "pids.json").write_text(json.dumps({c.name: c.proc.pid for c in everyone}))
-                _wait_ready(everyone)
+                        logs / f"{node.name}.json", sync_timeout_s), Exit.AFTER_DONE))
+                (logs / "pids.json").write_text(json.dumps(sup.pids()))
+                sup.wait_ready()
                 ready_s = time.perf_counter() - start_wall
-                t0 = time.time() + (0.5 if clock == "realtime" else 0.0)
+                t0 = time.time() + (REALTIME_START_DELAY_S if clock == "realtime" else 0.0)
                 run_start = time.perf_counter()
                 for c in children:
                     c.send(f"GO {t0!r}")
                 (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
                 state["phase"] = "running"
-                limit = (duration_s / rtf + 60.0) if clock == "realtime" else (120.0 + 20.0 * duration_s)
-                _follow(children, recorder, n_ticks, progress, limit)
+                sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
+                           progress=progress, source=children[0])
+                for c in children:
+                    if not c.report().get("completed", False):
+                        raise LaunchError(c.failure("stopped before the end of the run"))
+                if progress is not None and children[0].progress[0] != n_ticks:
+                    progress(n_ticks, n_ticks)
                 run_s = time.perf_counter() - run_start
                 state["phase"] = "closing the bag"
-                recorder.send("STOP")
-                try:
-                    recorder.proc.wait(60.0)
-                except subprocess.TimeoutExpired:
-                    raise _run_error(recorder.failure("did not close the bag within 60 s")) from None
+                recorder.request_stop()
+                if recorder.wait(RECORDER_CLOSE_TIMEOUT_S) is None:
+                    raise LaunchError(recorder.failure(
+                        f"did not close the bag within {RECORDER_CLOSE_TIMEOUT_S:.0f} s"))
                 if recorder.returncode != 0:
-                    raise _run_error(recorder.failure("failed"))
-            finally:
-                for c in [*children, *([recorder] if recorder else [])]:
-                    c.stop()
+                    raise LaunchError(recorder.failure("failed"))
             metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
             metrics["transport"]["run_id"] = schedule.run_id
             metrics["transport"]["namespace"] = schedule.namespace
@@ -327,8 +233,8 @@ def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
         raise err
 
 
-def _write_failure(partial: Path, status: str, message: str, phase: str, children: list[Child],
-                   recorder: Child | None, metrics: dict[str, Any] | None = None) -> None:
+def _write_failure(partial: Path, status: str, message: str, phase: str, children: list[ChildProcess],
+                   recorder: ChildProcess | None, metrics: dict[str, Any] | None = None) -> None:
     """failure.json: what happened, in which phase, each process's exit status and report."""
     procs = {}
     for c in [*children, *([recorder] if recorder else [])]:
@@ -347,53 +253,6 @@ def _write_failure(partial: Path, status: str, message: str, phase: str, childre
         (partial / "failure.json").write_text(json.dumps(body, indent=1, default=str))
 
 
-def _wait_ready(everyone: list[Child]) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while not all(c.ready.is_set() for c in everyone):
-        for c in everyone:
-            if c.returncode is not None:
-                raise _run_error(c.failure("exited during start-up"))
-        if time.monotonic() > deadline:
-            late = [c for c in everyone if not c.ready.is_set()]
-            raise _run_error(f"not ready after {READY_TIMEOUT_S:.0f} s: {', '.join(c.name for c in late)}; "
-                             f"last lines of {late[0].log_path}:\n{log_tail(late[0].log_path)}")
-        time.sleep(0.02)
-
-
-def _follow(children: list[Child], recorder: Child, n_ticks: int,
-            progress: Callable[[int, int], None] | None, limit_s: float) -> None:
-    """Until every node has finished its ticks; a node that exits early fails the run."""
-    deadline = time.monotonic() + limit_s
-    plant = children[0]
-    shown = -1
-    while True:
-        k, _ = plant.progress
-        if progress is not None and k != shown:
-            shown = k
-            progress(k, n_ticks)
-        finished = 0
-        for c in children:
-            rc = c.returncode
-            if rc is None:
-                continue
-            if rc != 0:
-                raise _run_error(c.failure("died"))
-            c._reader.join(1.0)
-            if not c.done or not c.report().get("completed", False):
-                raise _run_error(c.failure("stopped before the end of the run"))
-            finished += 1
-        if recorder.returncode is not None:
-            raise _run_error(recorder.failure("died"))
-        if finished == len(children):
-            break
-        if time.monotonic() > deadline:
-            raise _run_error(f"the run did not end within {limit_s:.0f} s; still running: "
-                             + ", ".join(c.name for c in children if c.returncode is None))
-        time.sleep(0.02)
-    if progress is not None and shown != n_ticks:
-        progress(n_ticks, n_ticks)
-
-
 def _by_reason(report: dict[str, Any]) -> dict[str, int]:
     out: dict[str, int] = {}
     for by in report.get("rejected_by_reason", {}).values():
@@ -402,7 +261,7 @@ def _by_reason(report: dict[str, Any]) -> dict[str, int]:
     return out
 
 
-def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, clock: str, rtf: float,
+def _metrics(children: list[ChildProcess], recorder: ChildProcess | None, schedule: Schedule, clock: str, rtf: float,
              n_ticks: int, ready_s: float, run_s: float) -> dict[str, Any]:
     reports = {c.name: c.report() for c in children}
     rec = recorder.report() if recorder else {}
@@ -463,4 +322,4 @@ def _metrics(children: list[Child], recorder: Child | None, schedule: Schedule, 
     return {"clock": clock, "nodes": nodes, "transport": transport}
 
 
-__all__ = ["node_command", "run_distributed", "summary"]
+__all__ = ["LaunchError", "node_command", "run_distributed", "summary"]

@@ -6,8 +6,9 @@ partial/config/params.yaml -p runtime.…` (the same code as `ros2 run vshp_ros 
 also runs from a source checkout once vshp_msgs is built and sourced). The plant waits until
 every reader and writer is matched, then runs; every node stops after its last tick, the
 recorder once it holds every topic's last message. SIGINT or SIGTERM to this process stops
-every child (SIGINT, then SIGKILL) and the recorder closes the bag; children also die with
-this process (PR_SET_PDEATHSIG). A node that exits with an error fails the run, naming it.
+every child as transport/supervisor.py does (SIGINT, then SIGTERM to its process group, then
+SIGKILL) and the recorder closes the bag; children also die with this process
+(PR_SET_PDEATHSIG). A node that exits with an error fails the run, naming it.
 
 This module imports no rclpy: it only starts and watches processes; where rclpy or vshp_msgs
 is missing it says so before starting anything.
@@ -15,30 +16,21 @@ is missing it says so before starting anything.
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import importlib.util
 import json
-import os
-import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from ...nodes.registry import node_names
-from ..logs import log_tail
+from ..supervisor import ChildProcess, Supervisor, child_env
+from ..timeouts import FINISH_GRACE_S, SIGKILL_TIMEOUT_S, SIGTERM_TIMEOUT_S, run_limit_s
 
-STOP_GRACE_S = 5.0
-FINISH_GRACE_S = 30.0
 USE_SIM_TIME = True  # the nodes follow /clock, as ROS users expect of a simulation
-
-
-class LaunchError(RuntimeError):
-    """The rclpy run failed; the message names the process and quotes its log."""
+PLANT = "plant_simulator"
+RECORDER = "vshp_recorder"
 
 
 def missing_ros() -> str | None:
@@ -51,39 +43,6 @@ def missing_ros() -> str | None:
         return ("the rclpy backend needs the vshp_msgs interfaces built: `colcon build --base-paths <repo> "
                 "<repo>/msg_defs` and `source install/setup.bash` (see docs/ros2.md)")
     return None
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-class _Child:
-    def __init__(self, name: str, cmd: list[str], log_path: Path, env: dict[str, str], capture: bool):
-        self.name, self.log_path = name, log_path
-        self.log = log_path.open("w")
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if capture else self.log, stderr=self.log,
-                                     stdin=subprocess.DEVNULL, env=env, start_new_session=True,
-                                     preexec_fn=_die_with_parent, text=True)
-
-    @property
-    def rc(self) -> int | None:
-        return self.proc.poll()
-
-    def failure(self, what: str) -> str:
-        return f"{self.name} {what} (exit status {self.rc}); last lines of {self.log_path}:\n{log_tail(self.log_path)}"
-
-    def stop(self) -> None:
-        if self.rc is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(signal.SIGINT)
-
-    def kill(self) -> None:
-        if self.rc is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.kill()
-            self.proc.wait()
-        self.log.close()
 
 
 def _fmt(value: Any) -> str:
@@ -104,9 +63,13 @@ def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
 
 
 def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, partial_dir: Path,
-                    progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                    progress: Callable[[int, int], None] | None = None, *,
+                    sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
+                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
     """Run the scenario on rclpy; leave the bag at partial_dir/bag; return the metrics of the
-    transport. Raises ValueError where rclpy is missing, LaunchError when a process fails."""
+    transport. Raises ValueError where rclpy is missing, LaunchError when a process fails.
+    Every process is stopped as transport/supervisor.py does: SIGINT, SIGTERM to its group after
+    `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
     problem = missing_ros()
     if problem:
         raise ValueError(problem)
@@ -117,86 +80,39 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
     params = conf / "params.yaml"
     cfg.dump(params)
     names = node_names(scenario)
-    runtime = {"scenario": request.scenario, "clock": request.clock, "rtf": float(request.realtime_factor),
+    rtf = float(request.realtime_factor)
+    runtime = {"scenario": request.scenario, "clock": request.clock, "rtf": rtf,
                "duration_s": float(duration_s), "config_dir": str(conf), "diagnostics_dir": str(reports)}
-    env = dict(os.environ)
-    # the children import vshp_ros as this process does (also from a source checkout)
-    root = str(Path(__file__).resolve().parents[3])
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
-    children: list[_Child] = []
-
-    def on_term(_signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt  # stops the children in `finally`, like SIGINT
-
-    in_main = threading.current_thread() is threading.main_thread()
-    old = signal.signal(signal.SIGTERM, on_term) if in_main else None
+    env = child_env()  # the children import vshp_ros as this process does (also from a source checkout)
     start = time.perf_counter()
-    try:
+    with Supervisor(sigterm_timeout_s=sigterm_timeout_s, sigkill_timeout_s=sigkill_timeout_s) as sup:
         bag = {**runtime, "bag_path": str(partial_dir / "bag")}
-        children.append(_Child("vshp_recorder", command("recorder", params, bag), logs / "vshp_recorder.log", env,
-                               capture=False))
+        sup.start(RECORDER, command("recorder", params, bag), logs / f"{RECORDER}.log", env)
         for name in reversed(names):  # the plant (time master) last
-            extra = {"expect_recorder": True, "progress": progress is not None} if name == "plant_simulator" else {}
-            children.append(_Child(name, command(name, params, {**runtime, **extra}), logs / f"{name}.log", env,
-                                   capture=name == "plant_simulator"))
-        plant = children[-1]
-        _follow(plant, children, progress)
-        _finish(children)
+            extra = {"expect_recorder": True, "progress": progress is not None} if name == PLANT else {}
+            sup.start(name, command(name, params, {**runtime, **extra}), logs / f"{name}.log", env,
+                      protocol=name == PLANT)
+        follow(sup, sup[PLANT], progress, run_limit_s(request.clock, duration_s, rtf))
         wall = time.perf_counter() - start
-    finally:
-        for c in children:
-            c.stop()
-        end = time.monotonic() + STOP_GRACE_S
-        for c in children:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                c.proc.wait(timeout=max(0.0, end - time.monotonic()))
-            c.kill()
-        if in_main:
-            signal.signal(signal.SIGTERM, old)
     return _metrics(names, reports, request.clock, wall, duration_s / cfg_tick(cfg), cfg_tick(cfg))
+
+
+def follow(sup: Supervisor, plant: ChildProcess, progress: Callable[[int, int], None] | None,
+           limit_s: float, finish_grace_s: float = FINISH_GRACE_S) -> None:
+    """Relay the plant's progress until it has exited, failing the run as soon as any process
+    exits with an error (or after `limit_s`); then every other process (nodes after their last
+    tick, the recorder once it holds every topic's last message) must end by itself within
+    `finish_grace_s`."""
+    sup.follow(lambda: plant.returncode is not None, limit_s, progress=progress, source=plant)
+    sup.follow(lambda: all(c.returncode is not None for c in sup.children), finish_grace_s,
+               what="the processes did not end after the plant's last tick")
+    sup.check()  # the last ones to end ended well
 
 
 def cfg_tick(cfg: Any) -> float:
     from ...settings.nodes import PlantSimulatorSettings
 
     return cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-
-
-def _follow(plant: _Child, children: list[_Child], progress: Callable[[int, int], None] | None) -> None:
-    """Relay the plant's progress; fail as soon as a process exits with an error."""
-    def reader() -> None:
-        assert plant.proc.stdout is not None
-        for line in plant.proc.stdout:
-            parts = line.split()
-            if len(parts) == 3 and parts[0] == "VSHP_PROGRESS" and progress is not None:
-                progress(int(parts[1]), int(parts[2]))
-            else:
-                plant.log.write(line)
-                plant.log.flush()
-
-    thread = threading.Thread(target=reader, daemon=True)
-    thread.start()
-    while plant.rc is None:
-        for c in children:
-            if c.rc not in (None, 0):
-                raise LaunchError(c.failure("exited early"))
-        time.sleep(0.05)
-    thread.join(timeout=2.0)
-    if plant.rc != 0:
-        raise LaunchError(plant.failure("failed"))
-
-
-def _finish(children: list[_Child]) -> None:
-    """After the plant's last tick every node and the recorder stop by themselves."""
-    end = time.monotonic() + FINISH_GRACE_S
-    while any(c.rc is None for c in children) and time.monotonic() < end:
-        time.sleep(0.05)
-    for c in children:
-        if c.rc not in (None, 0):
-            raise LaunchError(c.failure("failed"))
-    late = [c.name for c in children if c.rc is None]
-    if late:
-        raise LaunchError(f"still running {FINISH_GRACE_S:.0f} s after the plant's last tick: {', '.join(late)}")
 
 
 def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: float, tick_s: float
