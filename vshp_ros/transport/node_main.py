@@ -37,6 +37,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from .timeouts import DISCOVERY_TIMEOUT_S
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 log = logging.getLogger("vshp_ros.node")
 
@@ -60,8 +62,8 @@ def parser() -> argparse.ArgumentParser:
                    help="stdin: wait for 'GO <t0_epoch_s>' and obey 'STOP' (the launcher's protocol)")
     p.add_argument("--expect-recorder", action="store_true",
                    help="before tick 0, also wait for a recorder to match every output")
-    p.add_argument("--discovery-timeout", type=float, default=30.0, metavar="S",
-                   help="wait at most S seconds for peers before starting anyway (default 30)")
+    p.add_argument("--discovery-timeout", type=float, default=DISCOVERY_TIMEOUT_S, metavar="S",
+                   help=f"wait at most S seconds for peers before starting anyway (default {DISCOVERY_TIMEOUT_S:.0f})")
     p.add_argument("--sync-timeout", type=float, metavar="S",
                    help="sync clock: longest wait for an owed input before stepping without it "
                         "(default: dds_transport.sync_timeout_s)")

@@ -31,6 +31,9 @@ from typing import Any
 from ..nodes.base import NS, Node, normalize_namespace, topic_name
 
 Endpoint = tuple[str, str, str]  # (topic, ROS type, QoS profile)
+#: how a consumer is owed one topic: per producer in the run, (its period in ticks, its lag:
+#: 0 if it comes before the consumer in the dataflow order, 1 if after it, i.e. feedback)
+OwedRule = tuple[tuple[int, int], ...]
 
 #: the USER_DATA key of an endpoint that names the run it belongs to
 RUN_KEY = "vshp_run"
@@ -74,6 +77,21 @@ def stamp_ns_at(k: int, tick_s: float) -> int:
 def tick_at_ns(stamp_ns: int, tick_s: float) -> int:
     """The tick of a header stamp (ns): the inverse of stamp_ns_at."""
     return round(stamp_ns / stamp_ns_at(1, tick_s))
+
+
+def owed_tick_by_rule(rule: OwedRule, k: int) -> int | None:
+    """The sync stepping rule (docs/architecture.md §4), the one both transports step by: at
+    tick k a consumer is owed, on a topic, the newest of its producers' messages stamped at the
+    producer's last due tick <= k - lag (lag 1 for a producer after it in the dataflow order);
+    None: nothing owed (every producer's first message is still to come)."""
+    owed = -1
+    for period, lag in rule:
+        j = k - lag
+        if j >= 0:
+            j -= j % period
+            if j > owed:
+                owed = j
+    return owed if owed >= 0 else None
 
 
 @dataclass(frozen=True)
@@ -171,17 +189,17 @@ class Schedule:
         regular = [e[0] for e in ends if e[2] != "latched"]
         return [t for t in regular if t in waited] + [t for t in regular if t not in waited]
 
+    def owed_rule(self, consumer: str, topic: str, qos: str | None = None) -> OwedRule:
+        """How `consumer` is owed `topic` (see `owed_tick_by_rule`): only producers that publish
+        it with QoS profile `qos` count, if given. Precompute it where it is used every tick."""
+        me = self.spec(consumer)
+        return tuple((p.period_ticks, 0 if p.order < me.order else 1) for p in self.producers(topic, qos))
+
     def owed_tick(self, consumer: str, topic: str, k: int, qos: str | None = None) -> int | None:
         """The tick of the newest message on `topic` that `consumer` due at tick k must have
         before it steps (None: nothing owed); only producers that publish `topic` with QoS
         profile `qos` count, if given."""
-        me = self.spec(consumer)
-        owed = None
-        for p in self.producers(topic, qos):
-            j = p.last_due(k if p.order < me.order else k - 1)
-            if j is not None:
-                owed = j if owed is None else max(owed, j)
-        return owed
+        return owed_tick_by_rule(self.owed_rule(consumer, topic, qos), k)
 
     def owed_ns(self, consumer: str, topic: str, k: int) -> int | None:
         """The stamp (ns) of the newest message on `topic` that `consumer` due at tick k must

@@ -1,11 +1,13 @@
 """Timeouts of the process-based transports (dds, rclpy), in one place, each with its source.
 
 The supervisor (`transport/supervisor.py`) reads the stop timeouts and READY_TIMEOUT_S; the
-launchers (once migrated onto it, see docs/supervisor-migration.md) read the rest of the second
-group. The last group is the one value proposed for each default that `transport/node_main.py`
-(`--discovery-timeout`, `--sync-timeout`) and `transport/rclpy_adapter/params.py`
-(`RuntimeSettings.discovery_timeout_s`, `timeout_s`) still set on their own, and set
-differently (30 s / 10 s against 60 s / 5 s).
+launchers of both transports (dds/launcher.py, rclpy_adapter/launcher.py) read the rest of the
+second group, and pass the stop timeouts on as their `sigterm_timeout_s`/`sigkill_timeout_s`
+defaults. The last group is the one value of each node-side default, for both transports:
+`transport/node_main.py --discovery-timeout`, the dds runner's sync timeout (a run takes
+`dds_transport.sync_timeout_s` of config/transport.yaml, which holds the same value) and
+`transport/rclpy_adapter/params.py` (`RuntimeSettings.discovery_timeout_s`, `timeout_s`); they
+disagreed before (30 s / 10 s against 60 s / 5 s).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ RUN_LIMIT_SYNC_PER_SIM_S = 20.0
 #: how often the supervisor looks at its children (the dds launcher's 20 ms; rclpy used 50 ms).
 POLL_S = 0.02
 
-# -- proposed single values for the node-side defaults that disagree today ------------------------
+# -- the single values of the node-side defaults (both transports) --------------------------------
 #: a node's wait for its peers before it starts anyway (node_main 30 s, rclpy params 60 s).
 #: 60 s: discovery of ~7 processes on 2 loaded cores can take tens of seconds, and a node must
 #: give up (and say so in its log) before the launcher's READY_TIMEOUT_S fails the run.

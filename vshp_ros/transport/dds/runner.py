@@ -29,7 +29,8 @@ from cyclonedds.core import GuardCondition
 from ... import messages as m
 from ...nodes.base import Node, Port
 from ...stats import Samples, summary
-from ..schedule import Schedule, stamp_ns_at
+from ..schedule import OwedRule, Schedule, owed_tick_by_rule, stamp_ns_at
+from ..timeouts import SYNC_INPUT_TIMEOUT_S
 from .participant import RawReader, RawWriter, RosParticipant
 
 log = logging.getLogger("vshp_ros.dds")
@@ -66,7 +67,7 @@ class InputChannel:
     foreign: int = 0  # samples from writers outside the run
     foreign_writers: dict = field(default_factory=dict)  # writer GUID -> announced run id
     clock_offset_ns: int | None = None  # realtime without a common start: producer's - ours
-    owed_rule: tuple[tuple[int, int], ...] = ()  # per producer: (period_ticks, 0 before me / 1 after)
+    owed_rule: OwedRule = ()  # per producer: (period_ticks, 0 before me / 1 after); schedule.owed_rule
 
 
 @dataclass
@@ -93,7 +94,7 @@ class NodeRunner:
 
     def __init__(self, node: Node, schedule: Schedule, clock: str = "sync",
                  participant: RosParticipant | None = None, expect_recorder: bool = False,
-                 sync_timeout_s: float = 10.0, max_sync_timeouts: int | None = None):
+                 sync_timeout_s: float = SYNC_INPUT_TIMEOUT_S, max_sync_timeouts: int | None = None):
         if clock not in ("sync", "realtime"):
             raise ValueError(f"unknown clock '{clock}'; choose sync or realtime")
         self.node, self.schedule, self.clock = node, schedule, clock
@@ -152,8 +153,7 @@ class NodeRunner:
             reader = self.participant.reader(wire(port.topic), port.msg_type, port.qos, depth=depth,
                                              wait=self.clock != "sync")
             me = self.schedule.spec(name) if in_run else None
-            rule = tuple((p.period_ticks, 0 if p.order < me.order else 1)
-                         for p in self.schedule.producers(port.topic)) if me else ()
+            rule = self.schedule.owed_rule(name, port.topic) if me else ()
             periods = [p.period_ticks for p in self.schedule.producers(port.topic)]
             self.inputs.append(InputChannel(port, reader, upstream,
                                             barrier=upstream is not None and port.qos == "data", owed_rule=rule,
@@ -317,15 +317,12 @@ class NodeRunner:
             self.participant.wait(timeout_s)
 
     def owed(self, k: int) -> list[tuple[InputChannel, int]]:
+        """The barrier inputs and the stamp (ns) each is owed at tick k (schedule.owed_tick_by_rule)."""
         out = []
         for ch in self.inputs:
-            if ch.barrier:  # as Schedule.owed_ns, precomputed
-                owed = -1
-                for period, after in ch.owed_rule:
-                    j = k - after
-                    if j >= 0:
-                        owed = max(owed, j - j % period)
-                if owed >= 0:
+            if ch.barrier:
+                owed = owed_tick_by_rule(ch.owed_rule, k)
+                if owed is not None:
                     out.append((ch, stamp_ns_at(owed, self.tick_s)))
         return out
 

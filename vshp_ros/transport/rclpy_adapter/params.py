@@ -25,6 +25,7 @@ from ...config import SHARED, Config, load_scenario
 from ...nodes.registry import entry
 from ...settings.base import SettingsError
 from ...settings.plant import SharedSettings
+from ..timeouts import DISCOVERY_TIMEOUT_S, SYNC_INPUT_TIMEOUT_S
 
 log = logging.getLogger("vshp_ros")
 
@@ -43,8 +44,8 @@ class RuntimeSettings:
     clock: str = "sync"                # sync: the plant is the time master; realtime: timers
     rtf: float = 1.0                   # realtime: real-time factor of the plant's wall timer
     duration_s: float = 0.0            # simulated time; <= 0: the scenario's
-    timeout_s: float = 5.0             # sync: longest wait for owed inputs before stepping anyway
-    discovery_timeout_s: float = 60.0  # plant: longest wait for the other nodes to appear
+    timeout_s: float = SYNC_INPUT_TIMEOUT_S       # sync: longest wait for owed inputs before stepping anyway
+    discovery_timeout_s: float = DISCOVERY_TIMEOUT_S  # plant: longest wait for the other nodes to appear
     config_dir: str = ""               # other nodes' sections; "": the installed config/
     diagnostics_dir: str = ""          # write <node>.json there at exit ("" = don't)
     expect_recorder: bool = False      # plant: also wait for a recorder on every topic

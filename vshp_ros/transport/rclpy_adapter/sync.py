@@ -23,15 +23,20 @@ from typing import Any
 
 from ... import messages as m
 from ...nodes.base import Node
-from ..schedule import Schedule, tick_at_ns
+from ..schedule import Schedule, owed_tick_by_rule, tick_at_ns
 
 Clock = Callable[[], float]
 
 
+#: the only QoS profile a sync stepper waits for (latched and clock topics are never owed)
+OWED_QOS = "data"
+
+
 def owed(schedule: Schedule, consumer: str, topic: str, k: int) -> int | None:
     """The tick whose message on `topic` `consumer` must have before stepping at k (regular
-    "data" topics only: latched and clock ones are never waited for)."""
-    return schedule.owed_tick(consumer, topic, k, qos="data")
+    "data" topics only: latched and clock ones are never waited for); the rule of
+    schedule.owed_tick_by_rule, which the dds runner steps by too."""
+    return schedule.owed_tick(consumer, topic, k, qos=OWED_QOS)
 
 
 def limit(schedule: Schedule, consumer: str, topic: str, k: int) -> int:
@@ -92,6 +97,8 @@ class SyncStepper(_Buffered):
         super().__init__(node, schedule)
         self.due = list(range(0, n + 1, schedule.spec(node.name).period_ticks))
         self.timeout_s, self.clock = timeout_s, clock
+        #: per input, how it is owed (precomputed: `missing` runs on every message)
+        self._rules = {t: schedule.owed_rule(node.name, t, OWED_QOS) for t in self.buffer}
         self._next = 0
         self._wait_start: float | None = None
 
@@ -106,8 +113,8 @@ class SyncStepper(_Buffered):
     def missing(self, k: int) -> list[str]:
         """Inputs whose owed message for tick k has not arrived."""
         out = []
-        for topic in self.buffer:
-            j = owed(self.schedule, self.node.name, topic, k)
+        for topic, rule in self._rules.items():
+            j = owed_tick_by_rule(rule, k)
             if j is not None and self.newest_tick.get(topic, -1) < j:
                 out.append(topic)
         return out
