@@ -7,6 +7,7 @@ Run there with Ubuntu 24.04's pytest and the workspace sourced (docs/ros2.md):
 from __future__ import annotations
 
 import csv
+import json
 import time
 
 import pytest
@@ -151,4 +152,9 @@ def test_vshp_run_on_rclpy_with_the_sync_clock_equals_the_inproc_run(tmp_path):
     assert (tmp_path / "rclpy" / "bag" / "metadata.yaml").exists()
     transport = result.metrics["transport"]
     assert transport["backend"] == "rclpy"
+    # the same metrics.json schema as the inproc run (and the dds one: test_metrics_schema.py)
+    from test_metrics_schema import assert_same_schema
+
+    inproc = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
+    assert_same_schema(inproc, json.loads((tmp_path / "rclpy" / "metrics.json").read_text()))
     assert sum(transport["sync_timeouts"].values()) == 0

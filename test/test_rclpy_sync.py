@@ -20,7 +20,6 @@ from vshp_ros.transport.rclpy_adapter.sync import (
     final_ticks,
     limit,
     owed,
-    step_time_stats,
 )
 from vshp_ros.transport.schedule import Schedule
 
@@ -180,11 +179,3 @@ def test_realtime_stepper_uses_the_newest_messages():
     assert vsg.node.newest(topics.FREQUENCY).delta_f == pytest.approx(0.002)
     assert m.stamp_ns(outputs[topics.VSG_COMMAND]) == 50_000_000
     assert vsg.stats.steps == 1
-
-
-def test_step_time_stats():
-    assert step_time_stats([]) == {"count": 0}
-    stats = step_time_stats([float(i) for i in range(1, 101)])
-    assert stats["count"] == 100 and stats["max_ms"] == 100.0
-    assert stats["p50_ms"] == 51.0 or stats["p50_ms"] == 50.0
-    assert stats["p99_ms"] >= 98.0

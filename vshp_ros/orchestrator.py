@@ -19,6 +19,7 @@ from .nodes.registry import create_nodes
 from .results import Recorder, Timeseries, compute_metrics, write_metrics
 from .settings.nodes import PlantSimulatorSettings
 from .settings.scenario import ScenarioSettings
+from .stats import node_metrics
 from .transport.inproc import LockstepRuntime
 
 Progress = Callable[[int, int], None]
@@ -116,8 +117,9 @@ def run(request: RunRequest, progress: Progress | None = None) -> RunResult:
         metrics = compute_metrics(ts, rec, hard_limits(cfg, nodes))
         metrics.update(scenario=request.scenario, backend=request.backend, wall_time_s=wall,
                        real_time_factor=duration / wall if wall > 0 else None, **extra)
-        if request.backend == "inproc":
-            metrics["nodes"] = {n.name: n.diagnostics() for n in nodes}
+        if request.backend == "inproc":  # lockstep: the sync clock's numbers (stats: the shared schema)
+            metrics["clock"] = "sync"
+            metrics["nodes"] = {n.name: node_metrics(n.diagnostics(), n.step_times_ms) for n in nodes}
         ts.write_csv(partial / "timeseries.csv")
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -52,3 +53,24 @@ def summary(values: Sequence[float] | Samples | Iterable[float]) -> dict[str, fl
         return {"n": 0, "mean": None, "p50": None, "p99": None, "max": None}
     return {"n": int(a.size), "mean": float(a.mean()), "p50": float(np.percentile(a, 50)),
             "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+# -- the metrics.json schema every backend (inproc, dds, rclpy) shares -------------------------------
+#: keys of each node's entry under "nodes": its Node.diagnostics() ("inputs" and the node's own
+#: counters), how many steps it took, their step times (`summary`, ms) and its rejected and
+#: stale-input counts over all inputs. A backend may add keys of its own (dds: "sync", latency).
+NODE_METRIC_KEYS = ("inputs", "steps", "step_time_ms", "rejected", "stale_steps")
+#: keys of the "transport" section, the process-based backends' own (dds, rclpy; inproc has none),
+#: that both write, each per node where it is a dict; either may add more.
+TRANSPORT_METRIC_KEYS = ("clock", "processes", "ticks", "run_wall_s", "simulated_per_wall", "missed_deadlines",
+                         "sync_timeouts", "rejected", "stale_steps", "step_time_ms", "cpu_s", "latency_ms")
+
+
+def node_metrics(diagnostics: Mapping[str, Any], step_times_ms: Sequence[float] | Samples) -> dict[str, Any]:
+    """A node's entry under metrics.json "nodes" (NODE_METRIC_KEYS) from its diagnostics() and
+    its step times (ms)."""
+    inputs = diagnostics.get("inputs", {})
+    steps = step_times_ms.total if isinstance(step_times_ms, Samples) else len(step_times_ms)
+    return {**diagnostics, "steps": steps, "step_time_ms": summary(step_times_ms),
+            "rejected": sum(i.get("rejected", 0) for i in inputs.values()),
+            "stale_steps": sum(i.get("stale_steps", 0) for i in inputs.values())}

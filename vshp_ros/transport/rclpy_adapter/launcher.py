@@ -136,7 +136,7 @@ def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: fl
         "sync_timeouts": {n: sum(e.get("sync_timeouts", {}).values()) for n, e in nodes.items()},
         "rejected": {n: e["rejected"] for n, e in nodes.items()},
         "stale_steps": {n: e["stale_steps"] for n, e in nodes.items()},
-        "step_time_ms": {n: e.get("step_time") for n, e in nodes.items()},
+        "step_time_ms": {n: e.get("step_time_ms") for n, e in nodes.items()},
         "cpu_s": {n: e.get("cpu_s") for n, e in nodes.items()},
         "latency_ms": None,  # not measured on rclpy (the dds transport measures it)
     }

@@ -50,10 +50,11 @@ from ...config import Config, ConfigError, load_scenario
 from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
+from ...stats import summary
 from ..schedule import Schedule, tick_at_ns
 from .convert import ros_class
 from .params import ROS_OWN, Declaration, config_from_parameters, declarations
-from .sync import RealtimeStepper, SyncStepper, step_time_stats
+from .sync import RealtimeStepper, SyncStepper
 
 log = logging.getLogger("vshp_ros")
 
@@ -345,7 +346,7 @@ class VshpNode(DeclaringNode):
             "steps": stats.steps,
             "sync_timeouts": dict(stats.timeouts),
             "deadline_misses": stats.deadline_misses,
-            "step_time": step_time_stats(self.core.step_times_ms),
+            "step_time_ms": summary(self.core.step_times_ms),
             "interrupted": self.interrupted,
             "cpu_s": time.process_time(),
             "ticks_wall_s": self.ticks_wall_s,

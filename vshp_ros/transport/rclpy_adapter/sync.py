@@ -162,11 +162,3 @@ class RealtimeStepper(_Buffered):
         k = round(t / self.schedule.tick_s)
         self._deliver({})
         return k, self._tick(k)
-
-
-def step_time_stats(times_ms: list[float]) -> dict[str, float]:
-    if not times_ms:
-        return {"count": 0}
-    s = sorted(times_ms)
-    pick = lambda q: s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]  # noqa: E731
-    return {"count": len(s), "p50_ms": pick(0.5), "p99_ms": pick(0.99), "max_ms": s[-1]}
