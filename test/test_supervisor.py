@@ -405,3 +405,20 @@ def test_a_dds_node_stops_cleanly_on_stop_mid_run(tmp_path):
         wait_until(lambda: plant.progress[0] > 0, what="the first ticks")
     assert plant.returncode == 0  # the STOP line, not a signal, ended it
     assert plant.report()["completed"] is False
+
+
+def test_status_lines_reach_on_status_and_the_reports_error_is_quoted(tmp_path):
+    """The dds launcher shows a node's VSHP_WARN lines on stderr through on_status, and a
+    failure message quotes the error the child's report names."""
+    script = ("import json, sys; print('VSHP_WARN 3 sync timeouts', flush=True); print('plain', flush=True); "
+              f"open({str(tmp_path / 'rep.json')!r}, 'w')"
+              ".write(json.dumps({'error': 'SyncTimeoutsExceeded: 3 > 0'})); "
+              "sys.exit(1)")
+    seen: list[str] = []
+    with Supervisor(handle_sigterm=False) as sup:
+        c = sup.start("vsg_controller", [PY, "-c", script], tmp_path / "vsg.log", protocol=True,
+                      expect_exit=Exit.AFTER_DONE, report_path=tmp_path / "rep.json", on_status=seen.append)
+        with pytest.raises(LaunchError, match=r"vsg_controller exited early \(exit status 1\): SyncTimeoutsExceeded"):
+            sup.follow(lambda: False, 60.0)
+    assert seen == ["VSHP_WARN 3 sync timeouts", "plain"]
+    assert "VSHP_WARN 3 sync timeouts" in c.log_path.read_text()
