@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from ..errors import InputError, RunError
-from ..stats import summary
+from ..stats import node_metrics
 
 Progress = Callable[[int, int], None]
 
@@ -116,13 +116,7 @@ class InprocBackend:
         start = time.perf_counter()
         LockstepRuntime(job.nodes, tick_s, job.sink).run(job.n_ticks, progress)
         wall = time.perf_counter() - start
-        nodes: dict[str, Any] = {}
-        for n in job.nodes:
-            entry = n.diagnostics()
-            inputs = entry.get("inputs", {}).values()
-            entry.update(step_time_ms=summary(n.step_times_ms), steps=n.step_times_ms.total,
-                         rejected=sum(i["rejected"] for i in inputs), stale_steps=sum(i["stale_steps"] for i in inputs))
-            nodes[n.name] = entry
+        nodes = {n.name: node_metrics(n.diagnostics(), n.step_times_ms) for n in job.nodes}
         transport = {
             "backend": self.name, "clock": "lockstep", "processes": 1, "ticks": job.n_ticks, "run_wall_s": wall,
             "missed_deadlines": {n: 0 for n in nodes}, "sync_timeouts": {n: 0 for n in nodes},
@@ -189,6 +183,20 @@ def feed_bag(job: BackendJob) -> None:
     job.sink.feed_recorder(rec)
 
 
+def run_launched(launcher: Callable[..., dict[str, Any]], job: BackendJob, progress: Progress | None) -> dict[str, Any]:
+    """A process-based run (dds or rclpy launcher): its metrics, with the messages of its bag
+    fed into the job's sink, also when it fails (RunError naming the process)."""
+    from .supervisor import LaunchError
+
+    try:
+        extra = launcher(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
+    except LaunchError as err:
+        feed_kept_bag(job)
+        raise RunError(str(err)) from None
+    feed_bag(job)
+    return extra
+
+
 class DdsBackend:
     """Every node its own process over Cyclone DDS (transport/dds/launcher.py)."""
 
@@ -200,15 +208,9 @@ class DdsBackend:
         check_cyclonedds_uri()
 
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
-        from .dds.launcher import LaunchError, run_distributed
+        from .dds.launcher import run_distributed
 
-        try:
-            extra = run_distributed(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
-        except LaunchError as err:
-            feed_kept_bag(job)
-            raise RunError(str(err)) from None
-        feed_bag(job)
-        return extra
+        return run_launched(run_distributed, job, progress)
 
     @staticmethod
     def node_main(args: Any) -> int:
@@ -237,15 +239,9 @@ class RclpyBackend:
             raise InputError(f"--backend rclpy: {problem}")
 
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
-        from .rclpy_adapter.launcher import LaunchError, run_distributed
+        from .rclpy_adapter.launcher import run_distributed
 
-        try:
-            extra = run_distributed(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
-        except LaunchError as err:
-            feed_kept_bag(job)
-            raise RunError(str(err)) from None
-        feed_bag(job)
-        return extra
+        return run_launched(run_distributed, job, progress)
 
 
 #: name -> "module:class" (imported on first use, so choosing inproc loads no DDS library)
