@@ -83,6 +83,37 @@ def test_messages_come_in_timestamp_order(tmp_path):
     assert stamps == sorted(stamps) == [10_000_000, 20_000_000, 30_000_000, 50_000_000]
 
 
+def _chunk_message_index_counts(mcap_file: Path) -> list[int]:
+    """For each chunk index record (op 0x08) of an MCAP file: how many channels' message
+    indexes it points to. rosbag2's MCAP reader (ros2 bag play, info) refuses a bag with a
+    chunk whose count is 0: "cannot read MCAP in time order with no message indexes"."""
+    import struct
+
+    data = mcap_file.read_bytes()
+    pos, counts = 8, []  # after the magic
+    while pos + 9 <= len(data):
+        op, length = data[pos], struct.unpack_from("<Q", data, pos + 1)[0]
+        if op == 0x08:  # chunk index: start, end, chunk start, chunk length, then the offsets map
+            counts.append(struct.unpack_from("<I", data, pos + 9 + 32)[0] // 10)
+        pos += 9 + length
+    return counts
+
+
+def test_a_flush_before_any_message_leaves_a_bag_rosbag2_can_play(tmp_path):
+    """The recorder flushes on a timer from the start, before messages arrive (a killed
+    recorder then loses at most one flush period): every chunk must index its messages."""
+    path = tmp_path / "bag"
+    with bag.BagWriter(path, [(topics.MEASUREMENT, m.PLANT_MEASUREMENT, "data")]) as writer:
+        writer.flush()  # topics declared, nothing written yet
+        for k in range(3):
+            writer.write_message(topics.MEASUREMENT, m.make(m.PLANT_MEASUREMENT, k * 0.01, g=k))
+            writer.flush()
+        writer.flush()
+    counts = _chunk_message_index_counts(next(path.glob("*.mcap")))
+    assert counts and all(c > 0 for c in counts), counts
+    assert len(list(bag.read_messages(path))) == 3
+
+
 def test_metadata_is_version_9_mcap_with_qos_and_type_hashes(sample_bag):
     path, written = sample_bag
     info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]

@@ -64,8 +64,11 @@ def test_the_trust_rule_reads_the_run_id_from_user_data():
     ud = f"typehash=RIHS01_00;{run_user_data('abc123')}".encode()
     assert run_of_user_data(ud) == "abc123" and trusted_writer(ud, "abc123")
     assert not trusted_writer(ud, "other")
-    assert not trusted_writer(b"typehash=RIHS01_00;", "")  # a ROS 2 tool announces no run
-    assert trusted_writer(f"typehash=x;{run_user_data('')}", "")
+    assert not trusted_writer(b"typehash=RIHS01_00;", "abc123")  # a ROS 2 tool announces no run
+    # a node outside a launched run (started by hand: run id "") trusts its domain, as an
+    # rclpy node does, so that it can run in a loop with rclpy nodes and ROS tools
+    assert trusted_writer(b"typehash=RIHS01_00;", "") and trusted_writer(f"typehash=x;{run_user_data('')}", "")
+    assert trusted_writer(ud, "")
     with pytest.raises(ValueError):
         run_user_data("a;b")
 

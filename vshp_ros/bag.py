@@ -208,7 +208,10 @@ class BagWriter:
                 return
             storage = getattr(self._writer, "storage", None)
             chunk = getattr(storage, "chunk", None)
-            if chunk is not None and chunk.bio.tell() and hasattr(storage, "close_chunk"):
+            # only a chunk that holds messages: one of channel records alone gets no message
+            # index, and rosbag2's MCAP reader then refuses the whole bag ("cannot read MCAP in
+            # time order with no message indexes"), so `ros2 bag play` plays nothing
+            if chunk is not None and any(chunk.msgs.values()) and hasattr(storage, "close_chunk"):
                 storage.close_chunk()
             bio = getattr(storage, "bio", None)
             if bio is not None:

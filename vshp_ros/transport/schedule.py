@@ -64,9 +64,18 @@ def run_of_user_data(data: bytes | str | None) -> str | None:
     return None
 
 
-def trusted_writer(user_data: bytes | str | None, run_id: str) -> bool:
-    """The trust rule: a writer belongs to run `run_id` if its USER_DATA says so."""
-    return run_of_user_data(user_data) == run_id
+def trusted_run(writer_run: str | None, run_id: str | None) -> bool:
+    """The trust rule, on the run id a writer announced: a node of a launched run (a run id
+    drawn by the launcher) trusts only its own run's writers; a node without one (started by
+    hand, `vshp node` without --run-id / --schedule, or "" from a schedule built there) is in
+    the ROS 2 way of trust, like any rclpy node: every writer of its domain and namespace, so
+    that it can run in a loop with rclpy nodes and ROS tools (docs/architecture.md §4)."""
+    return not run_id or writer_run == run_id
+
+
+def trusted_writer(user_data: bytes | str | None, run_id: str | None) -> bool:
+    """The trust rule on a writer's USER_DATA (see trusted_run)."""
+    return trusted_run(run_of_user_data(user_data), run_id)
 
 
 def stamp_ns_at(k: int, tick_s: float) -> int:

@@ -77,8 +77,9 @@ def _run_of_endpoint(ep: Any) -> str | None:
 
 
 def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None]) -> int:
-    """How many matched endpoints (by instance handle) announce run `run_id` (all if None)."""
-    if run_id is None:
+    """How many matched endpoints (by instance handle) announce run `run_id` (all if None or
+    "": a node outside a launched run trusts its domain, schedule.trusted_run)."""
+    if not run_id:
         return len(handles)
     n = 0
     for h in handles:

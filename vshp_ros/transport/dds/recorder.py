@@ -34,7 +34,7 @@ from typing import Any
 
 from ...bag import BagWriter, stamp_from_cdr
 from ..node_main import _die_with_parent, _status
-from ..schedule import Schedule
+from ..schedule import Schedule, trusted_run
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
 
@@ -98,7 +98,7 @@ class Recorder:
             samples = r.take_cdr()
             topic = self._canonical[r.ros_topic]
             for data, info in samples:
-                if r.writer_run(info) != run_id:
+                if not trusted_run(r.writer_run(info), run_id):
                     if self.foreign[topic] == 0:
                         log.warning("not recording %s from writer %s outside this run (run %r)", r.ros_topic,
                                     r.writer_guids.get(info.publication_handle, "unknown"), r.writer_run(info))

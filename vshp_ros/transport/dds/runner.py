@@ -29,7 +29,7 @@ from cyclonedds.core import GuardCondition
 from ... import messages as m
 from ...nodes.base import Node, Port
 from ...stats import Samples, summary
-from ..schedule import OwedRule, Schedule, owed_tick_by_rule, stamp_ns_at
+from ..schedule import OwedRule, Schedule, owed_tick_by_rule, stamp_ns_at, trusted_run
 from ..timeouts import SYNC_INPUT_TIMEOUT_S
 from .participant import RawReader, RawWriter, RosParticipant
 
@@ -235,7 +235,7 @@ class NodeRunner:
             topic = ch.port.topic
             for data, info in samples:
                 run = ch.reader.writer_run(info)
-                if run != self.run_id:
+                if not trusted_run(run, self.run_id):
                     self._foreign(ch, info, run)
                     continue
                 try:
