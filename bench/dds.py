@@ -28,12 +28,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-LOOPBACK_URI = (
-    '<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface name="lo"/></Interfaces>'
-    "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-    "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex><Peers><Peer address=\"localhost\"/></Peers>"
-    "</Discovery></Domain></CycloneDDS>"
-)
+# Cyclone DDS on loopback only: the configuration the package installs for users
+LOOPBACK_URI = (Path(__file__).resolve().parent.parent / "config" / "cyclonedds-loopback.xml").as_uri()
 
 
 def _fmt(x: float | None, unit: str = "", digits: int = 3) -> str:

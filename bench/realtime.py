@@ -24,12 +24,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-LOOPBACK_URI = (
-    '<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface name="lo"/></Interfaces>'
-    "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex>"
-    "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex><Peers><Peer address=\"localhost\"/></Peers>"
-    "</Discovery></Domain></CycloneDDS>"
-)
+# Cyclone DDS on loopback only: the configuration the package installs for users
+LOOPBACK_URI = (Path(__file__).resolve().parent.parent / "config" / "cyclonedds-loopback.xml").as_uri()
 
 
 def one_run(scenario: str, duration: float, rtf: float, out: Path, lock_ts) -> dict:
