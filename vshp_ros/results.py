@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import messages as m
+from .models.timebase import REL_TOL, TIME_TOL_S
 from .nodes import base as topics
 from .stats import Samples, summary
 
@@ -97,7 +98,7 @@ class Timeseries:
 
     def at(self, name: str, t: float) -> float:
         """Value of column `name` at the last row with time <= t."""
-        i = int(np.searchsorted(self.t, t + 1e-9, side="right")) - 1
+        i = int(np.searchsorted(self.t, t + TIME_TOL_S, side="right")) - 1
         return float(self.cols[name][max(i, 0)])
 
     @classmethod
@@ -304,7 +305,7 @@ class ResultStream:
         i = int(np.argmax(df))
         if float(df[i]) > self.peak_df or math.isnan(df[i]):
             self.peak_df, self.t_peak_df = float(df[i]), float(t[i])
-        upto = np.nonzero(t <= self.t0 + 2.0 + 1e-9)[0]  # ts.at(): the last row at or before t0 + 2 s
+        upto = np.nonzero(t <= self.t0 + 2.0 + TIME_TOL_S)[0]  # ts.at(): the last row at or before t0 + 2 s
         if upto.size:
             self.p_g_at_2s = float(block[upto[-1], 1 + STATE_COLUMNS.index("p_g")])
 
@@ -421,7 +422,7 @@ class _Violations:
         t = np.concatenate((self.tail_t, t))
         g = np.concatenate((self.tail_g, g_ref))
         for lag in range(1, len(t)):
-            close = t[lag:] - t[:-lag] < self.window - 1e-9
+            close = t[lag:] - t[:-lag] < self.window - TIME_TOL_S
             if not close.any():
                 break
             self.applied_dg_max = max(self.applied_dg_max, float(np.abs(g[lag:] - g[:-lag])[close].max()))
@@ -445,14 +446,14 @@ class _Violations:
             commanded["g_ref_range"] = excess(self.sp_g, lim["g_ref_min"], lim["g_ref_max"])
             commanded["p_g_ref_range"] = excess(self.sp_p, lim["p_g_min"], lim["p_g_max"])
             commanded["g_ref_rate_per_s"] = float(max(0.0, self.sp_rate_max
-                                                      - lim["g_ref_rate_max_per_s"] * (1 + 1e-9)))
+                                                      - lim["g_ref_rate_max_per_s"] * (1 + REL_TOL)))
             commanded["max_abs_dg_ref"] = self.sp_dg_max
         rate_max = lim.get("servo_rate_max_per_s", lim["g_ref_rate_max_per_s"])
         dg_max = rate_max * self.window
         applied = {
             "g_ref_range": excess(column("g_ref"), lim.get("servo_g_ref_min", lim["g_ref_min"]),
                                   lim.get("servo_g_ref_max", lim["g_ref_max"])),
-            "g_ref_rate_per_s": (float(max(0.0, self.applied_dg_max - dg_max * (1 + 1e-9)) / self.window)
+            "g_ref_rate_per_s": (float(max(0.0, self.applied_dg_max - dg_max * (1 + REL_TOL)) / self.window)
                                  if math.isfinite(dg_max) else 0.0),
             "max_abs_dg_ref_per_window": self.applied_dg_max,
             "p_g_range": excess(column("p_g"), lim["p_g_min"], lim["p_g_max"]),

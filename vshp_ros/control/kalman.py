@@ -27,6 +27,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.linalg import solve_discrete_are
 
 from ..models import hydraulics as hyd
+from ..models.timebase import REL_TOL, STEP_TOL_S
 from ..settings.plant import PlantSettings
 from . import kalman_model as km
 from .discretise import zoh
@@ -110,11 +111,11 @@ class HydraulicKalmanFilter:
     def _chunks(self, dt_s: float | None) -> list[float]:
         """dt_s (default: one period) as equal steps of at most one period."""
         period = self.opts.period_s
-        if dt_s is None or abs(dt_s - period) <= 1e-12:
+        if dt_s is None or abs(dt_s - period) <= STEP_TOL_S:
             return [period]
         if not dt_s > 0:
             return []
-        n = max(1, math.ceil(dt_s / period - 1e-9))
+        n = max(1, math.ceil(dt_s / period - REL_TOL))
         return [dt_s / n] * n
 
     def predict(self, u: np.ndarray, dt_s: float | None = None) -> None:
@@ -125,7 +126,7 @@ class HydraulicKalmanFilter:
 
     def _predict_once(self, u: np.ndarray, h: float) -> None:
         kf, opts = self.kf, self.opts
-        nominal = abs(h - opts.period_s) <= 1e-12
+        nominal = abs(h - opts.period_s) <= STEP_TOL_S
         q = kf.Q if nominal else np.diag(opts.q_diag_per_s) * h
         if opts.linearisation == "fixed":
             du = u - self.u_0

@@ -13,6 +13,8 @@ import cmath
 import math
 from dataclasses import dataclass
 
+from ..models.timebase import STEP_TOL_S
+
 
 def wrap_angle(theta: float) -> float:
     """theta wrapped to (-pi, pi]."""
@@ -88,7 +90,7 @@ class TypeTwoPll:
 
     def gains_at(self, dt_s: float) -> PllGains:
         """Gains for a step of dt_s (pole matching at dt_s; cached per microsecond)."""
-        if self.design is None or abs(dt_s - self.period_s) <= 1e-12:
+        if self.design is None or abs(dt_s - self.period_s) <= STEP_TOL_S:
             return self.gains
         key = round(dt_s * 1e6)
         g = self._gains.get(key)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..models.timebase import STEP_TOL_S
+
 
 class FirstOrderLowPass:
     """w/(s + w), discretised exactly for an input held over each step, using the input of
@@ -17,7 +19,7 @@ class FirstOrderLowPass:
         self.y = initial
 
     def step(self, u: float, dt_s: float | None = None) -> float:
-        a = self.a if dt_s is None or abs(dt_s - self.period_s) <= 1e-12 else math.exp(-self.omega * dt_s)
+        a = self.a if dt_s is None or abs(dt_s - self.period_s) <= STEP_TOL_S else math.exp(-self.omega * dt_s)
         self.y = a * self.y + (1.0 - a) * u
         return self.y
 

@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 
-#: two times closer than this are the same instant (ticks are milliseconds apart)
-TIME_TOL_S = 1e-9
+from .timebase import TIME_TOL_S
 
 
 def guide_vane_rate(g: float, g_ref: float, t_g_s: float) -> float:

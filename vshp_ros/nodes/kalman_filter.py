@@ -17,11 +17,13 @@ from .. import messages as m
 from ..control.kalman import HydraulicKalmanFilter, KalmanOptions
 from ..models.optimal_speed import optimal_speed
 from ..models.steady_state import hydraulic_steady_state
+from ..models.timebase import TIME_TOL_S
 from ..settings.kalman import KalmanFilterSettings
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import KALMAN, MEASUREMENT, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
+from .plausibility import plausible
 
 NAME = "kalman_filter"
 
@@ -29,9 +31,8 @@ NAME = "kalman_filter"
 class KalmanFilterNode(Node):
     name = NAME
     inputs = (
-        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"g": (-0.5, 2.0), "h_st": (-1.0, 3.0), "h": (-1.0, 3.0),
-                                                       "p_m": (-2.0, 3.0), "omega": (0.05, 3.0)}),
-        Port(SETPOINTS, m.SETPOINTS, limits={"g_ref": (-1.0, 3.0)}),
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("g", "h_st", "h", "p_m", "omega")),
+        Port(SETPOINTS, m.SETPOINTS, limits=plausible("g_ref")),
     )
     outputs = (Port(KALMAN, m.HYDRAULIC_ESTIMATE),)
     required_inputs = (MEASUREMENT,)
@@ -67,9 +68,9 @@ class KalmanFilterNode(Node):
             return g_start, g_start
         t_apply = m.stamp_ns(sp) * 1e-9 + self.setpoint_delay_s
         g_new = sp.g_ref
-        if t_apply >= t - 1e-9:
+        if t_apply >= t - TIME_TOL_S:
             return g_start, g_start
-        if self._t_prev is None or t_apply <= self._t_prev + 1e-9:
+        if self._t_prev is None or t_apply <= self._t_prev + TIME_TOL_S:
             return g_new, g_new
         frac = (t_apply - self._t_prev) / (t - self._t_prev)
         return frac * g_start + (1.0 - frac) * g_new, g_new
@@ -93,7 +94,7 @@ class KalmanFilterNode(Node):
             self.predict_only_steps += 1
             self.old_samples += last is not None and ns < last
         ahead = t - self._t_prev if self._t_prev is not None else 0.0
-        if ahead > 1e-9 and not self.stale:  # the newest measurement is older than t: predict the
+        if ahead > TIME_TOL_S and not self.stale:  # the newest measurement is older than t: predict the
             # estimate to t (within the staleness window; beyond it the estimate is held)
             g_mean, _ = self._interval_g_ref(t, sp)
             x, cov = self.filter.predicted(np.array([g_mean, self._omega_prev]), ahead)

@@ -15,6 +15,7 @@ from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, POWER_BALANCE, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
+from .plausibility import plausible
 
 NAME = "mpc_controller"
 
@@ -28,10 +29,10 @@ class MpcControllerNode(Node):
     name = NAME
     inputs = (
         Port(KALMAN, m.HYDRAULIC_ESTIMATE,
-             limits={"g": (0.0, 2.0), "q": (-1.0, 3.0), "q_hr": (-1.0, 3.0), "h_st": (0.0, 3.0)}),
-        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits={"delta_f": (-0.5, 0.5), "rocof": (-10.0, 10.0)}),
-        Port(POWER_BALANCE, m.POWER_BALANCE, limits={"p_pb": (-10.0, 10.0), "h_grid": (0.0, 1e4)}),
-        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"omega": (0.05, 3.0), "p_g": (-2.0, 3.0)}),
+             limits=plausible("g", "q", "q_hr", "h_st")),
+        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits=plausible("delta_f", "rocof")),
+        Port(POWER_BALANCE, m.POWER_BALANCE, limits=plausible("p_pb", "h_grid")),
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),
     )
     outputs = (Port(SETPOINTS, m.SETPOINTS), Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
 

@@ -15,13 +15,14 @@ from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import MEASUREMENT, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
+from .plausibility import plausible
 
 NAME = "pid_governor"
 
 
 class PidGovernorNode(Node):
     name = NAME
-    inputs = (Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"omega": (0.05, 3.0), "p_g": (-2.0, 3.0)}),)
+    inputs = (Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),)
     outputs = (Port(SETPOINTS, m.SETPOINTS),)
 
     def __init__(self, shared: SharedSettings, own: PidGovernorSettings, tick_s: float):

@@ -29,6 +29,7 @@ from ..models.converter import clip_command
 from ..models.optimal_speed import optimal_speed
 from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, Q_HR, STATE_NAMES, G, PlantModel, Q
 from ..models.servo import ServoReferenceGuard
+from ..models.timebase import TIME_TOL_S
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from ..settings.scenario import EventSettings
@@ -43,6 +44,7 @@ from .base import (
     Node,
     Port,
 )
+from .plausibility import plausible
 
 NAME = "plant_simulator"
 log = logging.getLogger("vshp_ros")
@@ -51,7 +53,7 @@ log = logging.getLogger("vshp_ros")
 def period_ticks(period_s: float, tick_s: float) -> int:
     """A node period as a whole number of base ticks (docs/architecture.md §2)."""
     n = round(period_s / tick_s)
-    if n < 1 or abs(n * tick_s - period_s) > 1e-9:
+    if n < 1 or abs(n * tick_s - period_s) > TIME_TOL_S:
         raise InputError(f"period {period_s} s is not a whole multiple of the {tick_s} s tick")
     return n
 
@@ -80,8 +82,8 @@ def check_finite(model: PlantModel, t: float, x: Sequence[float], p_g: float) ->
 class PlantSimulator(Node):
     name = NAME
     inputs = (
-        Port(SETPOINTS, m.SETPOINTS, limits={"g_ref": (-1.0, 3.0), "p_g_ref": (-2.0, 3.0)}),
-        Port(VSG_COMMAND, m.CONVERTER_COMMAND, limits={"p_g_cmd": (-2.0, 3.0)}),
+        Port(SETPOINTS, m.SETPOINTS, limits=plausible("g_ref", "p_g_ref")),
+        Port(VSG_COMMAND, m.CONVERTER_COMMAND, limits=plausible("p_g_cmd")),
     )
     outputs = (
         Port(CLOCK, m.CLOCK, qos="clock"),
@@ -140,7 +142,7 @@ class PlantSimulator(Node):
     def _apply_events(self, t: float) -> list[Any]:
         fired = []
         net = self.model.network
-        while self.pending and self.pending[0].t_s <= t + 1e-9:
+        while self.pending and self.pending[0].t_s <= t + TIME_TOL_S:
             e = self.pending.pop(0)
             if e.kind == "load_step":
                 net.add_load(e.value_mw)

@@ -9,7 +9,6 @@ than the staleness window (docs/architecture.md §4, realtime rules)."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -21,6 +20,7 @@ from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import EVENTS, FREQUENCY, MEASUREMENT, POWER_BALANCE, VOLTAGE, Node, Port
 from .plant_simulator import period_ticks
+from .plausibility import plausible
 
 NAME = "pll_estimator"
 
@@ -28,9 +28,9 @@ NAME = "pll_estimator"
 class PllEstimator(Node):
     name = NAME
     inputs = (
-        Port(VOLTAGE, m.VOLTAGE_PHASOR, limits={"magnitude": (0.0, 2.0), "angle": (-math.pi, math.pi)}),
-        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits={"p_g": (-2.0, 3.0)}),
-        Port(EVENTS, m.GRID_EVENT, qos="latched", limits={"h_grid": (0.0, 1e4)}),
+        Port(VOLTAGE, m.VOLTAGE_PHASOR, limits=plausible("magnitude", "angle")),
+        Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("p_g")),
+        Port(EVENTS, m.GRID_EVENT, qos="latched", limits=plausible("h_grid")),
     )
     outputs = (Port(FREQUENCY, m.FREQUENCY_ESTIMATE), Port(POWER_BALANCE, m.POWER_BALANCE))
     required_inputs = (VOLTAGE, MEASUREMENT)

@@ -15,6 +15,7 @@ from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import FREQUENCY, SETPOINTS, VSG_COMMAND, Node, Port
 from .plant_simulator import period_ticks
+from .plausibility import plausible
 
 NAME = "vsg_controller"
 
@@ -22,8 +23,8 @@ NAME = "vsg_controller"
 class VsgController(Node):
     name = NAME
     inputs = (
-        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits={"delta_f": (-0.5, 0.5), "rocof": (-10.0, 10.0)}),
-        Port(SETPOINTS, m.SETPOINTS, limits={"p_g_ref": (-2.0, 3.0)}),
+        Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits=plausible("delta_f", "rocof")),
+        Port(SETPOINTS, m.SETPOINTS, limits=plausible("p_g_ref")),
     )
     outputs = (Port(VSG_COMMAND, m.CONVERTER_COMMAND),)
 
