@@ -33,7 +33,7 @@ REQUIRES = [
     "matplotlib>=3.6",
     "rosbags>=0.10",
     "rich>=13",
-    "cyclonedds>=0.10.5",
+    "cyclonedds>=0.10.5,<12",  # private APIs used: transport/dds/participant.py
 ]
 
 setup(

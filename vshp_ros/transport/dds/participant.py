@@ -16,6 +16,11 @@ import os
 import time
 from typing import Any
 
+# Private cyclonedds-python APIs, tested with cyclonedds 11.0.1 (setup.py caps the major
+# version at 11): `_clayer.ddspy_take` / `ddspy_write` move raw CDR bytes (rosbags serialises,
+# so a sample is never decoded twice), and `Entity._entities` is the registry that close()
+# must empty before deleting the participant, or cyclonedds deletes its children a second
+# time at exit. test_dds_wire and test_dds_lifecycle fail if either changes.
 from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.core import Entity, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
