@@ -128,5 +128,8 @@ def test_an_interrupt_stops_a_run_started_with_sigint_ignored(tmp_path):
         time.sleep(0.1)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
+    # 130, or death by SIGINT (a shell shows both as $? = 130): an interrupt that lands inside
+    # an extension module's import leaves CPython's "unhandled KeyboardInterrupt" flag set even
+    # though vshp handled it, and the interpreter then exits through SIGINT
+    assert proc.returncode in (130, -signal.SIGINT), err
     assert "kept in" in err and (partial / "failure.json").exists()
