@@ -169,7 +169,9 @@ def intrude(schedule_path: str, after_s: float) -> dict:
 
 
 def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
-    duration = 8.0
+    # long enough that the run is still going when the intruder has matched every reader and
+    # the plant is past 2 s, however fast the machine (an idle one runs sync at ~5x)
+    duration = 30.0
     out = tmp_path / "run"
     result: dict = {}
 
@@ -207,7 +209,7 @@ def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
     # the recorder keeps the spoofed stamps out of the bag too (they break the sequence)
     assert tr["recorder"]["rejected"][topics.SETPOINTS] == {"future": 1, "out_of_order": 1}
     stamps = bag_stamps(res.out / "bag", topics.SETPOINTS)
-    assert max(stamps) <= duration and stamps.count(0.0) == 1 and stamps == sorted(stamps)
+    assert max(stamps) <= duration + 1e-9 and stamps.count(0.0) == 1 and stamps == sorted(stamps)
 
 
 # -- 3. nothing lost ---------------------------------------------------------------------------
