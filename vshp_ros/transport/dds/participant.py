@@ -81,6 +81,18 @@ def _run_of_endpoint(ep: Any) -> str | None:
         return None
 
 
+def _matched_handles(getter: Any) -> list[int]:
+    """cyclonedds-python's get_matched_publications/subscriptions: it sizes its buffer with
+    one call and fills it with a second, and raises IndexError when an endpoint matched in
+    between (seen with two runs on one domain, many endpoints matching at once): ask again."""
+    for _ in range(20):
+        try:
+            return getter()
+        except IndexError:
+            time.sleep(0.001)
+    return getter()
+
+
 def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None]) -> int:
     """How many matched endpoints (by instance handle) announce run `run_id` (all if None or
     "": a node outside a launched run trusts its domain, schedule.trusted_run)."""
@@ -130,7 +142,8 @@ class RawWriter:
         """Matched readers of this writer's own run (all of them outside a run)."""
         if self.run_id is None:
             return self.entity.get_publication_matched_status().current_count
-        return _matched_in_run(self.entity.get_matched_subscriptions(), self.entity.get_matched_subscription_data,
+        return _matched_in_run(_matched_handles(self.entity.get_matched_subscriptions),
+                               self.entity.get_matched_subscription_data,
                                self.run_id, self._peer_runs)
 
     def wait_for_acks(self, timeout_s: float) -> bool:
@@ -189,7 +202,8 @@ class RawReader:
         """Matched writers of this reader's own run (all of them outside a run)."""
         if self.run_id is None:
             return self.entity.get_subscription_matched_status().current_count
-        return _matched_in_run(self.entity.get_matched_publications(), self.entity.get_matched_publication_data,
+        return _matched_in_run(_matched_handles(self.entity.get_matched_publications),
+                               self.entity.get_matched_publication_data,
                                self.run_id, self._match_runs)
 
 
