@@ -24,6 +24,14 @@ PANELS = (
 STYLES = ("-", "--")
 
 
+
+def save_figure(fig, path, title: str) -> None:
+    """Title, lay out, write the PNG (110 dpi, every figure of the project) and free the figure."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
 def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "", note: str = "") -> Path:
     """Six stacked panels (P_g with P_g*, Δf, ω with ω*, g* with g, P_m, h_st), one colour
     per run; a second column in a panel (the reference) is dashed. `note` (measured figures)
@@ -83,10 +91,8 @@ def plot_case3(runs: Mapping[str, tuple[Timeseries, Mapping[str, float]]], path:
     for ax in axes:
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    fig.suptitle("Case 3: does the MPC move P_g* when h_st and ω both bind? (load −160 MW at 0 s, +160 MW at 60 s)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, "Case 3: does the MPC move P_g* when h_st and ω both bind? "
+                "(load −160 MW at 0 s, +160 MW at 60 s)")
     return path
 
 
@@ -103,8 +109,5 @@ def plot_kalman(ts: Timeseries, path: Path, title: str = "") -> Path | None:
         ax.legend(fontsize=8)
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
-    fig.suptitle(title or "Kalman filter: true (solid) and estimated (dashed)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, title or "Kalman filter: true (solid) and estimated (dashed)")
     return path

@@ -223,6 +223,8 @@ def plot_frontier(rows: list[dict[str, Any]], mpc: dict[str, Any], baseline: dic
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from .plots import save_figure
+
     pid = [r for r in rows if r["controller"] == "pid"]
     rates = sorted({r["rate_max_per_s"] for r in pid})
     markers = dict(zip(sorted({r["k_p"] for r in pid}), "ov^sDP*X", strict=False))
@@ -247,10 +249,8 @@ def plot_frontier(rows: list[dict[str, Any]], mpc: dict[str, Any], baseline: dic
     ax.set_ylabel("ω min after the unit loss [pu]")
     bx.set_ylabel("time for g to rise half-way after the unit loss [s] (lower is faster)")
     ax.legend(fontsize=7, loc="best")
-    fig.suptitle("Conventional governor designs against the MPC (left of the dashed line: h_st limit crossed)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path, "Conventional governor designs against the MPC "
+                "(left of the dashed line: h_st limit crossed)")
     return path
 
 
