@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import shutil
 import socket
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -26,15 +25,15 @@ from typing import Any
 
 from .config import Config, resolve
 from .errors import InputError, RunError
-from .nodes.base import Node, normalize_namespace
-from .nodes.registry import create_nodes
+from .nodes.base import Node
+from .nodes.registry import entry
 from .results import ResultStream, Timeseries, dump_json, write_metrics
-from .settings.nodes import PlantSimulatorSettings
-from .settings.scenario import MAX_DURATION_S, ScenarioSettings
-from .transport.backend import BACKENDS, Backend, BackendJob, RunRequest, check_rtf, get_backend, normalise
+from .settings.scenario import ScenarioSettings
+from .transport.backend import BACKENDS, Backend, BackendJob, RunRequest, get_backend, normalise
+from .transport.schedule import new_run_id
+from .transport.spec import CLOCKS, RUN_SPEC, RunSpec, build_spec, check_clock, check_rtf, tick_of
 
 Progress = Callable[[int, int], None]
-CLOCKS = ("sync", "realtime")
 
 __all__ = ["BACKENDS", "CLOCKS", "RunError", "RunInterrupted", "RunRequest", "RunResult", "execute", "plan", "run"]
 
@@ -66,28 +65,47 @@ class RunResult:
 
 @dataclass
 class RunPlan:
-    """A run whose every input has been checked; nothing has been written yet."""
+    """A run whose every input has been checked; nothing has been written yet. `spec` is the
+    run, resolved once (transport/spec.py): every process of the run reads only that."""
 
     request: RunRequest
     backend: Backend
-    scenario: ScenarioSettings
-    cfg: Config
-    nodes: list[Node]
-    duration_s: float
-    n_ticks: int
+    spec: RunSpec
+    nodes: list[Node] | None = None  # built here only by a backend that runs them in this process
+
+    @property
+    def scenario(self) -> ScenarioSettings:
+        return self.spec.scenario_settings()
+
+    @property
+    def cfg(self) -> Config:
+        return self.spec.config()
+
+    @property
+    def duration_s(self) -> float:
+        return self.spec.duration_s
+
+    @property
+    def n_ticks(self) -> int:
+        return self.spec.n_ticks
 
 
 def tick_s(cfg: Config) -> float:
-    return cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    return tick_of(cfg)
 
 
-def hard_limits(cfg: Config, nodes: list[Node]) -> dict[str, float]:
-    """The constraints the run must never violate, from the plant and the turbine controller."""
+def hard_limits(cfg: Config, nodes: Iterable[Node | str]) -> dict[str, float]:
+    """The constraints the run must never violate, from the plant and the turbine controller:
+    from the settings, through each node class's `hard_limits_of` (no node is built)."""
     conv = cfg.shared().plant.converter
     limits = {"p_g_min": conv.p_min, "p_g_max": conv.p_max, "g_ref_min": float("-inf"),
               "g_ref_max": float("inf"), "g_ref_rate_max_per_s": float("inf"), "setpoint_period_s": tick_s(cfg)}
+    shared = cfg.shared()
     for node in nodes:
-        limits.update(getattr(node, "hard_limits", dict)())
+        e = entry(node if isinstance(node, str) else node.name)
+        of = getattr(e.node_class(), "hard_limits_of", None)
+        if of is not None:
+            limits.update(of(shared, cfg.node(e.name, e.settings_class())))
     return limits
 
 
@@ -204,24 +222,21 @@ def _remove_created(out: Path, existed: Path) -> None:
 
 # -- the run -----------------------------------------------------------------------------------
 def plan(request: RunRequest) -> RunPlan:
-    """Every check that needs no output: flags, parameters, scenario, nodes, --out, and the
-    backend's own (InputError naming the flag, key or file). Writes nothing."""
+    """Every check that needs no output: flags, parameters, scenario, --out, and the backend's
+    own (InputError naming the flag, key or file), then the run spec, resolved once
+    (transport/spec.py). Writes nothing. A backend that runs the nodes in this process
+    (inproc) has them built here; a distributed one builds each in its own process."""
     backend = get_backend(request.backend)
-    if request.clock not in CLOCKS:
-        raise InputError(f"--clock {request.clock}: unknown clock; choose one of {', '.join(CLOCKS)}")
+    check_clock(request.clock)
     check_rtf(request.realtime_factor)
     scenario, cfg = resolve(request.scenario, request.overrides)
-    duration = request.duration_s if request.duration_s is not None else scenario.duration_s
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
-        raise InputError(f"--duration must be positive, finite and at most {MAX_DURATION_S:.0e} s; got {duration}")
-    nodes = create_nodes(cfg, scenario)  # builds and validates every node before anything starts
-    normalize_namespace(request.namespace)  # a bad --namespace: InputError naming it
-    n_ticks = int(round(duration / nodes[0].tick_s))
-    if n_ticks < 1:
-        raise InputError(f"--duration {duration}: shorter than one tick ({nodes[0].tick_s} s)")
+    spec = build_spec(request.scenario, scenario, cfg, duration_s=request.duration_s, clock=request.clock,
+                      rtf=request.realtime_factor, run_id=new_run_id() if backend.distributed else "",
+                      namespace=request.namespace, backend=backend.name)
+    nodes = None if backend.distributed else spec.create_nodes()  # builds and validates every node
     backend.check(request)
     check_out(request.out, request.overwrite)
-    return RunPlan(request, backend, scenario, cfg, nodes, duration, n_ticks)
+    return RunPlan(request, backend, spec, nodes)
 
 
 def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> None:
@@ -260,9 +275,11 @@ def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
 def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
     request, out = p.request, p.request.out
     partial = prepare_out(out)
-    stream = ResultStream(hard_limits(p.cfg, p.nodes), {port.topic for n in p.nodes for port in n.outputs},
-                          partial / "timeseries.csv")
-    job = BackendJob(request, p.scenario, p.cfg, p.nodes, p.duration_s, p.n_ticks, partial, stream)
+    spec = p.spec
+    spec.write(partial / RUN_SPEC)  # the run, once: every process of it reads this
+    stream = ResultStream(hard_limits(spec.config(), spec.node_names),
+                          {e[0] for s in spec.schedule.nodes for e in s.outputs}, partial / "timeseries.csv")
+    job = BackendJob(request, spec, partial, stream, p.nodes)
     start = time.perf_counter()
     try:
         extra = normalise(p.backend.name, p.backend.run(job, progress))

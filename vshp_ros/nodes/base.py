@@ -162,6 +162,14 @@ class Node:
         self.step_times_ms = Samples()
         self.clock = "lockstep"
 
+    @classmethod
+    def declared_ports(cls, settings: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
+        """(inputs, outputs) a node of this class with its own `settings` has, known without
+        building it: what the run's schedule is made of (transport/spec.py). The class
+        attributes by default; a node whose ports depend on its settings overrides this (and
+        then sets the same ports on the instance)."""
+        return cls.inputs, cls.outputs
+
     @property
     def period_s(self) -> float:
         return self.period_ticks * self.tick_s

@@ -82,11 +82,15 @@ class MpcControllerNode(Node):
         )
 
     def hard_limits(self) -> dict[str, float]:
+        return self.hard_limits_of(None, self.own)
+
+    @classmethod
+    def hard_limits_of(cls, shared: Any, own: MpcSettings) -> dict[str, float]:
         """The setpoint limits this controller promises, for the run's violation check."""
-        lim = self.own.limits
+        lim = own.limits
         return {"g_ref_min": lim.g_ref_min, "g_ref_max": lim.g_ref_max,
-                "g_ref_rate_max_per_s": lim.delta_g_ref_max / self.own.period_s,
-                "setpoint_period_s": self.own.period_s}
+                "g_ref_rate_max_per_s": lim.delta_g_ref_max / own.period_s,
+                "setpoint_period_s": own.period_s}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()

@@ -57,9 +57,13 @@ class PidGovernorNode(Node):
         return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=self.p_g_ref, g_ref=self.governor.g_ref, source="pid")}
 
     def hard_limits(self) -> dict[str, float]:
+        return self.hard_limits_of(None, self.own)
+
+    @classmethod
+    def hard_limits_of(cls, shared: Any, own: PidGovernorSettings) -> dict[str, float]:
         """The g* limits this controller promises, for the run's violation check."""
-        return {"g_ref_min": self.own.g_ref_min, "g_ref_max": self.own.g_ref_max,
-                "g_ref_rate_max_per_s": self.own.rate_max_per_s, "setpoint_period_s": self.own.period_s}
+        return {"g_ref_min": own.g_ref_min, "g_ref_max": own.g_ref_max,
+                "g_ref_rate_max_per_s": own.rate_max_per_s, "setpoint_period_s": own.period_s}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()

@@ -192,8 +192,12 @@ class PlantSimulator(Node):
                     self.name, gap, n, t, self.catch_ups, self.caught_up_ticks)
 
     def hard_limits(self) -> dict[str, float]:
+        return self.hard_limits_of(self.shared, self.own)
+
+    @classmethod
+    def hard_limits_of(cls, shared: SharedSettings, own: Any) -> dict[str, float]:
         """The limits the plant enforces on what it applies, for the run's `applied` violations."""
-        servo = self.shared.plant.servo
+        servo = shared.plant.servo
         return {"servo_g_ref_min": servo.g_ref_min, "servo_g_ref_max": servo.g_ref_max,
                 "servo_rate_max_per_s": servo.rate_max_per_s, "servo_rate_window_s": servo.rate_window_s}
 

@@ -15,25 +15,29 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from ..errors import InputError
 
-if TYPE_CHECKING:
-    from ..config import Config
-    from ..settings.scenario import ScenarioSettings
-    from .base import Node
-
-# name: (settings class "module:Class", parameter file in config/, role, scenario's controller key)
+# name: (settings class "module:Class", parameter file in config/, role, scenario's controller key,
+# node class in nodes/NAME.py)
 # role: "plant" | "estimator" | "controller" (turbine controller, one per run, chosen by the
 # scenario's `controller:` key) | "converter"; the table's order is the dataflow order.
+# The table names its classes as strings and this module imports nothing of the package but
+# errors.py at load time: settings/scenario.py and config.py can read it without a cycle.
 NODES = {
-    "plant_simulator": ("vshp_ros.settings.nodes:PlantSimulatorSettings", "plant.yaml", "plant", ""),
-    "pll_estimator": ("vshp_ros.settings.estimator:PllEstimatorSettings", "pll_estimator.yaml", "estimator", ""),
-    "kalman_filter": ("vshp_ros.settings.kalman:KalmanFilterSettings", "kalman_filter.yaml", "estimator", ""),
-    "mpc_controller": ("vshp_ros.settings.mpc:MpcSettings", "mpc_controller.yaml", "controller", "mpc"),
-    "pid_governor": ("vshp_ros.settings.controllers:PidGovernorSettings", "pid_governor.yaml", "controller", "pid"),
-    "vsg_controller": ("vshp_ros.settings.controllers:VsgControllerSettings", "vsg_controller.yaml", "converter", ""),
+    "plant_simulator": ("vshp_ros.settings.nodes:PlantSimulatorSettings", "plant.yaml", "plant", "",
+                        "PlantSimulator"),
+    "pll_estimator": ("vshp_ros.settings.estimator:PllEstimatorSettings", "pll_estimator.yaml", "estimator", "",
+                      "PllEstimator"),
+    "kalman_filter": ("vshp_ros.settings.kalman:KalmanFilterSettings", "kalman_filter.yaml", "estimator", "",
+                      "KalmanFilterNode"),
+    "mpc_controller": ("vshp_ros.settings.mpc:MpcSettings", "mpc_controller.yaml", "controller", "mpc",
+                       "MpcControllerNode"),
+    "pid_governor": ("vshp_ros.settings.controllers:PidGovernorSettings", "pid_governor.yaml", "controller", "pid",
+                     "PidGovernorNode"),
+    "vsg_controller": ("vshp_ros.settings.controllers:VsgControllerSettings", "vsg_controller.yaml", "converter", "",
+                       "VsgController"),
 }
 
 #: the scenario's `controller:` value that runs the plant alone, with fixed setpoints
@@ -49,6 +53,7 @@ class NodeEntry:
     yaml: str
     role: str
     controller: str
+    node_class_name: str
 
     @property
     def module(self) -> str:
@@ -58,7 +63,12 @@ class NodeEntry:
         module, _, cls = self.settings_ref.partition(":")
         return getattr(importlib.import_module(module), cls)
 
-    def create(self, cfg: Config, scenario: ScenarioSettings) -> Node:
+    def node_class(self) -> type:
+        """The node's class (nodes/NAME.py): its declared ports, without building a node."""
+        return getattr(importlib.import_module(self.module), self.node_class_name)
+
+    def create(self, cfg: Any, scenario: Any) -> Any:
+        """Build the node (a nodes.base.Node) from a config.Config and a ScenarioSettings."""
         return importlib.import_module(self.module).create(cfg, scenario)
 
 
@@ -88,9 +98,9 @@ def node_names(scenario: Any) -> list[str]:
     return [n for n, e in ENTRIES.items() if e.role != "controller" or e.controller == scenario.controller]
 
 
-def create_node(name: str, cfg: Config, scenario: ScenarioSettings) -> Node:
+def create_node(name: str, cfg: Any, scenario: Any) -> Any:
     return entry(name).create(cfg, scenario)
 
 
-def create_nodes(cfg: Config, scenario: ScenarioSettings) -> list[Node]:
+def create_nodes(cfg: Any, scenario: Any) -> list[Any]:
     return [create_node(name, cfg, scenario) for name in node_names(scenario)]

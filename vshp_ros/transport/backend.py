@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import math
 import os
 import time
 import xml.etree.ElementTree as ET
@@ -28,6 +27,7 @@ from typing import Any, Protocol
 
 from ..errors import InputError, RunError
 from ..stats import node_metrics
+from .spec import check_rtf  # noqa: F401  (re-exported: `vshp node` checks --rtf with it)
 
 Progress = Callable[[int, int], None]
 
@@ -56,21 +56,27 @@ class RunRequest:
 
 @dataclass
 class BackendJob:
-    """A validated run: its nodes (built, in dataflow order), length and folder."""
+    """A validated run: its spec (transport/spec.py, also in `partial/run.json`) and folder."""
 
     request: RunRequest
-    scenario: Any  # settings.scenario.ScenarioSettings
-    cfg: Any  # config.Config
-    nodes: list[Any]  # nodes.base.Node, dataflow order
-    duration_s: float
-    n_ticks: int
-    partial: Path  # the run folder being written (`<out>.partial/`)
+    spec: Any  # transport.spec.RunSpec
+    partial: Path  # the run folder being written (`<out>.partial/`), holding run.json
     sink: Any  # results.ResultStream: called as sink(topic, msg), or sink.feed_recorder(rec)
+    nodes: list[Any] | None = None  # inproc: the nodes (built by plan), dataflow order
+
+    @property
+    def n_ticks(self) -> int:
+        return self.spec.n_ticks
+
+    @property
+    def duration_s(self) -> float:
+        return self.spec.duration_s
 
 
 class Backend(Protocol):
     name: str
     clocks: tuple[str, ...]
+    distributed: bool  # every node its own process (built there from run.json), not in this one
 
     def check(self, request: RunRequest) -> None: ...
 
@@ -103,6 +109,7 @@ class InprocBackend:
 
     name = "inproc"
     clocks = ("sync",)  # lockstep: the sync clock's numbers, in one loop
+    distributed = False
     node_main = None
     node_hint = "inproc runs every node in one process: use `vshp run SCENARIO`"
 
@@ -112,11 +119,11 @@ class InprocBackend:
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
         from .inproc import LockstepRuntime
 
-        tick_s = job.nodes[0].tick_s
+        nodes = job.nodes if job.nodes is not None else job.spec.create_nodes()
         start = time.perf_counter()
-        LockstepRuntime(job.nodes, tick_s, job.sink).run(job.n_ticks, progress)
+        LockstepRuntime(nodes, job.spec.tick_s, job.sink).run(job.n_ticks, progress)
         wall = time.perf_counter() - start
-        nodes = {n.name: node_metrics(n.diagnostics(), n.step_times_ms) for n in job.nodes}
+        nodes = {n.name: node_metrics(n.diagnostics(), n.step_times_ms) for n in nodes}
         transport = {
             "backend": self.name, "clock": "lockstep", "processes": 1, "ticks": job.n_ticks, "run_wall_s": wall,
             "missed_deadlines": {n: 0 for n in nodes}, "sync_timeouts": {n: 0 for n in nodes},
@@ -179,7 +186,7 @@ def feed_bag(job: BackendJob) -> None:
     from ..results import Recorder
 
     rec = Recorder()
-    rec.feed(read_messages(job.partial / "bag", namespace=job.request.namespace))
+    rec.feed(read_messages(job.partial / "bag", namespace=job.spec.namespace))
     job.sink.feed_recorder(rec)
 
 
@@ -189,7 +196,7 @@ def run_launched(launcher: Callable[..., dict[str, Any]], job: BackendJob, progr
     from .supervisor import LaunchError
 
     try:
-        extra = launcher(job.request, job.scenario, job.cfg, job.duration_s, job.partial, progress)
+        extra = launcher(job.spec, job.partial, progress)
     except LaunchError as err:
         feed_kept_bag(job)
         raise RunError(str(err)) from None
@@ -202,6 +209,7 @@ class DdsBackend:
 
     name = "dds"
     clocks = ("sync", "realtime")
+    distributed = True
 
     def check(self, request: RunRequest) -> None:
         _check_clock(self, request)
@@ -227,6 +235,7 @@ class RclpyBackend:
 
     name = "rclpy"
     clocks = ("sync", "realtime")
+    distributed = True
     node_main = None
     node_hint = "rclpy nodes run with `ros2 run vshp_ros NAME --ros-args --params-file FILE`"
 
@@ -258,8 +267,3 @@ def get_backend(name: str) -> Backend:
         raise InputError(f"--backend {name}: unknown backend; choose one of {', '.join(BACKENDS)}")
     module, _, cls = BACKENDS[name].partition(":")
     return getattr(importlib.import_module(module), cls)()
-
-
-def check_rtf(rtf: float, flag: str = "--rtf") -> None:
-    if not (isinstance(rtf, int | float) and math.isfinite(rtf) and rtf > 0):
-        raise InputError(f"{flag} {rtf}: the real-time factor must be a finite number > 0")

@@ -1,18 +1,20 @@
 """`vshp node NAME --backend dds ...`: run one node in this process (on this host or another).
 
-    vshp node plant_simulator --backend dds --params-file run/params.yaml \
-        --scenario load-step-1pct --clock sync
+    vshp node plant_simulator --backend dds --spec RUN/run.json            # as `vshp run` starts it
+    vshp node plant_simulator --backend dds --params-file params.yaml \
+        --scenario load-step-1pct --clock sync                           # by hand
 
-Parameters come from one ROS 2 parameter file (as `vshp run` writes it into the run folder:
-every section, `/**` included, with the scenario's and --set overrides applied); without
---params-file the node reads config/ and applies the scenario's overrides. The scenario gives
-the events, the controller (so which nodes are in the loop) and the duration. The node waits
+With --spec the node reads the run spec `vshp run` wrote into the run folder
+(transport/spec.py: parameters with every override applied, scenario, ticks, clock, schedule,
+run id, namespace) and nothing else. By hand, it builds the same spec from one ROS 2 parameter
+file (every section, `/**` included) or config/ with the scenario's overrides applied, and the
+flags. Either way it builds only its own node. The node waits
 until its peers are matched (--discovery-timeout), then for "GO <t0>" on stdin if
 --control stdin (the launcher's way), and runs its ticks. SIGINT/SIGTERM (or "STOP", or
 stdin closing) stop it cleanly; it deletes its participant on the way out.
 
-The node belongs to one run: it takes the run id and namespace of --schedule (the
-launcher's schedule.json), or --run-id / --namespace (a schedule built here has run id ""),
+The node belongs to one run: it takes the run id and namespace of --spec (or of a legacy
+--schedule), or --run-id / --namespace (a spec built here has run id ""),
 and uses inputs only from writers announcing that run id (README "Faults and isolation").
 Sync timeouts are warnings; more than --max-sync-timeouts (default from the dds_transport
 section of the parameter file, else config/) end the node with exit status 1.
@@ -26,10 +28,10 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import dataclasses
 import gc
 import json
 import logging
-import math
 import signal
 import sys
 import threading
@@ -53,12 +55,16 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vshp node", description="Run one vshp node in this process.")
     p.add_argument("name", help="node name, e.g. plant_simulator")
     p.add_argument("--backend", default="dds", help="dds (default); rclpy nodes run with `ros2 run vshp_ros NAME`")
+    p.add_argument("--spec", metavar="RUN_JSON",
+                   help="the run spec `vshp run` writes (RUN/run.json): parameters, scenario, ticks, clock, "
+                        "schedule, run id and namespace, resolved once (then --params-file, --scenario, "
+                        "--duration and --schedule are not given)")
     p.add_argument("--params-file", help="ROS 2 parameter YAML with every section (default: config/)")
-    p.add_argument("--scenario", default="steady", help="scenario name or .yaml path (default: steady)")
-    p.add_argument("--clock", default="sync", choices=("sync", "realtime"))
-    p.add_argument("--rtf", type=float, default=1.0, help="realtime clock: real-time factor (default 1)")
+    p.add_argument("--scenario", help="scenario name or .yaml path (default: steady)")
+    p.add_argument("--clock", choices=("sync", "realtime"), help="sync (default) or realtime")
+    p.add_argument("--rtf", type=float, help="realtime clock: real-time factor (default 1)")
     p.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
-    p.add_argument("--schedule", help="schedule JSON written by the launcher (default: built from the scenario)")
+    p.add_argument("--schedule", help="schedule JSON (default: built from the scenario; --spec holds it)")
     p.add_argument("--report", help="write this node's measurements as JSON here on exit")
     p.add_argument("--control", choices=("none", "stdin"), default="none",
                    help="stdin: wait for 'GO <t0_epoch_s>' and obey 'STOP' (the launcher's protocol)")
@@ -133,43 +139,59 @@ def _transport_settings(cfg: Any) -> Any:
         raise UsageError(str(err)) from None
 
 
-def _build(args: argparse.Namespace) -> tuple[Any, Any, int, Any]:
-    """The node, the run's schedule, the number of ticks and the transport settings."""
-    from ..nodes.registry import ALL_NODES, create_node, node_names
-    from ..settings.scenario import MAX_DURATION_S
+def _spec(args: argparse.Namespace) -> Any:
+    """The run spec this node runs by: --spec (the launcher's run.json, read as it is), else
+    built here from --params-file or config/, --scenario, --duration, --clock and --rtf (and a
+    legacy --schedule), through the same transport/spec.build_spec as `vshp run`."""
     from .schedule import Schedule
+    from .spec import RunSpec, build_spec, check_rtf
+
+    if args.spec:
+        given = [f for f, v in (("--params-file", args.params_file), ("--scenario", args.scenario),
+                                ("--duration", args.duration), ("--schedule", args.schedule)) if v is not None]
+        if given:
+            raise UsageError(f"--spec {args.spec}: the run spec already holds what {', '.join(given)} would give")
+        spec = RunSpec.read(args.spec)
+        if args.rtf is not None:
+            check_rtf(args.rtf)
+        return spec.with_clock(args.clock, args.rtf).with_identity(args.run_id, args.namespace)
+    args.scenario = args.scenario or "steady"
+    scenario, cfg = _load(args)
+    spec = build_spec(args.scenario, scenario, cfg, duration_s=args.duration, clock=args.clock or "sync",
+                      rtf=1.0 if args.rtf is None else args.rtf)
+    if args.schedule:
+        path = Path(args.schedule)
+        try:
+            schedule = Schedule.read(path)
+        except FileNotFoundError:
+            raise UsageError(f"--schedule {path}: no such file") from None
+        except (OSError, UnicodeDecodeError) as err:
+            raise UsageError(f"--schedule {path}: cannot be read: {err}") from None
+        except (ValueError, KeyError, TypeError, IndexError) as err:
+            raise UsageError(f"--schedule {path}: not a schedule written by `vshp run` "
+                             f"({type(err).__name__}: {err})") from None
+        spec = dataclasses.replace(spec, schedule=schedule)
+    return spec.with_identity(args.run_id, args.namespace)
+
+
+def _build(args: argparse.Namespace) -> tuple[Any, Any, Any]:
+    """The node, the run spec and the transport settings."""
+    from ..nodes.registry import ALL_NODES
 
     if args.name not in ALL_NODES:
         raise UsageError(f"unknown node '{args.name}'; known: {', '.join(ALL_NODES)}")
-    scenario, cfg = _load(args)
     try:
-        node = create_node(args.name, cfg, scenario)
-        if args.schedule:
-            path = Path(args.schedule)
-            try:
-                schedule = Schedule.read(path)
-            except FileNotFoundError:
-                raise UsageError(f"--schedule {path}: no such file") from None
-            except (OSError, UnicodeDecodeError) as err:
-                raise UsageError(f"--schedule {path}: cannot be read: {err}") from None
-            except (ValueError, KeyError, TypeError, IndexError) as err:
-                raise UsageError(f"--schedule {path}: not a schedule written by `vshp run` "
-                                 f"({type(err).__name__}: {err})") from None
-        else:
-            names = node_names(scenario)
-            others = [node if n == args.name else create_node(n, cfg, scenario) for n in names]
-            schedule = Schedule.from_nodes(others, node.tick_s)
-        schedule = schedule.with_identity(args.run_id, args.namespace)
-        transport = _transport_settings(cfg)
+        spec = _spec(args)
+        node = spec.create_node(args.name)  # the one node this process runs
+        transport = _transport_settings(spec.config())
+    except UsageError:
+        raise
     except InputError as err:  # SettingsError, ConfigError, a bad namespace: a parameter or file, named
         raise UsageError(str(err)) from None
-    if not any(s.name == args.name for s in schedule.nodes):
+    if args.name not in spec.node_names:
         log.warning("%s is not part of scenario '%s' (%s); it runs on its own",
-                    args.name, args.scenario, ", ".join(s.name for s in schedule.nodes))
-    duration = args.duration if args.duration is not None else scenario.duration_s
-    if not (math.isfinite(duration) and 0 < duration <= MAX_DURATION_S):
-        raise UsageError(f"--duration must be positive, finite and at most {MAX_DURATION_S:.0e} s; got {duration}")
-    return node, schedule, int(round(duration / schedule.tick_s)), transport
+                    args.name, spec.scenario_name, ", ".join(spec.node_names))
+    return node, spec, transport
 
 
 def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
@@ -185,7 +207,6 @@ def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
 
 
 def run_dds(args: argparse.Namespace) -> int:
-    from .backend import check_rtf
     from .dds.clocks import run_realtime, run_sync
     from .dds.participant import domain_id_from_env
     from .dds.runner import NodeRunner, SyncTimeoutsExceeded
@@ -194,13 +215,13 @@ def run_dds(args: argparse.Namespace) -> int:
         domain_id_from_env()
     except ValueError as err:
         raise UsageError(str(err)) from None
-    check_rtf(args.rtf)
-    node, schedule, n_ticks, transport = _build(args)
+    node, spec, transport = _build(args)
+    schedule, n_ticks, clock = spec.schedule, spec.n_ticks, spec.clock
     sync_timeout = args.sync_timeout if args.sync_timeout is not None else transport.sync_timeout_s
     if not sync_timeout > 0:
         raise UsageError(f"--sync-timeout must be positive, got {sync_timeout}")
     max_timeouts = args.max_sync_timeouts if args.max_sync_timeouts is not None else transport.max_sync_timeouts
-    runner = NodeRunner(node, schedule, args.clock, expect_recorder=args.expect_recorder,
+    runner = NodeRunner(node, schedule, clock, expect_recorder=args.expect_recorder,
                         sync_timeout_s=sync_timeout, max_sync_timeouts=max_timeouts)
     runner.on_warning = lambda text: _status("VSHP_WARN " + text)
     runner.common_start = args.control == "stdin"  # the launcher's GO gives every node one t0
@@ -240,10 +261,10 @@ def run_dds(args: argparse.Namespace) -> int:
             if node.name == "plant_simulator" or args.progress:
                 runner.on_step = progress
             start = time.perf_counter()
-            if args.clock == "sync":
+            if clock == "sync":
                 runner.completed = run_sync(runner, n_ticks)
             else:
-                runner.completed = run_realtime(runner, n_ticks, t0[0], args.rtf)
+                runner.completed = run_realtime(runner, n_ticks, t0[0], spec.rtf)
             report["wall_s"] = time.perf_counter() - start
             runner.flush()
     except SyncTimeoutsExceeded as err:  # an expected failure: said plainly, no traceback

@@ -1,8 +1,9 @@
 """The distributed run (`vshp run SCENARIO --backend dds`): every node of the scenario its own
 OS process, started with the single-node command `python -m vshp_ros.cli node NAME --backend
-dds --params-file FILE ...`, plus a recorder process that writes the bag.
+dds --spec RUN/run.json ...`, plus a recorder process that writes the bag.
 
-Sequence: params.yaml (cfg.dump) and schedule.json into the run folder; start the recorder and
+Sequence: the run spec run.json is in the run folder (the orchestrator wrote it; every process
+reads only that; params.yaml and schedule.json beside it are copies for operators); start the recorder and
 the nodes (logs in logs/NAME.log); wait until every process reports its peers matched
 (VSHP_READY); send "GO <t0>" to every node; follow the plant's progress; wait for every node
 to finish its ticks; stop the recorder (it drains its readers and closes the bag); gather the
@@ -16,7 +17,7 @@ closed bag, the logs and failure.json (what happened, when, which process); the 
 the folder. A run fails loudly, after the bag is closed, if the recorder lost a message of a
 sync run, if there were more sync timeouts than dds_transport.max_sync_timeouts, or if inputs
 came from outside the run and dds_transport.foreign_inputs is "fail". Every run has its own
-run id (schedule.json): its nodes and recorder accept only each other's writers, so runs on
+run id (run.json): its nodes and recorder accept only each other's writers, so runs on
 one domain and namespace never mix (README "Faults and isolation").
 
 This module itself loads no DDS library: it only starts and watches processes.
@@ -32,9 +33,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ...nodes.registry import create_nodes
 from ...stats import summary
-from ..schedule import Schedule, new_run_id
+from ..schedule import Schedule
 from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env, sigterm_raises
 from ..timeouts import (
     REALTIME_START_DELAY_S,
@@ -72,25 +72,21 @@ def _warnings_of(name: str, log_path: Path) -> Callable[[str], None]:
     return on_status
 
 
-def node_command(name: str, params: Path, scenario: str, clock: str, rtf: float, duration_s: float,
-                 schedule: Path, report: Path, sync_timeout_s: float | None = None) -> list[str]:
-    """(The run id, the namespace and the transport settings come with the schedule and the
-    parameter file.)"""
-    """The single-node command (`vshp node ...`) as the launcher runs it."""
-    cmd = [sys.executable, "-m", "vshp_ros.cli", "node", name, "--backend", "dds",
-           "--params-file", str(params), "--scenario", scenario, "--clock", clock, "--rtf", repr(rtf),
-           "--duration", repr(duration_s), "--schedule", str(schedule), "--report", str(report),
-           "--control", "stdin", "--expect-recorder"]
+def node_command(name: str, spec: Path, report: Path, sync_timeout_s: float | None = None) -> list[str]:
+    """The single-node command (`vshp node ...`) as the launcher runs it: everything about the
+    run comes with the run spec (run.json)."""
+    cmd = [sys.executable, "-m", "vshp_ros.cli", "node", name, "--backend", "dds", "--spec", str(spec),
+           "--report", str(report), "--control", "stdin", "--expect-recorder"]
     if sync_timeout_s is not None:
         cmd += ["--sync-timeout", repr(sync_timeout_s)]
     return cmd
 
 
-def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, partial_dir: Path,
-                    progress: Callable[[int, int], None] | None = None,
+def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int], None] | None = None,
                     sync_timeout_s: float | None = None, *, sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
                     sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
-    """Run the scenario as separate processes; leave the bag at partial_dir/bag; return the
+    """Run the run spec's nodes (transport/spec.RunSpec, written as partial_dir/run.json) as
+    separate processes; leave the bag at partial_dir/bag; return the
     transport's metrics (per node: step times, latency, missed deadlines or sync timeouts,
     rejected and stale counts; recorder counts against what was sent). On any failure or
     interrupt, partial_dir is kept with failure.json and the closed bag, and the error (a
@@ -98,23 +94,22 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
     as transport/supervisor.py does: STOP on stdin, SIGTERM to its group after
     `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
     from ...settings.transport import SECTION, DdsTransportSettings
+    from ..spec import RUN_SPEC
 
     partial = Path(partial_dir)
     logs = partial / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    params = partial / "params.yaml"
-    cfg.dump(params)
-    transport = cfg.node(SECTION, DdsTransportSettings)
+    spec_path = partial / RUN_SPEC
+    if not spec_path.exists():
+        spec.write(spec_path)
+    # for operators and `vshp node --params-file/--schedule` by hand (README "Outputs"); no
+    # process of the run reads them: each reads run.json
+    spec.config().dump(partial / "params.yaml")
+    spec.schedule.write(partial / "schedule.json")
+    transport = spec.config().node(SECTION, DdsTransportSettings)
     if sync_timeout_s is None:
         sync_timeout_s = transport.sync_timeout_s
-    nodes = create_nodes(cfg, scenario)
-    tick_s = nodes[0].tick_s
-    schedule = Schedule.from_nodes(nodes, tick_s, new_run_id(), getattr(request, "namespace", None))
-    schedule_path = partial / "schedule.json"
-    schedule.write(schedule_path)
-    n_ticks = int(round(duration_s / tick_s))
-    clock = request.clock
-    rtf = float(getattr(request, "realtime_factor", 1.0) or 1.0)
+    schedule, n_ticks, clock, rtf, duration_s = spec.schedule, spec.n_ticks, spec.clock, spec.rtf, spec.duration_s
     env = child_env()
     children: list[ChildProcess] = []
     recorder: ChildProcess | None = None
@@ -132,13 +127,12 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
                             sigkill_timeout_s=sigkill_timeout_s) as sup:
                 recorder = start(sup, "recorder",
                                  [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
-                                  str(partial / "bag"), "--schedule", str(schedule_path), "--control", "stdin",
+                                  str(partial / "bag"), "--spec", str(spec_path), "--control", "stdin",
                                   "--report", str(logs / "recorder.json"),
-                                  "--flush-s", repr(transport.recorder_flush_s), "--clock", clock], Exit.NEVER)
-                for node in nodes:
-                    children.append(start(sup, node.name, node_command(
-                        node.name, params, request.scenario, clock, rtf, duration_s, schedule_path,
-                        logs / f"{node.name}.json", sync_timeout_s), Exit.AFTER_DONE))
+                                  "--flush-s", repr(transport.recorder_flush_s)], Exit.NEVER)
+                for name in spec.node_names:
+                    children.append(start(sup, name, node_command(
+                        name, spec_path, logs / f"{name}.json", sync_timeout_s), Exit.AFTER_DONE))
                 (logs / "pids.json").write_text(json.dumps(sup.pids()))
                 sup.wait_ready()
                 ready_s = time.perf_counter() - start_wall

@@ -14,7 +14,7 @@ timestamps are the messages' header stamps (simulation time), as `ros2 bag recor
 --use-sim-time` would give. The recorder is a ROS node too (`/vshp_recorder` on
 ros_discovery_info).
 
-    python -m vshp_ros.transport.dds.recorder --out RUN/bag --schedule RUN/schedule.json \
+    python -m vshp_ros.transport.dds.recorder --out RUN/bag --spec RUN/run.json \
         [--control stdin] [--report RUN/logs/recorder.json]
 """
 
@@ -140,24 +140,35 @@ class Recorder:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m vshp_ros.transport.dds.recorder")
     p.add_argument("--out", required=True, help="bag folder to create")
-    p.add_argument("--schedule", required=True, help="schedule JSON (the run's nodes and topics)")
+    p.add_argument("--spec", help="the run spec (RUN/run.json): the run's nodes, topics, clock, run id")
+    p.add_argument("--schedule", help="schedule JSON (the run's nodes and topics), without --spec")
     p.add_argument("--control", choices=("none", "stdin"), default="none",
                    help="stdin: stop on 'STOP' or when stdin closes")
     p.add_argument("--report", help="write per-topic counts as JSON here on exit")
     p.add_argument("--discovery-timeout", type=float, default=30.0)
-    p.add_argument("--clock", choices=("sync", "realtime"), default="realtime",
-                   help="the run's clock: sync runs send /clock reliably, and the recorder reads it so")
+    p.add_argument("--clock", choices=("sync", "realtime"),
+                   help="the run's clock (default: the spec's, else realtime): sync runs send /clock reliably, "
+                        "and the recorder reads it so")
     p.add_argument("--flush-s", type=float, default=0.5,
                    help="flush the bag at least this often (default 0.5 s: a SIGKILL loses at most that)")
     p.add_argument("--nice", type=int, default=10, help="lower the recorder's CPU priority by this (default 10)")
     args = p.parse_args(argv)
+    if (args.spec is None) == (args.schedule is None):
+        p.error("give one of --spec or --schedule")
+    if args.spec:
+        from ..spec import RunSpec
+
+        spec = RunSpec.read(Path(args.spec))
+        schedule, clock = spec.schedule, args.clock or spec.clock
+    else:
+        schedule, clock = Schedule.read(Path(args.schedule)), args.clock or "realtime"
     logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)
     if args.control == "stdin":
         _die_with_parent()
     if args.nice:
         with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
             os.nice(args.nice)
-    rec = Recorder(Path(args.out), Schedule.read(Path(args.schedule)), flush_s=args.flush_s, clock=args.clock)
+    rec = Recorder(Path(args.out), schedule, flush_s=args.flush_s, clock=clock)
 
     def stop(*_a: Any) -> None:
         rec.stop_event.set()

@@ -1,8 +1,8 @@
 """`vshp run SCENARIO --backend rclpy`: every node of the scenario an rclpy process on a ROS 2
 Jazzy machine, plus the rclpy recorder; the bag lands in partial_dir/bag.
 
-Each process is `python -m vshp_ros.transport.rclpy_entry NAME --ros-args --params-file
-partial/config/params.yaml -p runtime.…` (the same code as `ros2 run vshp_ros NAME`, but it
+Each process is `python -m vshp_ros.transport.rclpy_entry NAME --ros-args -p
+runtime.spec:=partial/run.json -p runtime.…` (the same code as `ros2 run vshp_ros NAME`, but it
 also runs from a source checkout once vshp_msgs is built and sourced). The plant waits until
 every reader and writer is matched, then runs; every node stops after its last tick, the
 recorder once it holds every topic's last message. SIGINT or SIGTERM to this process stops
@@ -24,7 +24,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from ...nodes.registry import node_names
 from ..supervisor import ChildProcess, Supervisor, child_env
 from ..timeouts import FINISH_GRACE_S, SIGKILL_TIMEOUT_S, SIGTERM_TIMEOUT_S, run_limit_s
 
@@ -52,53 +51,57 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
+def command(name: str, params_file: Path | None, runtime: dict[str, Any]) -> list[str]:
     """The command that runs node `name` (or the recorder) with rclpy."""
     # realtime: every node's ROS clock follows the plant's /clock (use_sim_time), as ROS users
     # expect. sync: the nodes step on message stamps and never read their ROS clock, and
     # use_sim_time would add one /clock delivery per node and tick (a fifth of the run's
     # rclpy work, bench/rclpy.py), so it is off; the launch file keeps it on in both clocks.
     use_sim_time = runtime.get("clock", "sync") == "realtime"
-    cmd = [sys.executable, "-m", "vshp_ros.transport.rclpy_entry", name, "--ros-args",
-           "--params-file", str(params_file), "-p", f"use_sim_time:={_fmt(use_sim_time)}"]
+    cmd = [sys.executable, "-m", "vshp_ros.transport.rclpy_entry", name, "--ros-args"]
+    if params_file is not None:
+        cmd += ["--params-file", str(params_file)]
+    cmd += ["-p", f"use_sim_time:={_fmt(use_sim_time)}"]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd
 
 
-def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, partial_dir: Path,
-                    progress: Callable[[int, int], None] | None = None, *,
+def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int], None] | None = None, *,
                     sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
                     sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
-    """Run the scenario on rclpy; leave the bag at partial_dir/bag; return the metrics of the
-    transport. Raises ValueError where rclpy is missing, LaunchError when a process fails.
-    Every process is stopped as transport/supervisor.py does: SIGINT, SIGTERM to its group after
-    `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
+    """Run the run spec's nodes (transport/spec.RunSpec, in partial_dir/run.json) on rclpy;
+    leave the bag at partial_dir/bag; return the metrics of the transport. Every process reads
+    the run from `runtime.spec` (run.json) alone. Raises ValueError where rclpy is missing,
+    LaunchError when a process fails. Every process is stopped as transport/supervisor.py
+    does: SIGINT, SIGTERM to its group after `sigterm_timeout_s`, SIGKILL after
+    `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
+    from ..spec import RUN_SPEC
+
     problem = missing_ros()
     if problem:
         raise ValueError(problem)
     partial_dir = Path(partial_dir).resolve()
-    conf, logs, reports = partial_dir / "config", partial_dir / "logs", partial_dir / "nodes"
-    for folder in (conf, logs, reports):
+    logs, reports = partial_dir / "logs", partial_dir / "nodes"
+    for folder in (logs, reports):
         folder.mkdir(parents=True, exist_ok=True)
-    params = conf / "params.yaml"
-    cfg.dump(params)
-    names = node_names(scenario)
-    rtf = float(request.realtime_factor)
-    runtime = {"scenario": request.scenario, "clock": request.clock, "rtf": rtf,
-               "duration_s": float(duration_s), "config_dir": str(conf), "diagnostics_dir": str(reports)}
+    spec_path = partial_dir / RUN_SPEC
+    if not spec_path.exists():
+        spec.write(spec_path)
+    names = spec.node_names
+    runtime = {"spec": str(spec_path), "clock": spec.clock, "diagnostics_dir": str(reports)}
     env = child_env()  # the children import vshp_ros as this process does (also from a source checkout)
     start = time.perf_counter()
     with Supervisor(sigterm_timeout_s=sigterm_timeout_s, sigkill_timeout_s=sigkill_timeout_s) as sup:
         bag = {**runtime, "bag_path": str(partial_dir / "bag")}
-        sup.start(RECORDER, command("recorder", params, bag), logs / f"{RECORDER}.log", env)
+        sup.start(RECORDER, command("recorder", None, bag), logs / f"{RECORDER}.log", env)
         for name in reversed(names):  # the plant (time master) last
             extra = {"expect_recorder": True, "progress": progress is not None} if name == PLANT else {}
-            sup.start(name, command(name, params, {**runtime, **extra}), logs / f"{name}.log", env,
+            sup.start(name, command(name, None, {**runtime, **extra}), logs / f"{name}.log", env,
                       protocol=name == PLANT)
-        follow(sup, sup[PLANT], progress, run_limit_s(request.clock, duration_s, rtf))
+        follow(sup, sup[PLANT], progress, run_limit_s(spec.clock, spec.duration_s, spec.rtf))
         wall = time.perf_counter() - start
-    return _metrics(names, reports, request.clock, wall, duration_s / cfg_tick(cfg), cfg_tick(cfg))
+    return _metrics(names, reports, spec.clock, wall, spec.n_ticks, spec.tick_s)
 
 
 def follow(sup: Supervisor, plant: ChildProcess, progress: Callable[[int, int], None] | None,
@@ -111,12 +114,6 @@ def follow(sup: Supervisor, plant: ChildProcess, progress: Callable[[int, int], 
     sup.follow(lambda: all(c.returncode is not None for c in sup.children), finish_grace_s,
                what="the processes did not end after the plant's last tick")
     sup.check()  # the last ones to end ended well
-
-
-def cfg_tick(cfg: Any) -> float:
-    from ...settings.nodes import PlantSimulatorSettings
-
-    return cfg.node("plant_simulator", PlantSimulatorSettings).period_s
 
 
 def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: float, tick_s: float

@@ -51,9 +51,10 @@ from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
 from ...stats import summary
-from ..schedule import Schedule, tick_at_ns
+from ..schedule import tick_at_ns
+from ..spec import RunSpec, build_spec
 from .convert import ros_class
-from .params import ROS_OWN, Declaration, config_from_parameters, declarations
+from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameters, declarations
 from .sync import RealtimeStepper, SyncStepper
 
 log = logging.getLogger("vshp_ros")
@@ -106,13 +107,21 @@ def steady_clock() -> Clock:
 
 class DeclaringNode(RosNode):
     """An rclpy node that declares its parameters from the settings (with descriptors); a
-    parameter given but not known is declared too, so the settings name it in their error."""
+    parameter given but not known is declared too, so the settings name it in their error.
+    With `runtime.spec` (the run spec `vshp run` writes, run.json) the defaults are the run's
+    resolved parameters; otherwise the config folder's."""
 
     def __init__(self, name: str):
         super().__init__(name)
         overrides = dict(self._parameter_overrides)
-        folder = overrides.get("runtime.config_dir")
-        base = Config.load(Path(folder.value) if folder is not None and folder.value else None)
+        spec_path = overrides.get("runtime.spec")
+        self.run_spec = RunSpec.read(spec_path.value, "runtime.spec") if spec_path and spec_path.value else None
+        if self.run_spec is not None:
+            base = self.run_spec.config()
+        else:
+            folder = overrides.get("runtime.config_dir")
+            base = Config.load(Path(folder.value) if folder is not None and folder.value else None)
+        self.base_config = base
         try:
             for d in declarations(name, base):
                 self.declare_parameter(d.name, d.value, descriptor(d))
@@ -123,25 +132,41 @@ class DeclaringNode(RosNode):
                 self.declare_parameter(pname, param.value)
 
 
+def node_spec(name: str, cfg: Config, runtime: RuntimeSettings, given: RunSpec | None) -> RunSpec:
+    """The run spec a node runs by: `runtime.spec` as it is (clock, ticks, schedule, run id and
+    namespace resolved once by `vshp run`), else built from the ROS 2 parameters and
+    `runtime.scenario/clock/rtf/duration_s` through transport/spec.build_spec (ros2 launch,
+    ros2 run). No other node is built either way."""
+    if given is not None:
+        return given
+    scenario = load_scenario(runtime.scenario)
+    names = node_names(scenario)
+    if name not in names:
+        raise ConfigError(f"{name} does not run in scenario '{runtime.scenario}' "
+                          f"(its nodes: {', '.join(names)}); set runtime.scenario")
+    return build_spec(runtime.scenario, scenario, cfg, clock=runtime.clock, rtf=runtime.rtf,
+                      duration_s=runtime.duration_s if runtime.duration_s > 0 else None)
+
+
 class VshpNode(DeclaringNode):
     """A node of nodes/ on rclpy, driven by its executor's callbacks."""
 
     def __init__(self, name: str):
         super().__init__(name)
-        cfg, self.runtime = config_from_parameters(name, parameters_of(self))
-        scenario = load_scenario(self.runtime.scenario)
-        names = node_names(scenario)
-        if name not in names:
-            raise ConfigError(f"{name} does not run in scenario '{self.runtime.scenario}' "
-                              f"(its nodes: {', '.join(names)}); set runtime.scenario")
-        self.core = create_node(name, cfg, scenario)
-        self.core.set_clock(self.runtime.clock)
-        nodes = [self.core if n == name else create_node(n, cfg, scenario) for n in names]
-        self.schedule = Schedule.from_nodes(nodes, self.core.tick_s)
-        duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
-        self.n = int(round(duration / self.core.tick_s))
+        cfg, self.runtime = config_from_parameters(name, parameters_of(self), self.base_config)
+        if self.run_spec is not None:
+            cfg = self.run_spec.config()  # the run's parameters as resolved, not read back from ROS ones
+        spec = self.spec = node_spec(name, cfg, self.runtime, self.run_spec)
+        if name not in spec.node_names:
+            raise ConfigError(f"{name} does not run in scenario '{spec.scenario_name}' "
+                              f"(its nodes: {', '.join(spec.node_names)})")
+        self.core = create_node(name, cfg, spec.scenario_settings())
+        self.core.set_clock(spec.clock)
+        self.schedule = spec.schedule
+        self.n = spec.n_ticks
+        self.clock_name, self.rtf = spec.clock, spec.rtf
         self.is_plant = name == PLANT
-        self.sync = self.runtime.clock == "sync"
+        self.sync = spec.clock == "sync"
         self.stepper = (SyncStepper(self.core, self.schedule, self.n, self.runtime.timeout_s) if self.sync
                         else RealtimeStepper(self.core, self.schedule))
         self.interrupted = False
@@ -172,7 +197,7 @@ class VshpNode(DeclaringNode):
         self._t0 = 0.0
         self._ticks_start: float | None = None
         self.ticks_wall_s: float | None = None  # plant: wall time from tick 0 to the end of the run
-        self.get_logger().info(f"{name}: {self.runtime.clock} clock, ticks 0..{self.n} of "
+        self.get_logger().info(f"{name}: {spec.clock} clock, ticks 0..{self.n} of "
                                f"{self.core.tick_s} s, period {self.core.period_ticks} ticks")
 
     # -- messages ---------------------------------------------------------------------------
@@ -256,7 +281,7 @@ class VshpNode(DeclaringNode):
             self._advance()
         else:
             self._t0 = time.monotonic()
-            self._wall_timer = self.create_timer(self.core.tick_s / self.runtime.rtf, self._on_wall_tick,
+            self._wall_timer = self.create_timer(self.core.tick_s / self.rtf, self._on_wall_tick,
                                                  clock=steady_clock())
             self._on_wall_tick()
 
@@ -302,7 +327,7 @@ class VshpNode(DeclaringNode):
             return
         stepper = self.stepper
         assert isinstance(stepper, RealtimeStepper)
-        wall_period = self.core.tick_s / self.runtime.rtf
+        wall_period = self.core.tick_s / self.rtf
         while self._k <= self.n and (late := time.monotonic() - (self._t0 + self._k * wall_period)) >= 0:
             if late > wall_period:
                 stepper.stats.deadline_misses += 1
@@ -331,7 +356,7 @@ class VshpNode(DeclaringNode):
         start = time.monotonic()
         _, outputs = self.stepper.step(k * self.core.tick_s)
         self.publish(outputs)
-        if time.monotonic() - start > self.core.period_s / self.runtime.rtf:
+        if time.monotonic() - start > self.core.period_s / self.rtf:
             self.stepper.stats.deadline_misses += 1
         if k >= self._last_due():
             self._end()
@@ -346,7 +371,7 @@ class VshpNode(DeclaringNode):
         return {
             **self.core.diagnostics(),
             "transport": "rclpy",
-            "clock": self.runtime.clock,
+            "clock": self.clock_name,
             "steps": stats.steps,
             "sync_timeouts": dict(stats.timeouts),
             "deadline_misses": stats.deadline_misses,

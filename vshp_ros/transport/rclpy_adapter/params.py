@@ -40,6 +40,7 @@ ROS_OWN_PREFIXES = ("qos_overrides.",)
 class RuntimeSettings:
     """How the adapter runs a node (`runtime.*` parameters)."""
 
+    spec: str = ""                     # the run spec (run.json) of `vshp run`: the run, resolved once
     scenario: str = "load-step-1pct"   # scenario name or .yaml path: events, controller, duration
     clock: str = "sync"                # sync: the plant is the time master; realtime: timers
     rtf: float = 1.0                   # realtime: real-time factor of the plant's wall timer
@@ -62,6 +63,8 @@ class RuntimeSettings:
 
 #: what each runtime.* parameter means, for `ros2 param describe`
 RUNTIME_DOCS = {
+    "spec": ("the run spec `vshp run` writes (RUN/run.json): parameters, scenario, clock, ticks, schedule; "
+             "when set, scenario, clock, rtf, duration_s and config_dir are not read", "-"),
     "scenario": ("scenario name in config/scenarios or a scenario .yaml path: events, controller, duration", "-"),
     "clock": ("sync: every node steps once its owed inputs are in (lockstep numbers); realtime: wall clock", "-"),
     "rtf": ("realtime clock: real-time factor of the plant's wall timer", "-"),

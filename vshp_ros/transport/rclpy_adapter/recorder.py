@@ -20,9 +20,9 @@ from rclpy.task import Future
 
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
-from ...nodes.registry import create_nodes
 from ...settings.base import SettingsError
-from ..schedule import Schedule, tick_at_ns
+from ..schedule import tick_at_ns
+from ..spec import RunSpec, build_spec
 from .convert import ros_class
 from .node import WATCH_PERIOD_S, parameters_of, qos_profile, steady_clock
 from .params import config_from_parameters
@@ -35,22 +35,25 @@ DEPTH = {"data": 1000, "clock": 100, "latched": 10}
 class Recorder(RosNode):
     def __init__(self) -> None:
         super().__init__(NAME, automatically_declare_parameters_from_overrides=True)
-        cfg, self.runtime = config_from_parameters(NAME, parameters_of(self))
+        params = parameters_of(self)
+        spec_path = params.get("runtime.spec")
+        given = RunSpec.read(spec_path, "runtime.spec") if spec_path else None
+        cfg, self.runtime = config_from_parameters(NAME, params, given.config() if given else None)
         if not self.runtime.bag_path:
             raise ConfigError("runtime.bag_path: the recorder needs the bag folder to write")
-        scenario = load_scenario(self.runtime.scenario)
-        nodes = create_nodes(cfg, scenario)
-        self.schedule = Schedule.from_nodes(nodes, nodes[0].tick_s)
-        duration = self.runtime.duration_s if self.runtime.duration_s > 0 else scenario.duration_s
-        n = int(round(duration / nodes[0].tick_s))
+        spec = given or build_spec(self.runtime.scenario, load_scenario(self.runtime.scenario), cfg,
+                                   clock=self.runtime.clock, rtf=self.runtime.rtf,
+                                   duration_s=self.runtime.duration_s if self.runtime.duration_s > 0 else None)
+        self.schedule = spec.schedule  # from the node classes' ports: no node is built here
+        n = spec.n_ticks
         topics = self.schedule.topics()
         data = {t for t, _, qos in topics if qos == "data"}
         self.final = {t: k for t, k in final_ticks(self.schedule, n).items() if t in data}
         self.newest: dict[str, int] = {}
         self.last_arrival: float | None = None
         self.bag = BagWriter(Path(self.runtime.bag_path), topics,
-                             custom_data={"vshp_ros.scenario": self.runtime.scenario,
-                                          "vshp_ros.clock": self.runtime.clock})
+                             custom_data={"vshp_ros.scenario": spec.scenario_name,
+                                          "vshp_ros.clock": spec.clock})
         try:
             for topic, typename, qos in topics:
                 self.create_subscription(ros_class(typename), topic, self._writer(topic),
