@@ -22,7 +22,7 @@ from typing import Any
 # must empty before deleting the participant, or cyclonedds deletes its children a second
 # time at exit. test_dds_wire and test_dds_lifecycle fail if either changes.
 from cyclonedds._clayer import ddspy_take, ddspy_write
-from cyclonedds.core import Entity, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
+from cyclonedds.core import Entity, InstanceState, Listener, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy, Qos
@@ -157,32 +157,47 @@ class RawReader:
                  depth: int | None = None, keep_all: bool = False, reliable: bool | None = None):
         self.ros_topic, self.ros_type, self.profile = ros_topic, ros_type, profile
         topic = participant.topic(ros_topic, ros_type)
-        self.entity = DataReader(participant.dp, topic,
-                                 q.reader_qos(profile, endpoint_user_data(ros_type, participant.run_id),
-                                              depth, keep_all, reliable))
-        self._ref = self.entity._ref
-        self.condition = ReadCondition(self.entity, ANY_STATE)
         self._writer_runs: dict[int, str | None] = {}  # publication handle -> announced run id
         self.writer_guids: dict[int, str] = {}
         self.run_id = participant.run_id
-        self._match_runs: dict[int, str | None] = {}
+        # every writer is remembered from the moment it matches, for the whole run: a writer of
+        # the run that has already left (a node done with its last tick) stays trusted for the
+        # samples it wrote (issue 17: "writer unknown" setpoints of a short run)
+        listener = Listener(on_subscription_matched=self._on_matched)
+        self.entity = DataReader(participant.dp, topic,
+                                 q.reader_qos(profile, endpoint_user_data(ros_type, participant.run_id),
+                                              depth, keep_all, reliable), listener=listener)
+        self._ref = self.entity._ref
+        self.condition = ReadCondition(self.entity, ANY_STATE)
+        for handle in _matched_handles(self.entity.get_matched_publications):
+            self._remember(handle, self.entity)
 
-    def writer_run(self, info: Any) -> str | None:
-        """The run id the writer of a sample announced in its USER_DATA (None: none, or a
-        writer no longer known). Looked up once per writer."""
-        handle = info.publication_handle
+    def _on_matched(self, reader: Any, status: Any) -> None:
+        """Listener (a DDS receive thread): a writer matched; note its run id and GUID now."""
+        if status.current_count_change > 0:
+            self._remember(status.last_publication_handle, reader)
+
+    def _remember(self, handle: int, reader: Any) -> str | None:
         if handle in self._writer_runs:
             return self._writer_runs[handle]
         try:
-            ep = self.entity.get_matched_publication_data(handle)
-        except Exception:
+            ep = reader.get_matched_publication_data(handle)
+        except Exception:  # gone again, or the query raced a match (see _matched_handles)
             ep = None
         if ep is None:
             return None
         run = _run_of_endpoint(ep)
-        self._writer_runs[handle] = run
         self.writer_guids[handle] = str(ep.key)
+        self._writer_runs[handle] = run
         return run
+
+    def writer_run(self, info: Any) -> str | None:
+        """The run id the writer of a sample announced in its USER_DATA (None: none, or a
+        writer never seen matched). Known from its match on, for the whole run."""
+        handle = info.publication_handle
+        if handle in self._writer_runs:
+            return self._writer_runs[handle]
+        return self._remember(handle, self.entity)
 
     def take_cdr(self, n: int = 256) -> list[tuple[bytes, Any]]:
         """Every valid sample waiting (up to n per call), oldest first."""
@@ -204,7 +219,7 @@ class RawReader:
             return self.entity.get_subscription_matched_status().current_count
         return _matched_in_run(_matched_handles(self.entity.get_matched_publications),
                                self.entity.get_matched_publication_data,
-                               self.run_id, self._match_runs)
+                               self.run_id, self._writer_runs)
 
 
 class RosParticipant:
