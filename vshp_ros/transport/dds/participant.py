@@ -22,7 +22,7 @@ from typing import Any
 # must empty before deleting the participant, or cyclonedds deletes its children a second
 # time at exit. test_dds_wire and test_dds_lifecycle fail if either changes.
 from cyclonedds._clayer import ddspy_take, ddspy_write
-from cyclonedds.core import Entity, InstanceState, Listener, ReadCondition, SampleState, ViewState, WaitSet
+from cyclonedds.core import Entity, InstanceState, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.qos import Policy, Qos
@@ -93,22 +93,30 @@ def _matched_handles(getter: Any) -> list[int]:
     return getter()
 
 
-def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None]) -> int:
+def _handle(h: int) -> int:
+    """An instance handle as SampleInfo gives it (unsigned 64 bits): cyclonedds-python hands out
+    the same handle signed from get_matched_publications, unsigned in SampleInfo."""
+    return h & 0xFFFF_FFFF_FFFF_FFFF
+
+
+def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None],
+                    guids: dict[int, str] | None = None) -> int:
     """How many matched endpoints (by instance handle) announce run `run_id` (all if None or
     "": a node outside a launched run trusts its domain, schedule.trusted_run)."""
-    if not run_id:
-        return len(handles)
     n = 0
-    for h in handles:
+    for h in map(_handle, handles):
         if h not in cache:
             try:
                 ep = lookup(h)
             except Exception:
                 ep = None
-            if ep is None:
+            if ep is None:  # gone again: counts only for a node that trusts its domain
+                n += not run_id
                 continue
             cache[h] = _run_of_endpoint(ep)
-        n += cache[h] == run_id
+            if guids is not None:
+                guids[h] = str(ep.key)
+        n += not run_id or cache[h] == run_id
     return n
 
 
@@ -160,24 +168,19 @@ class RawReader:
         self._writer_runs: dict[int, str | None] = {}  # publication handle -> announced run id
         self.writer_guids: dict[int, str] = {}
         self.run_id = participant.run_id
-        # every writer is remembered from the moment it matches, for the whole run: a writer of
-        # the run that has already left (a node done with its last tick) stays trusted for the
-        # samples it wrote (issue 17: "writer unknown" setpoints of a short run)
-        listener = Listener(on_subscription_matched=self._on_matched)
+        # every writer is remembered once seen matched (matched(), which discovery calls until
+        # all the run's producers are in, and the first sample), and kept for the whole run: a
+        # writer of the run that has already left (a node done with its last tick) stays
+        # trusted for the samples it wrote (issue 17: "writer unknown" setpoints of a short run).
+        # (No DDS listener: a Python callback on a DDS receive thread can deadlock on the GIL.)
         self.entity = DataReader(participant.dp, topic,
                                  q.reader_qos(profile, endpoint_user_data(ros_type, participant.run_id),
-                                              depth, keep_all, reliable), listener=listener)
+                                              depth, keep_all, reliable))
         self._ref = self.entity._ref
         self.condition = ReadCondition(self.entity, ANY_STATE)
-        for handle in _matched_handles(self.entity.get_matched_publications):
-            self._remember(handle, self.entity)
-
-    def _on_matched(self, reader: Any, status: Any) -> None:
-        """Listener (a DDS receive thread): a writer matched; note its run id and GUID now."""
-        if status.current_count_change > 0:
-            self._remember(status.last_publication_handle, reader)
 
     def _remember(self, handle: int, reader: Any) -> str | None:
+        handle = _handle(handle)
         if handle in self._writer_runs:
             return self._writer_runs[handle]
         try:
@@ -194,7 +197,7 @@ class RawReader:
     def writer_run(self, info: Any) -> str | None:
         """The run id the writer of a sample announced in its USER_DATA (None: none, or a
         writer never seen matched). Known from its match on, for the whole run."""
-        handle = info.publication_handle
+        handle = _handle(info.publication_handle)
         if handle in self._writer_runs:
             return self._writer_runs[handle]
         return self._remember(handle, self.entity)
@@ -219,7 +222,7 @@ class RawReader:
             return self.entity.get_subscription_matched_status().current_count
         return _matched_in_run(_matched_handles(self.entity.get_matched_publications),
                                self.entity.get_matched_publication_data,
-                               self.run_id, self._writer_runs)
+                               self.run_id, self._writer_runs, self.writer_guids)
 
 
 class RosParticipant:
