@@ -11,7 +11,7 @@ import yaml
 from vshp_ros.config import resolve
 from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.transport import timeouts
-from vshp_ros.transport.node_main import parser
+from vshp_ros.transport.dds.node_main import parser
 from vshp_ros.transport.rclpy_adapter.params import RuntimeSettings
 from vshp_ros.transport.rclpy_adapter.sync import SyncStepper
 from vshp_ros.transport.schedule import Schedule, owed_tick_by_rule

@@ -35,19 +35,10 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _sigterm_interrupts() -> None:
-    """SIGTERM stops a run as Ctrl-C does: the run keeps its folder and says where."""
-
-    def handler(signum: int, _frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    signal.signal(signal.SIGTERM, handler)
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     from .orchestrator import RunRequest, execute, plan
 
-    _sigterm_interrupts()
+    # SIGTERM during the run: as Ctrl-C (orchestrator.execute installs that, once)
 
     if args.scenario == "paper":
         from .paper import run_paper
@@ -81,7 +72,7 @@ class _NoProgress:
 
 
 def cmd_node(args: argparse.Namespace) -> int:
-    from .transport.node_main import main as node_main
+    from .transport.backend import node_main
 
     return node_main(args.rest)
 
@@ -162,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         signal.signal(signal.SIGINT, signal.default_int_handler)
     if argv[:1] == ["node"]:  # everything after `node` belongs to the node's own parser
-        from .transport.node_main import main as node_main
+        from .transport.backend import node_main
 
         return node_main(argv[1:])
     args = parser().parse_args(argv)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,12 +72,22 @@ def read_yaml(path: Path) -> Any:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
 
 
-def _flatten(tree: Any, prefix: str, out: dict[str, str], origin: str) -> None:
-    if isinstance(tree, dict):
-        for key, value in tree.items():
-            _flatten(value, f"{prefix}.{key}" if prefix else str(key), out, origin)
-    else:
-        out[prefix] = origin
+def flatten(tree: Any, prefix: str = "", *, empty_groups: bool = True) -> dict[str, Any]:
+    """Nested parameters -> {dotted name: value}, as rcl names the parameters of a YAML file:
+    the one flattening of the package (origins, ROS 2 parameters, overrides). An empty group
+    gives no name, or, with `empty_groups` False (a ROS 2 parameter), a SettingsError."""
+    out: dict[str, Any] = {}
+    if not isinstance(tree, Mapping):
+        return {prefix: tree} if prefix else out
+    for key, value in tree.items():
+        name = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping):
+            if not value and not empty_groups:
+                raise SettingsError(name, "an empty group cannot be a ROS 2 parameter")
+            out.update(flatten(value, name, empty_groups=empty_groups))
+        else:
+            out[name] = value
+    return out
 
 
 def parse_value(text: str) -> Any:
@@ -120,11 +131,12 @@ class Config:
                 if key in section:
                     raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
             section.update(copy.deepcopy(params))
-            flat: dict[str, str] = {}
-            _flatten(params, "" if node == SHARED else str(node), flat, str(path))
-            self.origins.update(flat)
+            flat = flatten(params, "" if node == SHARED else str(node))
+            self.origins.update(dict.fromkeys(flat, str(path)))
 
-    def _locate(self, key: str) -> tuple[str, list[str]]:
+    def locate(self, key: str) -> tuple[str, list[str]]:
+        """(section, the key's parts inside it) of a dotted key such as `vsg.droop` (shared)
+        or `mpc_controller.solver.name` (the node's own): the one lookup of the package."""
         parts = key.split(".")
         if parts[0] in self.sections.get(SHARED, {}):
             return SHARED, parts
@@ -135,7 +147,7 @@ class Config:
 
     def set(self, key: str, value: Any, origin: str) -> None:
         """Override one dotted key; the key must exist already (so typos fail loudly)."""
-        section, parts = self._locate(key)
+        section, parts = self.locate(key)
         node = self.sections[section]
         for i, part in enumerate(parts[:-1]):
             if not isinstance(node.get(part), dict):

@@ -32,6 +32,7 @@ from .settings.scenario import ScenarioSettings
 from .transport.backend import BACKENDS, Backend, BackendJob, RunRequest, get_backend, normalise
 from .transport.schedule import new_run_id
 from .transport.spec import CLOCKS, RUN_SPEC, RunSpec, build_spec, check_clock, check_rtf, tick_of
+from .transport.supervisor import sigterm_raises
 
 Progress = Callable[[int, int], None]
 
@@ -239,10 +240,25 @@ def plan(request: RunRequest) -> RunPlan:
     return RunPlan(request, backend, spec, nodes)
 
 
+def _kept(partial: Path) -> str:
+    """Where what was recorded is, and the state of a distributed run's bag."""
+    bag = partial / "bag"
+    if (bag / "metadata.yaml").exists():
+        what = "the closed bag, logs, "
+    elif any(bag.glob("*.mcap")):
+        what = f"the bag, not closed (recover it: vshp bag-info --recover {bag}), logs, "
+    elif (partial / "logs").exists():
+        what = "no bag (nothing was recorded), logs, "
+    else:
+        what = ""
+    return f"what was recorded is kept in {partial}/ ({what}failure.json)"
+
+
 def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> None:
-    """failure.json (what happened) and, where the stream allows, timeseries.csv and
-    metrics.json of what ran."""
-    with contextlib.suppress(Exception):
+    """failure.json, written here only: what happened (and, from a launcher, its structured
+    account `err.failure`: phase, processes, bag), and where the stream allows timeseries.csv
+    and metrics.json of what ran."""
+    with contextlib.suppress(Exception):  # a stream that cannot close has nothing more to give
         stream.close()
     note: dict[str, Any] = {"failed": True, "error": type(err).__name__, "message": str(err),
                             "interrupted": isinstance(err, KeyboardInterrupt),
@@ -254,10 +270,8 @@ def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> N
         note["metrics"] = "metrics.json (up to the failure)"
     except Exception:  # nothing recorded yet: failure.json alone
         note["metrics"] = None
-    kept = partial / "failure.json"
-    with contextlib.suppress(OSError, ValueError):  # the launcher's own note (bag closed?) wins
-        note.update(json.loads(kept.read_text()))
-    kept.write_text(dump_json(note))
+    note.update(getattr(err, "failure", None) or {})  # the launcher's account (bag closed?) wins
+    (partial / "failure.json").write_text(dump_json(note))
 
 
 def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
@@ -265,7 +279,7 @@ def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
     out = p.request.out
     existed = _nearest_existing(out.parent)
     try:
-        with out_lock(out):
+        with sigterm_raises(), out_lock(out):  # SIGTERM: as Ctrl-C, handled here once for the run
             return _execute_locked(p, progress)
     except InputError:  # refused (--out in use): leave no folder this run made
         _remove_created(out, existed)
@@ -297,10 +311,13 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
     except BaseException as err:
         _write_failure(partial, err, stream)
         if isinstance(err, KeyboardInterrupt):
-            raise RunInterrupted(partial, str(err)) from None
-        if isinstance(err, RunError):
-            raise RunError(f"{err}\nwhat was recorded is kept in {partial}/ (failure.json)") from None
-        err.add_note(f"vshp: what was recorded is kept in {partial}/ (failure.json)")
+            what = str(err) or "interrupted"
+            what = what if what.startswith("interrupted") else f"interrupted ({what})"
+            raise RunInterrupted(partial, f"{what}; {_kept(partial)}") from None
+        if isinstance(err, RunError):  # said in one line by the CLI: the message names the folder
+            err.args = (f"{err}\n{_kept(partial)}",)
+            raise
+        err.add_note(f"vshp: {_kept(partial)}")  # a bug: its traceback, and where the run is kept
         raise
     finish_out(partial, out)
     return RunResult(out, metrics, wall)

@@ -34,11 +34,14 @@ def param(
     hi: float | None = None,
     lo_open: bool = False,
     choices: tuple[str, ...] | None = None,
+    default: Any = dataclasses.MISSING,
 ) -> Any:
     """Declare a settings field: `doc` says what it is, `unit` and `source` where it comes from;
-    `lo`/`hi` bound it (inclusive, or exclusive below with `lo_open`)."""
+    `lo`/`hi` bound it (inclusive, or exclusive below with `lo_open`). `default` only for the
+    settings of a program rather than of the plant (the rclpy adapter's runtime.*, which ROS 2
+    declares with a default); plant and node parameters always come from config/."""
     meta = dict(doc=doc, unit=unit, source=source, lo=lo, hi=hi, lo_open=lo_open, choices=choices)
-    return dataclasses.field(metadata=meta)
+    return dataclasses.field(metadata=meta, default=default)
 
 
 Origin = Callable[[str], str]
@@ -125,17 +128,27 @@ def build(cls: type, data: Mapping[str, Any], prefix: str = "", origin: Origin =
         raise SettingsError(full, err.problem, origin(full)) from None
 
 
-def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
-    """(key, unit, source, doc) of every parameter of `cls`, for docs and `vshp params`."""
-    rows = []
+def walk(cls: type, prefix: str = "") -> list[tuple[str, Any, Mapping[str, Any]]]:
+    """(dotted key, type, param() metadata) of every parameter of `cls`, nested groups
+    flattened (entries of dict-typed fields have no metadata of their own)."""
+    rows: list[tuple[str, Any, Mapping[str, Any]]] = []
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         key = f"{prefix}.{f.name}" if prefix else f.name
         typ = hints[f.name]
         if dataclasses.is_dataclass(typ):
-            rows += describe(typ, key)
+            rows += walk(typ, key)
         else:
-            m = f.metadata
-            unit = "-" if typ in (bool, str) else m.get("unit", "")
-            rows.append((key, unit, m.get("source", ""), m.get("doc", "")))
+            rows.append((key, typ, f.metadata))
     return rows
+
+
+def field_meta(cls: type, prefix: str = "") -> dict[str, Mapping[str, Any]]:
+    """dotted parameter name -> the param() metadata of its settings field."""
+    return {key: meta for key, _typ, meta in walk(cls, prefix)}
+
+
+def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """(key, unit, source, doc) of every parameter of `cls`, for docs and `vshp params`."""
+    return [(key, "-" if typ in (bool, str) else m.get("unit", ""), m.get("source", ""), m.get("doc", ""))
+            for key, typ, m in walk(cls, prefix)]

@@ -17,17 +17,16 @@ from __future__ import annotations
 
 import contextlib
 import importlib
-import os
 import time
-import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from ..errors import InputError, RunError
+from ..errors import InputError
 from ..stats import node_metrics
-from .spec import check_rtf  # noqa: F401  (re-exported: `vshp node` checks --rtf with it)
+from .dds.env import check_cyclonedds_uri
+from .spec import check_rtf  # noqa: F401  (re-exported)
 
 Progress = Callable[[int, int], None]
 
@@ -136,40 +135,6 @@ class InprocBackend:
 
 
 # -- dds ---------------------------------------------------------------------------------------
-def check_cyclonedds_uri(env: dict[str, str] | None = None) -> None:
-    """CYCLONEDDS_URI, if set, is inline XML or a list of files (`file://PATH` or PATH) that
-    exist and parse as XML; ROS_DOMAIN_ID, if set, is a DDS domain id (0-232). Raises
-    InputError naming the variable, so that no process is started with a config Cyclone would
-    reject (it says only "DDS_RETCODE_ERROR")."""
-    env = os.environ if env is None else env
-    domain = env.get("ROS_DOMAIN_ID", "").strip()
-    if domain and not (domain.isdigit() and 0 <= int(domain) <= 232):
-        raise InputError(f"ROS_DOMAIN_ID={domain}: not a DDS domain id (an integer 0-232)")
-    uri = env.get("CYCLONEDDS_URI")
-    if uri is None:
-        return
-    text = uri.strip()
-    if not text:
-        raise InputError("CYCLONEDDS_URI is set but empty; unset it or point it at a Cyclone DDS XML file, "
-                         "e.g. file://$PWD/config/cyclonedds-loopback.xml")
-    if text.startswith("<"):
-        try:
-            ET.fromstring(text)
-        except ET.ParseError as err:
-            raise InputError(f"CYCLONEDDS_URI: the inline XML does not parse: {err}") from None
-        return
-    for item in (p.strip() for p in text.split(",")):
-        if not item:
-            continue
-        path = Path(item[len("file://"):] if item.startswith("file://") else item)
-        if not path.is_file():
-            raise InputError(f"CYCLONEDDS_URI={uri}: {path} is not a file")
-        try:
-            ET.parse(path)
-        except (ET.ParseError, OSError) as err:
-            raise InputError(f"CYCLONEDDS_URI={uri}: {path} is not valid XML: {err}") from None
-
-
 def feed_kept_bag(job: BackendJob) -> None:
     """After a failed distributed run: whatever the bag holds into the sink, so that the kept
     folder also has timeseries.csv and metrics.json up to the failure (nothing if the bag
@@ -192,14 +157,15 @@ def feed_bag(job: BackendJob) -> None:
 
 def run_launched(launcher: Callable[..., dict[str, Any]], job: BackendJob, progress: Progress | None) -> dict[str, Any]:
     """A process-based run (dds or rclpy launcher): its metrics, with the messages of its bag
-    fed into the job's sink, also when it fails (RunError naming the process)."""
+    fed into the job's sink, also when it fails (the launcher's LaunchError, a RunError naming
+    the process and carrying its `failure`, goes up as it is)."""
     from .supervisor import LaunchError
 
     try:
         extra = launcher(job.spec, job.partial, progress)
-    except LaunchError as err:
+    except LaunchError:
         feed_kept_bag(job)
-        raise RunError(str(err)) from None
+        raise
     feed_bag(job)
     return extra
 
@@ -221,12 +187,11 @@ class DdsBackend:
         return run_launched(run_distributed, job, progress)
 
     @staticmethod
-    def node_main(args: Any) -> int:
-        """`vshp node NAME --backend dds`: this node in this process."""
-        from .node_main import run_dds
+    def node_main(argv: list[str]) -> int:
+        """`vshp node NAME --backend dds ...`: this node in this process (dds/node_main.py)."""
+        from .dds.node_main import main
 
-        check_cyclonedds_uri()
-        return run_dds(args)
+        return main(argv)
 
 
 # -- rclpy -------------------------------------------------------------------------------------
@@ -259,6 +224,29 @@ BACKENDS: dict[str, str] = {
     "dds": f"{__name__}:DdsBackend",
     "rclpy": f"{__name__}:RclpyBackend",
 }
+
+
+def node_main(argv: list[str]) -> int:
+    """`vshp node NAME [--backend B] ...`: the backend's own single-node program (only dds has
+    one; inproc and rclpy say how their nodes run instead). Exit status 2 for bad input."""
+    import argparse
+    import sys
+
+    from ..exitcodes import EXIT_USAGE
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--backend", default="dds")
+    name = pre.parse_known_args(argv)[0].backend
+    try:
+        backend = get_backend(name)
+    except InputError as err:
+        print(f"vshp node: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    run_node = getattr(backend, "node_main", None)
+    if run_node is None:
+        print(f"vshp node: error: --backend {name}: {backend.node_hint}", file=sys.stderr)
+        return EXIT_USAGE
+    return run_node(argv)
 
 
 def get_backend(name: str) -> Backend:

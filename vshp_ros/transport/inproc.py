@@ -10,11 +10,12 @@ from typing import Any
 
 from ..nodes.base import Node
 
-Recorder = Callable[[str, Any], None]
+#: where every message of the run goes as well: sink(topic, msg) (a results.ResultStream)
+Sink = Callable[[str, Any], None]
 
 
 class LockstepRuntime:
-    def __init__(self, nodes: Sequence[Node], tick_s: float, recorder: Recorder | None = None):
+    def __init__(self, nodes: Sequence[Node], tick_s: float, recorder: Sink | None = None):
         self.nodes = list(nodes)
         for node in self.nodes:
             node.set_clock("lockstep")

@@ -47,6 +47,7 @@ from typing import Any
 
 import vshp_ros
 
+from ..errors import RunError
 from .logs import log_tail
 from .timeouts import (
     KILL_REAP_TIMEOUT_S,
@@ -71,9 +72,14 @@ __all__ = [
 ]
 
 
-class LaunchError(RuntimeError):
-    """A process-based run failed; the message names the process and quotes its log. (The
-    orchestrator turns it into its RunError: transport may not import the orchestrator.)"""
+class LaunchError(RunError):
+    """A process-based run failed; the message names the process and quotes its log.
+    `failure`: what the launcher knows of it (phase, each process's exit status and report,
+    the bag's state), for the orchestrator's failure.json, the only one written."""
+
+    def __init__(self, message: str, failure: dict[str, Any] | None = None):
+        super().__init__(message)
+        self.failure: dict[str, Any] = dict(failure or {})
 
 
 class Terminated(KeyboardInterrupt):

@@ -4,7 +4,7 @@ The supervisor (`transport/supervisor.py`) reads the stop timeouts and READY_TIM
 launchers of both transports (dds/launcher.py, rclpy_adapter/launcher.py) read the rest of the
 second group, and pass the stop timeouts on as their `sigterm_timeout_s`/`sigkill_timeout_s`
 defaults. The last group is the one value of each node-side default, for both transports:
-`transport/node_main.py --discovery-timeout`, the dds runner's sync timeout (a run takes
+`transport/dds/node_main.py --discovery-timeout`, the dds runner's sync timeout (a run takes
 `dds_transport.sync_timeout_s` of config/transport.yaml, which holds the same value) and
 `transport/rclpy_adapter/params.py` (`RuntimeSettings.discovery_timeout_s`, `timeout_s`); they
 disagreed before (30 s / 10 s against 60 s / 5 s).

@@ -81,7 +81,7 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
     tick_wall = r.tick_s / rtf
     # the shared epoch start on this process's monotonic clock (see the module docstring)
     t0_mono = t0_wall + time.monotonic() - time.time()
-    r.t0_mono, r.rtf = t0_mono, rtf  # the node's time for the stamp checks (NodeRunner.now_ns)
+    r.time.start(t0_mono, rtf)  # the node's time for the stamp checks (binding.RealtimeClock)
     t0 = t0_mono + (phase_s(r) if phase is None else phase) / rtf
     k = 0
     while k <= n_ticks:

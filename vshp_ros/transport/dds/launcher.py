@@ -35,7 +35,7 @@ from typing import Any
 
 from ...stats import summary
 from ..schedule import Schedule
-from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env, sigterm_raises
+from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env
 from ..timeouts import (
     REALTIME_START_DELAY_S,
     RECORDER_CLOSE_TIMEOUT_S,
@@ -121,70 +121,68 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
         return sup.start(name, cmd, log_path, env, protocol=True, stop_request=STOP_LINE, expect_exit=expect_exit,
                          report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path))
 
-    with sigterm_raises():
-        try:
-            with Supervisor(handle_sigterm=False, sigterm_timeout_s=sigterm_timeout_s,
-                            sigkill_timeout_s=sigkill_timeout_s) as sup:
-                recorder = start(sup, "recorder",
-                                 [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
-                                  str(partial / "bag"), "--spec", str(spec_path), "--control", "stdin",
-                                  "--report", str(logs / "recorder.json"),
-                                  "--flush-s", repr(transport.recorder_flush_s)], Exit.NEVER)
-                for name in spec.node_names:
-                    children.append(start(sup, name, node_command(
-                        name, spec_path, logs / f"{name}.json", sync_timeout_s), Exit.AFTER_DONE))
-                (logs / "pids.json").write_text(json.dumps(sup.pids()))
-                sup.wait_ready()
-                ready_s = time.perf_counter() - start_wall
-                t0 = time.time() + (REALTIME_START_DELAY_S if clock == "realtime" else 0.0)
-                run_start = time.perf_counter()
-                for c in children:
-                    c.send(f"GO {t0!r}")
-                (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
-                state["phase"] = "running"
-                sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
-                           progress=progress, source=children[0])
-                for c in children:
-                    if not c.report().get("completed", False):
-                        raise LaunchError(c.failure("stopped before the end of the run"))
-                if progress is not None and children[0].progress[0] != n_ticks:
-                    progress(n_ticks, n_ticks)
-                run_s = time.perf_counter() - run_start
-                state["phase"] = "closing the bag"
-                recorder.request_stop()
-                if recorder.wait(RECORDER_CLOSE_TIMEOUT_S) is None:
-                    raise LaunchError(recorder.failure(
-                        f"did not close the bag within {RECORDER_CLOSE_TIMEOUT_S:.0f} s"))
-                if recorder.returncode != 0:
-                    raise LaunchError(recorder.failure("failed"))
-            metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
-            metrics["transport"]["run_id"] = schedule.run_id
-            metrics["transport"]["namespace"] = schedule.namespace
-            state["phase"] = "checks after the run"
-            _check(metrics, transport, clock)
-            return metrics
-        except KeyboardInterrupt as err:
-            what = "SIGTERM" if isinstance(err, Terminated) else "SIGINT (Ctrl-C)"
-            _write_failure(partial, "interrupted", f"interrupted by {what}", state["phase"], children, recorder)
-            raise KeyboardInterrupt(f"interrupted by {what} while {state['phase']}; {_kept(partial)}") from None
-        except LaunchError as err:
-            _write_failure(partial, "failed", str(err), state["phase"], children, recorder,
-                           getattr(err, "metrics", None))
-            raise LaunchError(f"{err}\n{_kept(partial)}") from None
-        except Exception as err:
-            _write_failure(partial, "failed", f"{type(err).__name__}: {err}", state["phase"], children, recorder)
-            raise LaunchError(f"{type(err).__name__}: {err}\n{_kept(partial)}") from err
+    # SIGTERM is a KeyboardInterrupt (supervisor.Terminated) here: the orchestrator installs
+    # that handler once for the whole run (supervisor.sigterm_raises)
+    try:
+        with Supervisor(handle_sigterm=False, sigterm_timeout_s=sigterm_timeout_s,
+                        sigkill_timeout_s=sigkill_timeout_s) as sup:
+            recorder = start(sup, "recorder",
+                             [sys.executable, "-m", "vshp_ros.transport.dds.recorder", "--out",
+                              str(partial / "bag"), "--spec", str(spec_path), "--control", "stdin",
+                              "--report", str(logs / "recorder.json"),
+                              "--flush-s", repr(transport.recorder_flush_s)], Exit.NEVER)
+            for name in spec.node_names:
+                children.append(start(sup, name, node_command(
+                    name, spec_path, logs / f"{name}.json", sync_timeout_s), Exit.AFTER_DONE))
+            (logs / "pids.json").write_text(json.dumps(sup.pids()))
+            sup.wait_ready()
+            ready_s = time.perf_counter() - start_wall
+            t0 = time.time() + (REALTIME_START_DELAY_S if clock == "realtime" else 0.0)
+            run_start = time.perf_counter()
+            for c in children:
+                c.send(f"GO {t0!r}")
+            (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
+            state["phase"] = "running"
+            sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
+                       progress=progress, source=children[0])
+            for c in children:
+                if not c.report().get("completed", False):
+                    raise LaunchError(c.failure("stopped before the end of the run"))
+            if progress is not None and children[0].progress[0] != n_ticks:
+                progress(n_ticks, n_ticks)
+            run_s = time.perf_counter() - run_start
+            state["phase"] = "closing the bag"
+            recorder.request_stop()
+            if recorder.wait(RECORDER_CLOSE_TIMEOUT_S) is None:
+                raise LaunchError(recorder.failure(
+                    f"did not close the bag within {RECORDER_CLOSE_TIMEOUT_S:.0f} s"))
+            if recorder.returncode != 0:
+                raise LaunchError(recorder.failure("failed"))
+        metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+        metrics["transport"]["run_id"] = schedule.run_id
+        metrics["transport"]["namespace"] = schedule.namespace
+        state["phase"] = "checks after the run"
+        _check(metrics, transport, clock)
+        return metrics
+    except KeyboardInterrupt as err:
+        what = "SIGTERM" if isinstance(err, Terminated) else "SIGINT (Ctrl-C)"
+        _attach(err, _failure(partial, "interrupted", f"interrupted by {what}", state["phase"], children, recorder))
+        err.args = (f"interrupted by {what} while {state['phase']}",)
+        raise
+    except LaunchError as err:
+        err.failure = {**_failure(partial, "failed", str(err), state["phase"], children, recorder,
+                                  getattr(err, "metrics", None)), **err.failure}
+        raise
+    except Exception as err:  # a bug: it keeps its type and traceback; the run's state goes with it
+        _attach(err, _failure(partial, "failed", f"{type(err).__name__}: {err}", state["phase"], children,
+                              recorder))
+        raise
 
 
-def _kept(partial: Path) -> str:
-    bag = partial / "bag"
-    if (bag / "metadata.yaml").exists():
-        what = "the closed bag"
-    elif any(bag.glob("*.mcap")):
-        what = f"the bag, not closed (recover it: vshp bag-info --recover {bag})"
-    else:
-        what = "no bag (nothing was recorded)"
-    return f"the run so far ({what}, logs, failure.json) is kept in {partial}/"
+def _attach(err: BaseException, failure: dict[str, Any]) -> None:
+    """Give an exception on its way up what failure.json is to say (the orchestrator writes it)."""
+    with contextlib.suppress(AttributeError, TypeError):  # an exception type that takes no attributes
+        err.failure = failure  # type: ignore[attr-defined]
 
 
 def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
@@ -227,9 +225,10 @@ def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
         raise err
 
 
-def _write_failure(partial: Path, status: str, message: str, phase: str, children: list[ChildProcess],
-                   recorder: ChildProcess | None, metrics: dict[str, Any] | None = None) -> None:
-    """failure.json: what happened, in which phase, each process's exit status and report."""
+def _failure(partial: Path, status: str, message: str, phase: str, children: list[ChildProcess],
+             recorder: ChildProcess | None, metrics: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What failure.json says of a distributed run: what happened, in which phase, each
+    process's exit status and report, the bag's state (the orchestrator writes the file)."""
     procs = {}
     for c in [*children, *([recorder] if recorder else [])]:
         rep = c.report()
@@ -243,8 +242,7 @@ def _write_failure(partial: Path, status: str, message: str, phase: str, childre
             "bag": str(bag), "bag_closed": (bag / "metadata.yaml").exists(), "processes": procs}
     if metrics is not None:
         body["metrics"] = metrics
-    with contextlib.suppress(OSError):
-        (partial / "failure.json").write_text(json.dumps(body, indent=1, default=str))
+    return body
 
 
 def _by_reason(report: dict[str, Any]) -> dict[str, int]:

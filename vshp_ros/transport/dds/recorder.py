@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import Any
 
 from ...bag import BagWriter, stamp_from_cdr
-from ..node_main import _die_with_parent, _status
 from ..schedule import Schedule, trusted_run
+from .node_main import _status
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
 
@@ -44,7 +44,7 @@ RECORDER_LEAD_S = 10.0
 log = logging.getLogger("vshp_ros.recorder")
 
 
-class Recorder:
+class BagRecorder:
     def __init__(self, out: Path, schedule: Schedule, participant: RosParticipant | None = None,
                  batch_s: float = 0.02, flush_s: float = 0.5, clock: str = "realtime"):
 
@@ -163,12 +163,10 @@ def main(argv: list[str] | None = None) -> int:
     else:
         schedule, clock = Schedule.read(Path(args.schedule)), args.clock or "realtime"
     logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)
-    if args.control == "stdin":
-        _die_with_parent()
     if args.nice:
         with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
             os.nice(args.nice)
-    rec = Recorder(Path(args.out), schedule, flush_s=args.flush_s, clock=clock)
+    rec = BagRecorder(Path(args.out), schedule, flush_s=args.flush_s, clock=clock)
 
     def stop(*_a: Any) -> None:
         rec.stop_event.set()

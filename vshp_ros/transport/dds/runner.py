@@ -1,15 +1,10 @@
-"""One node in one process on DDS: its readers and writers, the sync barrier's and the
-realtime timer's primitives, and what it measured (the report that lands in metrics.json).
-
-Every sample taken from a reader is checked before it is queued (nodes/base.py names the
-reasons): its writer must announce this run's id (else "foreign"), its stamp must lie within
-one tick (realtime) or one producer period plus a tick (sync) of the node's time (else
-"future") and not before the staleness window (else "stale"). Admitted samples are queued in
-stamp order, so nothing queues in front of good data; `Node.receive` then rejects NaN, Inf,
-out-of-limit and out-of-order ones (counted and logged at most once a second, the last good
-one kept); `Node.tick` steps with the newest valid inputs and marks stale ones, which makes
-the node take its safe behaviour. Publish->receive latency is the DDS source timestamp of a
-sample against the wall clock when this process takes it.
+"""One node in one process on DDS: its readers and writers (the endpoints), the sync barrier's
+waiting on DDS wait-sets, the realtime timer's primitives, and the DDS-only part of what it
+measured. The rules between the wire and the node (trust, stamp admission, the ordered queue,
+delivery, the inputs' report) are transport/binding.py's, the same for rclpy; this module takes
+samples from readers with their writer's announced run id and hands them there.
+Publish->receive latency is the DDS source timestamp of a sample against the wall clock when
+this process takes it.
 """
 
 from __future__ import annotations
@@ -19,9 +14,8 @@ import logging
 import resource
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from cyclonedds.core import GuardCondition
@@ -29,19 +23,17 @@ from cyclonedds.core import GuardCondition
 from ... import messages as m
 from ...nodes.base import Node, Port
 from ...stats import Samples, summary
-from ..schedule import OwedRule, Schedule, owed_tick_by_rule, stamp_ns_at, trusted_run
+from ..binding import STAMP_TOL_NS, Inbox, Inputs, RealtimeClock, make_clock
+from ..schedule import Schedule
 from ..timeouts import SYNC_INPUT_TIMEOUT_S
 from .participant import RawReader, RawWriter, RosParticipant
 
 log = logging.getLogger("vshp_ros.dds")
 
-#: stamps closer than this count as equal (ticks are 10 ms apart)
-STAMP_TOL_NS = 1000
 #: reader history in sync mode: the barrier must not lose a sample while the node steps
 SYNC_READER_DEPTH = 1000
-#: realtime clock: a stamp may be this much (sim seconds, times the rtf) older than the
-#: staleness window allows, for delivery latency
-REALTIME_LATENCY_MARGIN_S = 0.1
+
+__all__ = ["STAMP_TOL_NS", "NodeRunner", "SyncTimeoutsExceeded"]
 
 
 class SyncTimeoutsExceeded(RuntimeError):
@@ -50,24 +42,17 @@ class SyncTimeoutsExceeded(RuntimeError):
 
 @dataclass
 class InputChannel:
-    port: Port
+    """An input's DDS endpoint: its reader, beside its binding.Inbox."""
+
+    inbox: Inbox
     reader: RawReader
-    upstream: bool | None  # producers before this node / after it / none in the run
-    barrier: bool  # the sync clock waits for it (data QoS with a producer in the run)
-    buffer: deque = field(default_factory=deque)  # (stamp_ns, msg), not yet delivered
-    newest_ns: int = -(1 << 62)  # nothing yet
-    taken: int = 0
     # (producer's place in the dataflow order, topic's place in its publish order) if one
     # node of the run produces it: with the owed stamp, when it comes in the sync sequence
     wake_key: tuple[int, int] | None = None
-    latency_ms: Samples = field(default_factory=Samples)
-    timeouts: int = 0
-    wire: str = ""  # the topic's name on the wire (namespace applied)
-    producer_period: int = 1  # ticks, the longest of its producers in the run (1 if none)
-    foreign: int = 0  # samples from writers outside the run
-    foreign_writers: dict = field(default_factory=dict)  # writer GUID -> announced run id
-    clock_offset_ns: int | None = None  # realtime without a common start: producer's - ours
-    owed_rule: OwedRule = ()  # per producer: (period_ticks, 0 before me / 1 after); schedule.owed_rule
+
+    @property
+    def port(self) -> Port:
+        return self.inbox.port
 
 
 @dataclass
@@ -89,33 +74,27 @@ def _cpu_split() -> dict[str, float]:
 
 
 class NodeRunner:
-    """Binds a Node to a RosParticipant. Call `setup()`, `wait_discovery()`, then a clock of
-    clocks.py drives `barrier()`, `deliver()` and `step()`."""
+    """Binds a Node to a RosParticipant through the binding core (transport/binding.py). Call
+    `setup()`, `wait_discovery()`, then a clock of clocks.py drives `barrier()`, `deliver()`
+    and `step()`."""
 
     def __init__(self, node: Node, schedule: Schedule, clock: str = "sync",
                  participant: RosParticipant | None = None, expect_recorder: bool = False,
                  sync_timeout_s: float = SYNC_INPUT_TIMEOUT_S, max_sync_timeouts: int | None = None):
-        if clock not in ("sync", "realtime"):
-            raise ValueError(f"unknown clock '{clock}'; choose sync or realtime")
+        self.time = make_clock(clock, schedule.tick_s)  # the clock object: owns the node's time
         self.node, self.schedule, self.clock = node, schedule, clock
         node.set_clock(clock)
         self.tick_s = schedule.tick_s
         self.run_id = schedule.run_id
         node_ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
         self.participant = participant or RosParticipant(node.name, node_ns, run_id=self.run_id)
+        self.core = Inputs(node, schedule, self.time)
+        self.core.where = f" (domain {self.participant.domain_id})"
         self.expect_recorder = expect_recorder
         self.sync_timeout_s = sync_timeout_s
         self.max_sync_timeouts = max_sync_timeouts
         self.sync_timeouts = 0
         self.on_warning: Callable[[str], None] | None = None  # each loud warning (sync timeouts)
-        self.now_k = 0  # sync: the tick being worked on
-        self._sync_now_ns = 0  # sync: the newest admitted stamp of a barrier input (or t_now_k)
-        self.t0_mono: float | None = None  # realtime: time.monotonic() of t = 0 (clocks.run_realtime)
-        self.rtf = 1.0
-        #: realtime: every node of the run got the same t0 (the launcher's GO); a node started
-        #: by hand on its own clock (--control none) takes the first message of each input as
-        #: it comes and checks the later ones against its clock plus the offset that showed
-        self.common_start = True
         self.inputs: list[InputChannel] = []
         self._drain_order: list[InputChannel] = []  # set by setup()
         self.outputs: dict[str, OutputChannel] = {}
@@ -135,10 +114,30 @@ class NodeRunner:
         self.on_step: Callable[[int], None] | None = None
         self._armed: set[int] = set()  # id() of the inputs whose reader is attached to the waitset (sync)
 
+    @property
+    def on_warning(self) -> Callable[[str], None] | None:
+        return self._on_warning
+
+    @on_warning.setter
+    def on_warning(self, fn: Callable[[str], None] | None) -> None:
+        self._on_warning = fn
+        self.core.on_warning = fn
+
+    @property
+    def common_start(self) -> bool:
+        """Realtime: every node of the run got the same t0 (the launcher's GO); a node started
+        by hand on its own clock (--control none) takes the first message of each input as it
+        comes and checks the later ones against its clock plus the offset that showed."""
+        return not isinstance(self.time, RealtimeClock) or self.time.common_start
+
+    @common_start.setter
+    def common_start(self, value: bool) -> None:
+        if isinstance(self.time, RealtimeClock):
+            self.time.common_start = value
+
     # -- setup ------------------------------------------------------------------------------
     def setup(self) -> None:
         name = self.node.name
-        in_run = any(s.name == name for s in self.schedule.nodes)
         depth = SYNC_READER_DEPTH if self.clock == "sync" else None
         wire = self.schedule.wire
         # sync: writers keep every sample until each reliable reader (the recorder too) has
@@ -149,24 +148,17 @@ class NodeRunner:
                 wire(port.topic), port.msg_type, port.qos, keep_all=sync,
                 blocking_s=self.sync_timeout_s if sync else None, reliable=True if sync else None))
         for port in self.node.inputs:
-            upstream = self.schedule.is_upstream(name, port.topic) if in_run else None
             # sync: a reader wakes this process only while the barrier waits for it (arm())
             reader = self.participant.reader(wire(port.topic), port.msg_type, port.qos, depth=depth,
-                                             wait=self.clock != "sync")
-            me = self.schedule.spec(name) if in_run else None
-            rule = self.schedule.owed_rule(name, port.topic) if me else ()
-            periods = [p.period_ticks for p in self.schedule.producers(port.topic)]
-            self.inputs.append(InputChannel(port, reader, upstream,
-                                            barrier=upstream is not None and port.qos == "data", owed_rule=rule,
-                                            wire=wire(port.topic), producer_period=max(periods, default=1)))
-            if self.clock != "sync":  # attached for good (see participant.reader)
+                                             wait=not sync)
+            self.inputs.append(InputChannel(self.core.inboxes[port.topic], reader))
+            if not sync:  # attached for good (see participant.reader)
                 self._armed.add(id(self.inputs[-1]))
         # topics another node waits for go out first, those only the recorder reads last
         self._regular_order = self.schedule.publish_order(
             name, [(p.topic, p.msg_type, p.qos) for p in self.node.outputs])
-        # barrier inputs first: the node's time (now_ns) then covers all they hold when the
-        # sporadic inputs' stamps are checked against it
-        self._drain_order = sorted(self.inputs, key=lambda ch: not ch.barrier)
+        by_inbox = {id(ch.inbox): ch for ch in self.inputs}
+        self._drain_order = [by_inbox[id(ib)] for ib in self.core.take_order]
         self._set_wake_keys()
         self.participant.announce()
         self._warm_up()
@@ -175,7 +167,7 @@ class NodeRunner:
         """Each barrier input's wake_key, when one node of the run produces it (see _arm)."""
         for ch in self.inputs:
             producers = self.schedule.producers(ch.port.topic)
-            if ch.barrier and len(producers) == 1:
+            if ch.inbox.barrier and len(producers) == 1:
                 order = self.schedule.publish_order(producers[0].name)
                 if ch.port.topic in order:
                     ch.wake_key = (producers[0].order, order.index(ch.port.topic))
@@ -222,95 +214,28 @@ class NodeRunner:
     def stopping(self) -> bool:
         return self.stop_event.is_set()
 
-    # -- inputs -----------------------------------------------------------------------------
+    # -- inputs: the endpoint's take, then the binding core ------------------------------------
     def drain(self) -> int:
-        """Take every waiting sample; queue (in stamp order) those that pass the checks of
-        `_admit`; how many were taken."""
+        """Take every waiting sample and offer it to the binding core (trust, stamp
+        admission, ordered queue); how many were taken."""
         n = 0
+        offer = self.core.offer
         for ch in self._drain_order:
             samples = ch.reader.take_cdr()
             if not samples:
                 continue
             now_ns = time.time_ns()
-            topic = ch.port.topic
+            reader = ch.reader
             for data, info in samples:
-                run = ch.reader.writer_run(info)
-                if not trusted_run(run, self.run_id):
-                    self._foreign(ch, info, run)
-                    continue
-                try:
-                    msg = m.deserialize(data, ch.port.msg_type)
-                    stamp = m.stamp_ns(msg)
-                except Exception as err:
-                    self.node.reject(topic, "invalid", f"undecodable: {err}")
-                    continue
-                if not self._admit(ch, stamp):
-                    continue
-                buf = ch.buffer
-                if buf and stamp < buf[-1][0]:  # rare: keep the queue in stamp order
-                    i = len(buf)
-                    while i > 0 and buf[i - 1][0] > stamp:
-                        i -= 1
-                    buf.insert(i, (stamp, msg))
-                else:
-                    buf.append((stamp, msg))
-                if stamp > ch.newest_ns:
-                    ch.newest_ns = stamp
-                    if ch.barrier and stamp > self._sync_now_ns:
-                        self._sync_now_ns = stamp
-                ch.latency_ms.append((now_ns - info.source_timestamp) * 1e-6)
-            ch.taken += len(samples)
+                run = reader.writer_run(info)
+                offer(ch.inbox, data, run, reader.writer_guids.get(info.publication_handle, "unknown"),
+                      info.source_timestamp, now_ns)
             n += len(samples)
         return n
 
-    def _foreign(self, ch: InputChannel, info: Any, run: str | None) -> None:
-        ch.foreign += 1
-        guid = ch.reader.writer_guids.get(info.publication_handle, "unknown")
-        first = guid not in ch.foreign_writers
-        if first and len(ch.foreign_writers) < 20:
-            ch.foreign_writers[guid] = run
-        self.node.reject(ch.port.topic, "foreign",
-                         f"writer {guid} announces run {run!r}, this run is {self.run_id!r}")
-        if first and self.on_warning is not None:
-            self.on_warning(f"{self.node.name}: messages on {ch.wire} (domain {self.participant.domain_id}) from a "
-                            f"writer outside this run (writer {guid}, run {run!r}; this run {self.run_id!r}): "
-                            "rejected and counted")
-
     def now_ns(self) -> int:
-        """The node's time for the stamp checks: sync, the newest stamp admitted on a barrier
-        input or the tick being worked on; realtime, the wall clock since t0 times the rtf
-        (without a common start, each input adds the offset its first message showed)."""
-        if self.clock == "sync":
-            return max(self._sync_now_ns, stamp_ns_at(self.now_k, self.tick_s))
-        return 0 if self.t0_mono is None else int((time.monotonic() - self.t0_mono) * self.rtf * 1e9)
-
-    def _admit(self, ch: InputChannel, stamp: int) -> bool:
-        """The stamp rule (nodes.base.stamp_problem): at most one tick (sync: the producer's
-        period plus one tick, as far as the sequence lets a producer run ahead) after the
-        node's time, and not before the staleness window (at least the producer's period
-        plus one tick). Sync: 'stale' counts from the tick the node is at (a node that lags
-        its producers still takes their older messages), 'future' from the newest stamp of
-        its input sequence."""
-        tick_ns = stamp_ns_at(1, self.tick_s)
-        stale_s = self.node.stale_after_s
-        window = None if stale_s is None else max(round(stale_s * 1e9), (ch.producer_period + 1) * tick_ns)
-        if self.clock == "sync":
-            lead = (ch.producer_period + 1) * tick_ns + STAMP_TOL_NS
-        else:
-            lead = tick_ns + STAMP_TOL_NS
-            if window is not None:
-                window += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
-        stale_ref = stamp_ns_at(self.now_k, self.tick_s) if self.clock == "sync" else None
-        now = self.now_ns()
-        if self.clock == "realtime" and not self.common_start:
-            # started by hand: the producer's clock is offset from ours by an unknown start
-            # difference, learnt from its first message (and latency may vary by the margin)
-            if ch.clock_offset_ns is None:
-                ch.clock_offset_ns = stamp - now
-                return True
-            now += ch.clock_offset_ns
-            lead += round(REALTIME_LATENCY_MARGIN_S * self.rtf * 1e9)
-        return self.node.admit_stamp(ch.port.topic, stamp, now, lead, window, stale_ref)
+        """The node's time for the stamp checks (the clock object's, binding.py)."""
+        return self.time.now_ns()
 
     def wait(self, timeout_s: float) -> None:
         """Block until a sample (or a stop request) arrives, at most `timeout_s`."""
@@ -319,21 +244,16 @@ class NodeRunner:
 
     def owed(self, k: int) -> list[tuple[InputChannel, int]]:
         """The barrier inputs and the stamp (ns) each is owed at tick k (schedule.owed_tick_by_rule)."""
-        out = []
-        for ch in self.inputs:
-            if ch.barrier:
-                owed = owed_tick_by_rule(ch.owed_rule, k)
-                if owed is not None:
-                    out.append((ch, stamp_ns_at(owed, self.tick_s)))
-        return out
+        by_inbox = {id(ch.inbox): ch for ch in self.inputs}
+        return [(by_inbox[id(ib)], ns) for ib, ns in self.core.owed(k)]
 
     def barrier(self, k: int) -> bool:
         """Sync clock: wait until every input holds the message its producer owes at tick k
         (with a timeout per tick; a miss is counted, logged, and the node steps anyway)."""
-        self.now_k = k
+        self.time.at(k)
         owed = self.owed(k)
         self.drain()
-        missing = [(ch, ns) for ch, ns in owed if ch.newest_ns < ns - STAMP_TOL_NS]
+        missing = [(ch, ns) for ch, ns in owed if ch.inbox.newest_ns < ns - STAMP_TOL_NS]
         if not missing:
             return True
         start = time.perf_counter()
@@ -344,9 +264,9 @@ class NodeRunner:
             left = deadline - time.perf_counter()
             if left <= 0:
                 for ch, ns in missing:
-                    ch.timeouts += 1
+                    ch.inbox.timeouts += 1
                     self.sync_timeouts += 1
-                    text = (f"{self.node.name}: sync timeout at tick {k}: no {ch.wire} stamped "
+                    text = (f"{self.node.name}: sync timeout at tick {k}: no {ch.inbox.wire} stamped "
                             f"{ns * 1e-9:.3f} s after {self.sync_timeout_s:.1f} s "
                             f"({self.sync_timeouts} so far)")
                     log.warning("%s", text)
@@ -360,7 +280,7 @@ class NodeRunner:
             self.wait(min(left, 0.25))
             self.wakeups += 1
             self.drain()
-            missing = [(ch, ns) for ch, ns in missing if ch.newest_ns < ns - STAMP_TOL_NS]
+            missing = [(ch, ns) for ch, ns in missing if ch.inbox.newest_ns < ns - STAMP_TOL_NS]
         self.wait_s += time.perf_counter() - start
         return not missing
 
@@ -390,23 +310,8 @@ class NodeRunner:
                 armed.discard(id(ch))
 
     def deliver(self, k: int | None) -> None:
-        """Hand buffered samples to Node.receive, oldest first: in sync mode (k given) those
-        stamped <= t_k from producers before this node, < t_k from those after it, all from
-        producers outside the run; in realtime mode (k None) all of them."""
-        t_ns = None if k is None else stamp_ns_at(k, self.tick_s)
-        for ch in self.inputs:
-            buf = ch.buffer
-            if not buf:
-                continue
-            if t_ns is None or ch.upstream is None:
-                cutoff = None
-            elif ch.upstream:
-                cutoff = t_ns + STAMP_TOL_NS
-            else:
-                cutoff = t_ns - STAMP_TOL_NS
-            topic, receive = ch.port.topic, self.node.receive
-            while buf and (cutoff is None or buf[0][0] <= cutoff):
-                receive(topic, buf.popleft()[1])
+        """Hand queued samples to the node (binding.Inputs.deliver: sync k, realtime None)."""
+        self.core.deliver(k)
 
     # -- outputs ----------------------------------------------------------------------------
     def step(self, k: int) -> None:
@@ -444,7 +349,7 @@ class NodeRunner:
             if ch.port.qos != "clock":
                 try:
                     ch.writer.wait_for_acks(timeout_s)
-                except Exception as err:
+                except Exception as err:  # the reader may be gone: the flush is best effort
                     log.debug("%s: wait_for_acks on %s: %s", self.node.name, ch.port.topic, err)
 
     def close(self) -> None:
@@ -458,22 +363,16 @@ class NodeRunner:
             "period_ticks": self.node.period_ticks,
             "step_time_ms": summary(self.node.step_times_ms),
             "sent": {t: ch.writer.sent for t, ch in self.outputs.items()},
-            "taken": {ch.port.topic: ch.taken for ch in self.inputs},
-            "latency_ms": {ch.port.topic: summary(ch.latency_ms) for ch in self.inputs},
-            "rejected": {t: s.rejected for t, s in self.node.stats.items()},
-            "rejected_by_reason": {t: dict(s.by_reason) for t, s in self.node.stats.items() if s.by_reason},
-            "foreign": {ch.port.topic: ch.foreign for ch in self.inputs if ch.foreign},
-            "foreign_writers": {ch.port.topic: ch.foreign_writers for ch in self.inputs if ch.foreign_writers},
-            "run_id": self.run_id, "namespace": self.schedule.namespace,
-            "stale_steps": {t: s.stale_steps for t, s in self.node.stats.items()},
+            **self.core.report(),
             "diagnostics": self.node.diagnostics(),
             "cpu_s": _cpu_s(),
             "cpu": _cpu_split(),
         }
         if self.clock == "sync":
             rep["sync"] = {"waits": self.waits, "wakeups": self.wakeups, "wait_s": self.wait_s,
-                           "timeouts": sum(ch.timeouts for ch in self.inputs),
-                           "timeouts_by_topic": {ch.port.topic: ch.timeouts for ch in self.inputs if ch.timeouts},
+                           "timeouts": sum(ch.inbox.timeouts for ch in self.inputs),
+                           "timeouts_by_topic": {ch.port.topic: ch.inbox.timeouts for ch in self.inputs
+                                                 if ch.inbox.timeouts},
                            "timeout_s": self.sync_timeout_s}
         else:
             rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,

@@ -92,7 +92,9 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
     runtime = {"spec": str(spec_path), "clock": spec.clock, "diagnostics_dir": str(reports)}
     env = child_env()  # the children import vshp_ros as this process does (also from a source checkout)
     start = time.perf_counter()
-    with Supervisor(sigterm_timeout_s=sigterm_timeout_s, sigkill_timeout_s=sigkill_timeout_s) as sup:
+    # SIGTERM: a KeyboardInterrupt (the orchestrator installs that handler once for the run)
+    with Supervisor(handle_sigterm=False, sigterm_timeout_s=sigterm_timeout_s,
+                    sigkill_timeout_s=sigkill_timeout_s) as sup:
         bag = {**runtime, "bag_path": str(partial_dir / "bag")}
         sup.start(RECORDER, command("recorder", None, bag), logs / f"{RECORDER}.log", env)
         for name in reversed(names):  # the plant (time master) last
@@ -125,6 +127,11 @@ def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: fl
         inputs = r.get("inputs", {})
         r["rejected"] = sum(i.get("rejected", 0) for i in inputs.values())
         r["stale_steps"] = sum(i.get("stale_steps", 0) for i in inputs.values())
+        by_reason: dict[str, int] = {}
+        for i in inputs.values():
+            for reason, n in i.get("rejected_by_reason", {}).items():
+                by_reason[reason] = by_reason.get(reason, 0) + n
+        r["rejected_by_reason"] = by_reason
         nodes[name] = r
     transport = {
         "backend": "rclpy", "clock": clock, "processes": len(names) + 1, "ticks": int(round(ticks)),
@@ -133,9 +140,11 @@ def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: fl
         "ticks_wall_s": nodes.get("plant_simulator", {}).get("ticks_wall_s"),
         "simulated_per_wall": (ticks * tick_s / nodes["plant_simulator"]["ticks_wall_s"]
                                if nodes.get("plant_simulator", {}).get("ticks_wall_s") else None),
-        "missed_deadlines": {n: e.get("deadline_misses", 0) for n, e in nodes.items()},
+        "missed_deadlines": {n: e.get("missed_deadlines", 0) for n, e in nodes.items()},
         "sync_timeouts": {n: sum(e.get("sync_timeouts", {}).values()) for n, e in nodes.items()},
         "rejected": {n: e["rejected"] for n, e in nodes.items()},
+        # per node, per reason (nodes/base.py REJECT_REASONS), over its inputs, as on dds
+        "rejected_by_reason": {n: e["rejected_by_reason"] for n, e in nodes.items()},
         "stale_steps": {n: e["stale_steps"] for n, e in nodes.items()},
         "step_time_ms": {n: e.get("step_time_ms") for n, e in nodes.items()},
         "cpu_s": {n: e.get("cpu_s") for n, e in nodes.items()},

@@ -51,7 +51,7 @@ from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
 from ...stats import summary
-from ..schedule import tick_at_ns
+from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
 from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameters, declarations
@@ -167,8 +167,11 @@ class VshpNode(DeclaringNode):
         self.clock_name, self.rtf = spec.clock, spec.rtf
         self.is_plant = name == PLANT
         self.sync = spec.clock == "sync"
+        # the binding core's rules (transport/binding.py) through the stepper; realtime: the
+        # node's time for the stamp checks is the plant's tick (plant) or the newest /clock
+        self._clock_ns = 0
         self.stepper = (SyncStepper(self.core, self.schedule, self.n, self.runtime.timeout_s) if self.sync
-                        else RealtimeStepper(self.core, self.schedule))
+                        else RealtimeStepper(self.core, self.schedule, source=lambda: self._clock_ns, rtf=self.rtf))
         self.interrupted = False
         self.finished = Future()  # main() spins until it is done
         self.error: str | None = None
@@ -210,13 +213,9 @@ class VshpNode(DeclaringNode):
 
     def _receiver(self, topic: str, typename: str):
         def callback(data: bytes) -> None:
-            try:
-                msg = m.deserialize(data, typename)
-            except Exception as err:  # undecodable bytes: count as a rejected input
-                self.core.stats[topic].rejected += 1
-                self.get_logger().warning(f"undecodable message on {topic}: {err}", throttle_duration_sec=1.0)
-                return
-            self.stepper.offer(topic, msg)
+            # trust, decoding, stamp admission and the ordered queue: the binding core's
+            # (an undecodable, future or stale message is rejected there, by Node.reject)
+            self.stepper.offer(topic, data)
             if self.sync:
                 self._advance()
         return callback
@@ -330,7 +329,8 @@ class VshpNode(DeclaringNode):
         wall_period = self.core.tick_s / self.rtf
         while self._k <= self.n and (late := time.monotonic() - (self._t0 + self._k * wall_period)) >= 0:
             if late > wall_period:
-                stepper.stats.deadline_misses += 1
+                stepper.stats.missed_deadlines += 1
+            self._clock_ns = stamp_ns_at(self._k, self.core.tick_s)
             _, outputs = stepper.step(self._k * self.core.tick_s)
             self.publish(outputs)
             self._progress(self._k)
@@ -346,18 +346,19 @@ class VshpNode(DeclaringNode):
         stamp = stamp_from_cdr(data)
         if self.phase != "running" or stamp == DISCOVERY_CLOCK_NS:
             return
+        self._clock_ns = max(self._clock_ns, stamp)
         k = tick_at_ns(stamp, self.core.tick_s)
         k -= k % self.core.period_ticks
         if k <= self._last_k or k > self._last_due():
             return
         if self._last_k >= 0:  # due ticks that passed while this node was busy or /clock dropped
-            self.stepper.stats.deadline_misses += (k - self._last_k) // self.core.period_ticks - 1
+            self.stepper.stats.missed_deadlines += (k - self._last_k) // self.core.period_ticks - 1
         self._last_k = k
         start = time.monotonic()
         _, outputs = self.stepper.step(k * self.core.tick_s)
         self.publish(outputs)
         if time.monotonic() - start > self.core.period_s / self.rtf:
-            self.stepper.stats.deadline_misses += 1
+            self.stepper.stats.missed_deadlines += 1
         if k >= self._last_due():
             self._end()
 
@@ -370,11 +371,12 @@ class VshpNode(DeclaringNode):
         stats = self.stepper.stats
         return {
             **self.core.diagnostics(),
+            **self.stepper.inputs.report(),  # the binding core's report, as a dds node's
             "transport": "rclpy",
             "clock": self.clock_name,
             "steps": stats.steps,
             "sync_timeouts": dict(stats.timeouts),
-            "deadline_misses": stats.deadline_misses,
+            "missed_deadlines": stats.missed_deadlines,
             "step_time_ms": summary(self.core.step_times_ms),
             "interrupted": self.interrupted,
             "cpu_s": time.process_time(),

@@ -14,16 +14,16 @@ import array
 import copy
 import dataclasses
 import logging
-import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from ...config import SHARED, Config, load_scenario
+from ...config import SHARED, Config, load_scenario, read_yaml
+from ...config import flatten as config_flatten
 from ...nodes.registry import entry
-from ...settings.base import SettingsError
+from ...settings.base import SettingsError, build, field_meta, param
 from ...settings.plant import SharedSettings
 from ..timeouts import DISCOVERY_TIMEOUT_S, SYNC_INPUT_TIMEOUT_S
 
@@ -36,47 +36,37 @@ ROS_OWN = ("use_sim_time", "start_type_description_service")
 ROS_OWN_PREFIXES = ("qos_overrides.",)
 
 
+ADAPTER = "vshp_ros rclpy adapter"
+
+
 @dataclasses.dataclass(frozen=True)
 class RuntimeSettings:
-    """How the adapter runs a node (`runtime.*` parameters)."""
+    """How the adapter runs a node (`runtime.*` parameters), declared with param() as every
+    setting is (settings/base.py); the defaults are the adapter's, as ROS 2 declares them."""
 
-    spec: str = ""                     # the run spec (run.json) of `vshp run`: the run, resolved once
-    scenario: str = "load-step-1pct"   # scenario name or .yaml path: events, controller, duration
-    clock: str = "sync"                # sync: the plant is the time master; realtime: timers
-    rtf: float = 1.0                   # realtime: real-time factor of the plant's wall timer
-    duration_s: float = 0.0            # simulated time; <= 0: the scenario's
-    timeout_s: float = SYNC_INPUT_TIMEOUT_S       # sync: longest wait for owed inputs before stepping anyway
-    discovery_timeout_s: float = DISCOVERY_TIMEOUT_S  # plant: longest wait for the other nodes to appear
-    config_dir: str = ""               # other nodes' sections; "": the installed config/
-    diagnostics_dir: str = ""          # write <node>.json there at exit ("" = don't)
-    expect_recorder: bool = False      # plant: also wait for a recorder on every topic
-    bag_path: str = ""                 # recorder: the bag folder to write
-    progress: bool = False             # plant: print "VSHP_PROGRESS k n" lines on stdout
-
-    def __post_init__(self) -> None:
-        if self.clock not in ("sync", "realtime"):
-            raise SettingsError(f"{RUNTIME}.clock", f"{self.clock!r} is not one of sync, realtime", ORIGIN)
-        for name in ("rtf", "timeout_s", "discovery_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise SettingsError(f"{RUNTIME}.{name}", f"must be > 0, got {getattr(self, name)}", ORIGIN)
-
-
-#: what each runtime.* parameter means, for `ros2 param describe`
-RUNTIME_DOCS = {
-    "spec": ("the run spec `vshp run` writes (RUN/run.json): parameters, scenario, clock, ticks, schedule; "
-             "when set, scenario, clock, rtf, duration_s and config_dir are not read", "-"),
-    "scenario": ("scenario name in config/scenarios or a scenario .yaml path: events, controller, duration", "-"),
-    "clock": ("sync: every node steps once its owed inputs are in (lockstep numbers); realtime: wall clock", "-"),
-    "rtf": ("realtime clock: real-time factor of the plant's wall timer", "-"),
-    "duration_s": ("simulated time; <= 0: the scenario's", "s"),
-    "timeout_s": ("sync: longest wait for an owed input before stepping anyway (counted)", "s"),
-    "discovery_timeout_s": ("plant: longest wait for every reader and writer of the run", "s"),
-    "config_dir": ("folder of the other nodes' parameter files; empty: the installed config/", "-"),
-    "diagnostics_dir": ("write <node>.json (step times, rejected inputs, timeouts) there at exit; empty: don't", "-"),
-    "expect_recorder": ("plant: also wait for a recorder subscribing to every topic", "-"),
-    "bag_path": ("recorder: the bag folder to write", "-"),
-    "progress": ("plant: print 'VSHP_PROGRESS k n' lines on stdout", "-"),
-}
+    spec: str = param("the run spec `vshp run` writes (RUN/run.json): parameters, scenario, clock, ticks, "
+                      "schedule; when set, scenario, clock, rtf, duration_s and config_dir are not read",
+                      unit="-", source=ADAPTER, default="")
+    scenario: str = param("scenario name in config/scenarios or a scenario .yaml path: events, controller, "
+                          "duration", unit="-", source=ADAPTER, default="load-step-1pct")
+    clock: str = param("sync: every node steps once its owed inputs are in (lockstep numbers); realtime: "
+                       "wall clock", unit="-", source=ADAPTER, choices=("sync", "realtime"), default="sync")
+    rtf: float = param("realtime clock: real-time factor of the plant's wall timer", unit="-", source=ADAPTER,
+                       lo=0, lo_open=True, default=1.0)
+    duration_s: float = param("simulated time; <= 0: the scenario's", unit="s", source=ADAPTER, default=0.0)
+    timeout_s: float = param("sync: longest wait for an owed input before stepping anyway (counted)", unit="s",
+                             source=ADAPTER, lo=0, lo_open=True, default=SYNC_INPUT_TIMEOUT_S)
+    discovery_timeout_s: float = param("plant: longest wait for every reader and writer of the run", unit="s",
+                                       source=ADAPTER, lo=0, lo_open=True, default=DISCOVERY_TIMEOUT_S)
+    config_dir: str = param("folder of the other nodes' parameter files; empty: the installed config/",
+                            unit="-", source=ADAPTER, default="")
+    diagnostics_dir: str = param("write <node>.json (step times, rejected inputs, timeouts) there at exit; "
+                                 "empty: don't", unit="-", source=ADAPTER, default="")
+    expect_recorder: bool = param("plant: also wait for a recorder subscribing to every topic", unit="-",
+                                  source=ADAPTER, default=False)
+    bag_path: str = param("recorder: the bag folder to write", unit="-", source=ADAPTER, default="")
+    progress: bool = param("plant: print 'VSHP_PROGRESS k n' lines on stdout", unit="-", source=ADAPTER,
+                           default=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,20 +98,6 @@ class Declaration:
         return "; ".join(parts)
 
 
-def _field_meta(cls: type, prefix: str = "") -> dict[str, Mapping[str, Any]]:
-    """dotted parameter name -> the param() metadata of its settings field (nested groups
-    flattened; entries of dict-typed fields have no metadata of their own)."""
-    out: dict[str, Mapping[str, Any]] = {}
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        key = f"{prefix}.{f.name}" if prefix else f.name
-        if dataclasses.is_dataclass(hints[f.name]):
-            out.update(_field_meta(hints[f.name], key))
-        else:
-            out[key] = f.metadata
-    return out
-
-
 def declarations(node_name: str, base: Config) -> list[Declaration]:
     """Every parameter `node_name` declares: its shared (`/**`) and own sections' values in
     `base` as defaults (a --params-file override wins), documented from the settings classes
@@ -131,18 +107,19 @@ def declarations(node_name: str, base: Config) -> list[Declaration]:
     if node_name in base.sections:
         sections.append((node_name, entry(node_name).settings_class()))
     for section, cls in sections:
-        meta = _field_meta(cls)
+        meta = field_meta(cls)
         for name, value in flatten(base.sections.get(section, {})).items():
-            field_meta = meta.get(name) or next((v for k, v in meta.items() if name.startswith(k + ".")), {})
+            fm = meta.get(name) or next((v for k, v in meta.items() if name.startswith(k + ".")), {})
             numeric = isinstance(value, int | float) and not isinstance(value, bool)
             out.append(Declaration(
-                name, value, field_meta.get("doc", ""), field_meta.get("unit", ""), field_meta.get("source", ""),
-                field_meta.get("lo") if numeric else None, field_meta.get("hi") if numeric else None,
-                bool(field_meta.get("lo_open")), field_meta.get("choices") if isinstance(value, str) else None))
+                name, value, fm.get("doc", ""), fm.get("unit", ""), fm.get("source", ""),
+                fm.get("lo") if numeric else None, fm.get("hi") if numeric else None,
+                bool(fm.get("lo_open")), fm.get("choices") if isinstance(value, str) else None))
     for f in dataclasses.fields(RuntimeSettings):
-        doc, unit = RUNTIME_DOCS[f.name]
-        out.append(Declaration(f"{RUNTIME}.{f.name}", f.default, doc, unit, "vshp_ros rclpy adapter",
-                               choices=("sync", "realtime") if f.name == "clock" else None))
+        meta = f.metadata
+        unit = meta.get("unit", "")
+        out.append(Declaration(f"{RUNTIME}.{f.name}", f.default, meta["doc"], unit,
+                               meta["source"], choices=meta.get("choices")))
     return out
 
 
@@ -164,22 +141,15 @@ def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
         if not ok:
             raise SettingsError(f"{RUNTIME}.{name}", f"expected a {type(default).__name__}, got {value!r}", ORIGIN)
         out[name] = value
-    return RuntimeSettings(**out)
+    full = {f.name: out.get(f.name, f.default) for f in fields.values()}
+    return build(RuntimeSettings, full, RUNTIME, lambda _key: ORIGIN)  # ranges and choices, as every setting
 
 
 # -- flattening --------------------------------------------------------------------------------
 def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested parameters -> {dotted name: value}, as rcl names the parameters of a YAML file."""
-    out: dict[str, Any] = {}
-    for key, value in tree.items():
-        name = f"{prefix}.{key}" if prefix else str(key)
-        if isinstance(value, Mapping):
-            if not value:
-                raise SettingsError(name, "an empty group cannot be a ROS 2 parameter")
-            out.update(flatten(value, name))
-        else:
-            out[name] = value
-    return out
+    """Nested parameters -> {dotted name: value} (config.flatten; an empty group fails: rcl
+    has no parameter for it)."""
+    return config_flatten(tree, prefix, empty_groups=False)
 
 
 def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
@@ -233,7 +203,7 @@ def parameters_from_files(files: Iterable[Path | str], node_name: str) -> dict[s
     file wins): the matching sections' ros__parameters, flattened."""
     params: dict[str, Any] = {}
     for path in files:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data = read_yaml(Path(path)) or {}  # YAML 1.2 numbers, as config/ is read
         for section, body in data.items():
             if _matches(str(section), node_name):
                 params.update(flatten((body or {}).get("ros__parameters") or {}))
@@ -292,14 +262,9 @@ def config_from_parameters(node_name: str, params: Mapping[str, Any], base: Conf
 
 # -- the other way: files for ros2 launch and ros2 run ---------------------------------------------
 def section_of(cfg: Config, key: str) -> tuple[str, str]:
-    """(section, parameter name in it) of a dotted override key such as `vsg.droop` (shared)
-    or `mpc_controller.solver.name` (the node's own)."""
-    first, _, rest = key.partition(".")
-    if first in cfg.sections.get(SHARED, {}):
-        return SHARED, key
-    if first in cfg.sections and first != SHARED and rest:
-        return first, rest
-    raise SettingsError(key, f"unknown parameter group '{first}'")
+    """(section, parameter name in it) of a dotted override key (Config.locate)."""
+    section, parts = cfg.locate(key)
+    return section, ".".join(parts)
 
 
 def overrides_document(cfg: Config, overrides: Mapping[str, Any]) -> dict[str, Any]:

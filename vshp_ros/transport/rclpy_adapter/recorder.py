@@ -32,7 +32,7 @@ NAME = "vshp_recorder"
 DEPTH = {"data": 1000, "clock": 100, "latched": 10}
 
 
-class Recorder(RosNode):
+class BagRecorderNode(RosNode):
     def __init__(self) -> None:
         super().__init__(NAME, automatically_declare_parameters_from_overrides=True)
         params = parameters_of(self)
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init(args=sys.argv if argv is None else argv)
     node = None
     try:
-        node = Recorder()
+        node = BagRecorderNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin_until_future_complete(node.finished)

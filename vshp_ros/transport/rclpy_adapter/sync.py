@@ -8,22 +8,23 @@ published at its last due tick <= k if the producer comes earlier in the dataflo
 (`limit`), so the numbers equal the in-process lockstep run. Sporadic ("latched") topics such
 as /vshp/plant/events are never waited for.
 
-`SyncStepper` buffers what arrives and steps the node through its due ticks as soon as what
-it is owed is there, or when it has waited `timeout_s` (the miss is counted per topic).
-`RealtimeStepper` hands the node the newest messages and steps when told to.
+`SyncStepper` offers what arrives to the binding core (transport/binding.py: stamp admission,
+the ordered queue, delivery; the same rules as the dds transport) and steps the node through
+its due ticks as soon as what it is owed is there, or when it has waited `timeout_s` (the miss
+is counted per topic). `RealtimeStepper` hands the node the newest messages and steps when told to.
 """
 
 from __future__ import annotations
 
 import time
-from collections import defaultdict, deque
-from collections.abc import Callable, Mapping
+from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from ... import messages as m
 from ...nodes.base import Node
-from ..schedule import Schedule, owed_tick_by_rule, tick_at_ns
+from ..binding import STAMP_TOL_NS, Inputs, RealtimeClock, SyncClock
+from ..schedule import Schedule, owed_tick_by_rule, stamp_ns_at
 
 Clock = Callable[[], float]
 
@@ -59,30 +60,33 @@ def final_ticks(schedule: Schedule, n: int) -> dict[str, int]:
 class StepperStats:
     steps: int = 0
     timeouts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
-    deadline_misses: int = 0
+    missed_deadlines: int = 0
     wait_s: float = 0.0
 
 
-class _Buffered:
-    def __init__(self, node: Node, schedule: Schedule):
+class _Bound:
+    """A node behind the binding core (transport/binding.Inputs): what arrives is offered
+    there (trust, decoding, stamp admission, ordered queue) and delivered from there."""
+
+    def __init__(self, node: Node, schedule: Schedule, time_: Any):
         self.node, self.schedule = node, schedule
-        self.buffer: dict[str, deque[tuple[int, Any]]] = {p.topic: deque() for p in node.inputs}
-        self.newest_tick: dict[str, int] = {}
+        self.time = time_
+        # rclpy hands a subscription no writer identity (no USER_DATA, no publisher GID per
+        # message): its nodes trust their domain and namespace, as every rclpy node does
+        # (schedule.trusted_run with run id "")
+        self.inputs = Inputs(node, schedule, time_, run_id="")
         self.stats = StepperStats()
 
-    def offer(self, topic: str, msg: Any) -> None:
-        """A message arrived on input `topic` (valid or not: the node judges it when stepping)."""
-        if topic not in self.buffer:
-            return
-        k = tick_at_ns(m.stamp_ns(msg), self.schedule.tick_s)
-        self.buffer[topic].append((k, msg))
-        self.newest_tick[topic] = max(self.newest_tick.get(topic, k), k)
+    @property
+    def buffer(self) -> dict[str, Any]:
+        """topic -> the queue of admitted, undelivered (stamp_ns, msg) of each input."""
+        return {t: ib.buffer for t, ib in self.inputs.inboxes.items()}
 
-    def _deliver(self, limits: Mapping[str, int | None]) -> None:
-        for topic, queue in self.buffer.items():
-            limit = limits.get(topic)
-            while queue and (limit is None or queue[0][0] <= limit):
-                self.node.receive(topic, queue.popleft()[1])
+    def offer(self, topic: str, data: bytes | Any) -> bool:
+        """A message arrived on input `topic` (CDR bytes, or a decoded message); whether the
+        binding core admitted it (a refusal is counted by reason, Node.reject)."""
+        inbox = self.inputs.inboxes.get(topic)
+        return False if inbox is None else self.inputs.offer(inbox, data, trusted=True)
 
     def _tick(self, k: int) -> dict[str, Any]:
         out = self.node.tick(k * self.schedule.tick_s)
@@ -90,15 +94,15 @@ class _Buffered:
         return out
 
 
-class SyncStepper(_Buffered):
+class SyncStepper(_Bound):
     """Steps one node through its due ticks 0..n under the sync clock."""
 
     def __init__(self, node: Node, schedule: Schedule, n: int, timeout_s: float, clock: Clock = time.monotonic):
-        super().__init__(node, schedule)
+        super().__init__(node, schedule, SyncClock(schedule.tick_s))
         self.due = list(range(0, n + 1, schedule.spec(node.name).period_ticks))
         self.timeout_s, self.clock = timeout_s, clock
         #: per input, how it is owed (precomputed: `missing` runs on every message)
-        self._rules = {t: schedule.owed_rule(node.name, t, OWED_QOS) for t in self.buffer}
+        self._rules = {t: schedule.owed_rule(node.name, t, OWED_QOS) for t in self.inputs.inboxes}
         self._next = 0
         self._wait_start: float | None = None
 
@@ -113,9 +117,10 @@ class SyncStepper(_Buffered):
     def missing(self, k: int) -> list[str]:
         """Inputs whose owed message for tick k has not arrived."""
         out = []
+        tick_s = self.schedule.tick_s
         for topic, rule in self._rules.items():
             j = owed_tick_by_rule(rule, k)
-            if j is not None and self.newest_tick.get(topic, -1) < j:
+            if j is not None and self.inputs.inboxes[topic].newest_ns < stamp_ns_at(j, tick_s) - STAMP_TOL_NS:
                 out.append(topic)
         return out
 
@@ -125,15 +130,17 @@ class SyncStepper(_Buffered):
         if self._wait_start is None:
             self._wait_start = self.clock()
 
-    def offer(self, topic: str, msg: Any) -> None:
-        super().offer(topic, msg)
+    def offer(self, topic: str, data: bytes | Any) -> bool:
+        ok = super().offer(topic, data)
         self.start_waiting()
+        return ok
 
     def poll(self) -> list[tuple[int, dict[str, Any]]]:
         """Step every due tick whose inputs are complete (or timed out); their outputs."""
         stepped = []
         while not self.done:
             k = self.due[self._next]
+            self.time.at(k)
             missing = self.missing(k)
             if missing:
                 if self._wait_start is None or self.clock() - self._wait_start < self.timeout_s:
@@ -142,11 +149,13 @@ class SyncStepper(_Buffered):
                     self.stats.timeouts[topic] += 1
             if self._wait_start is not None:
                 self.stats.wait_s += self.clock() - self._wait_start
-            self._deliver({t: limit(self.schedule, self.node.name, t, k) for t in self.buffer})
+            self.inputs.deliver(k)
             stepped.append((k, self._tick(k)))
             self._next += 1
+            if not self.done:
+                self.time.at(self.due[self._next])
             # messages already queued for later ticks mean upstream is at work: time the wait
-            self._wait_start = self.clock() if any(self.buffer.values()) else None
+            self._wait_start = self.clock() if any(ib.buffer for ib in self.inputs.inboxes.values()) else None
         return stepped
 
     def seconds_to_timeout(self) -> float | None:
@@ -155,10 +164,16 @@ class SyncStepper(_Buffered):
         return max(0.0, self.timeout_s - (self.clock() - self._wait_start))
 
 
-class RealtimeStepper(_Buffered):
-    """Realtime clock: the node steps when its timer fires, with the newest messages."""
+class RealtimeStepper(_Bound):
+    """Realtime clock: the node steps when its timer fires, with the newest messages. Its
+    time for the stamp checks is `source()` (ns; the rclpy node gives the newest /clock, the
+    plant its own tick); without one, each input's first message sets its offset."""
+
+    def __init__(self, node: Node, schedule: Schedule, source: Callable[[], int] | None = None, rtf: float = 1.0):
+        rt = RealtimeClock(schedule.tick_s, rtf, common_start=source is not None, source=source)
+        super().__init__(node, schedule, rt)
 
     def step(self, t: float) -> tuple[int, dict[str, Any]]:
         k = round(t / self.schedule.tick_s)
-        self._deliver({})
+        self.inputs.deliver(None)
         return k, self._tick(k)
