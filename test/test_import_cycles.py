@@ -6,7 +6,10 @@ from __future__ import annotations
 
 import sys
 
-import grimp
+import pytest
+
+# (imported in the tests: the ROS venv has no grimp, and its launch_testing plugin imports
+# every test module; the pip job has it with import-linter, which test_architecture requires)
 
 
 def cycles(graph) -> list[list[str]]:
@@ -46,10 +49,12 @@ def cycles(graph) -> list[list[str]]:
 
 
 def test_no_module_imports_itself_through_others():
+    grimp = pytest.importorskip("grimp")
     assert cycles(grimp.build_graph("vshp_ros")) == []
 
 
 def test_the_check_finds_a_cycle():
+    grimp = pytest.importorskip("grimp")
     graph = grimp.ImportGraph()
     for a, b in (("p.a", "p.b"), ("p.b", "p.c"), ("p.c", "p.a"), ("p.c", "p.d")):
         graph.add_import(importer=a, imported=b)
