@@ -10,6 +10,8 @@ Arguments:
   duration  simulated seconds; 0 = the scenario's                     default 0
   record    true: also `ros2 bag record -s mcap` of /vshp/* and /clock  default false
   bag       output folder of the recording                             default vshp_bag_<scenario>
+  secure    true: SROS2, every node (and the recording) in its own enclave, Enforce  default false
+  keystore  with secure: the keystore, created if missing   default ~/.local/share/vshp_ros/keystore-domain-<id>
 
 Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` section and its
 own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
@@ -39,6 +41,10 @@ ARGUMENTS = {
     "duration": ("0", "simulated seconds; 0 = the scenario's duration"),
     "record": ("false", "true: ros2 bag record -s mcap of /vshp/* and /clock"),
     "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
+    "secure": ("false", "true: SROS2 (DDS Security): one enclave per node and one for the recording, "
+                        "least-privilege permissions from the nodes' ports, Enforce"),
+    "keystore": ("", "with secure:=true: the SROS2 keystore, created if missing "
+                     "(default: per user and ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)"),
 }
 RECORD_REGEX = r"^/vshp/.*|^/clock$"
 # on a loaded machine six Python processes need more than launch's default 5 s to exit after
@@ -50,6 +56,7 @@ def _setup(context, *_args, **_kwargs):
     # vshp_ros is imported here, not at the top, so the file stays loadable for inspection
     from vshp_ros.config import load_scenario
     from vshp_ros.nodes.registry import node_names
+    from vshp_ros.transport.rclpy_adapter import security
     from vshp_ros.transport.rclpy_adapter.params import write_scenario_overrides
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
@@ -67,13 +74,27 @@ def _setup(context, *_args, **_kwargs):
         "runtime.duration_s": float(arg["duration"]),
         "runtime.config_dir": str(config),
     }
+    names = node_names(load_scenario(scenario))
+    secure = arg["secure"].lower() in ("true", "1", "yes")
+    env: dict[str, str] = {}
+    if secure:  # a bad domain, keystore or a missing sros2 stops the launch here, before any process
+        keystore = security.check_secure(Path(arg["keystore"]) if arg["keystore"] else None)
+        security.prepare_keystore(keystore, names, None, Path(overrides).parent / "security_policy.xml")
+        env = security.secure_env(keystore)
+
+    def enclave(name: str) -> dict:
+        if not secure:
+            return {}
+        return {"ros_arguments": ["--enclave", security.enclave_of(name)], "additional_env": env}
+
     actions = []
-    for name in node_names(load_scenario(scenario)):
+    for name in names:
         params = dict(runtime)
         if name == "plant_simulator":
             params["runtime.expect_recorder"] = record
         node = Node(package="vshp_ros", executable=name, name=name, output="screen",
-                    parameters=[*files, str(overrides), params], sigterm_timeout=SIGTERM_TIMEOUT_S)
+                    parameters=[*files, str(overrides), params], sigterm_timeout=SIGTERM_TIMEOUT_S,
+                    **enclave(name))
         actions.append(node)
         if name == "plant_simulator":
             actions.append(RegisterEventHandler(OnProcessExit(
@@ -83,7 +104,10 @@ def _setup(context, *_args, **_kwargs):
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
         actions.insert(0, ExecuteProcess(
             cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
-            output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S))
+            output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
+            # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
+            additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER)}
+            if secure else None))
     return actions
 
 

@@ -60,7 +60,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out or f"runs/{args.scenario}")
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
-                         plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace)
+                         plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace,
+                         secure=args.secure, keystore=Path(args.keystore) if args.keystore else None)
     planned = plan(request)  # every input checked; nothing written yet
     with ProgressBar(f"{args.scenario} ({args.backend})") if not args.quiet else _NoProgress() as progress:
         result = execute(planned, progress if not args.quiet else None)
@@ -106,6 +107,15 @@ def cmd_params(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_security(args: argparse.Namespace) -> int:
+    from .nodes.registry import node_names
+    from .transport.rclpy_adapter.security import policy_xml
+
+    names = node_names(load_scenario(args.scenario))
+    print(policy_xml(names, args.namespace), end="")
+    return EXIT_OK
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="vshp", description=__doc__)
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
@@ -129,6 +139,12 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
     r.add_argument("--namespace", metavar="NS",
                    help="dds: put the run's topics under /NS/... instead of /vshp/... (README 'Faults and isolation')")
+    r.add_argument("--secure", action="store_true",
+                   help="rclpy: SROS2 (DDS Security), one enclave per process, least-privilege permissions "
+                        "from the nodes' ports, Enforce (README 'Security')")
+    r.add_argument("--keystore", metavar="DIR",
+                   help="with --secure: the SROS2 keystore, created if missing (default: one per user and "
+                        "ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)
@@ -144,6 +160,14 @@ def parser() -> argparse.ArgumentParser:
                    help="first rebuild a bag whose recording was not closed (no metadata.yaml: the recorder "
                         "was killed); the original is kept as BAG.unclosed/")
     b.set_defaults(func=cmd_bag_info)
+
+    se = sub.add_parser("security", help="SROS2: print the permission policy of a run (`vshp security policy`)")
+    se_sub = se.add_subparsers(dest="security_command", required=True)
+    sp = se_sub.add_parser("policy", help="print the least-privilege SROS2 policy generated from the nodes' ports")
+    sp.add_argument("scenario", nargs="?", default="load-step-1pct",
+                    help="the scenario whose nodes get enclaves (default load-step-1pct)")
+    sp.add_argument("--namespace", metavar="NS", help="the run's namespace (default /vshp)")
+    sp.set_defaults(func=cmd_security)
 
     pa = sub.add_parser("params", help="list every parameter with unit, source and meaning")
     pa.add_argument("node", nargs="?", help="only this node's section")

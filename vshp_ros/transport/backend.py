@@ -52,6 +52,8 @@ class RunRequest:
     plots: bool = True
     realtime_factor: float = 1.0
     namespace: str | None = None  # distributed runs: topics under /NS/... instead of /vshp/...
+    secure: bool = False  # rclpy: SROS2, every process in its enclave, Enforce (rclpy_adapter/security.py)
+    keystore: Path | None = None  # with secure: the keystore (default: security.default_keystore)
 
 
 @dataclass
@@ -95,6 +97,9 @@ def _check_clock(backend: Backend, request: RunRequest) -> None:
     if request.clock not in backend.clocks:
         raise InputError(f"--clock {request.clock}: the {backend.name} backend runs "
                          f"{' or '.join(backend.clocks)}")
+    if (request.secure or request.keystore) and backend.name != "rclpy":
+        raise InputError(f"--secure: the {backend.name} backend cannot run secured: the pip cyclonedds has no DDS "
+                         "Security plugins (README 'Security'); use --backend rclpy --secure on ROS 2 Jazzy")
 
 
 # -- inproc ------------------------------------------------------------------------------------
@@ -237,6 +242,12 @@ class RclpyBackend:
         problem = missing_ros()
         if problem:
             raise InputError(f"--backend rclpy: {problem}")
+        if request.keystore and not request.secure:
+            raise InputError("--keystore goes with --secure")
+        if request.secure:
+            from .rclpy_adapter.security import check_secure
+
+            check_secure(request.keystore)
 
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
         from .rclpy_adapter.launcher import run_distributed

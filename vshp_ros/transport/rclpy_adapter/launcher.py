@@ -27,6 +27,7 @@ from typing import Any
 from ...nodes.registry import node_names
 from ..supervisor import ChildProcess, Supervisor, child_env
 from ..timeouts import FINISH_GRACE_S, SIGKILL_TIMEOUT_S, SIGTERM_TIMEOUT_S, run_limit_s
+from . import security
 
 PLANT = "plant_simulator"
 RECORDER = "vshp_recorder"
@@ -52,8 +53,8 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
-    """The command that runs node `name` (or the recorder) with rclpy."""
+def command(name: str, params_file: Path, runtime: dict[str, Any], enclave: str | None = None) -> list[str]:
+    """The command that runs node `name` (or the recorder) with rclpy; in `enclave` (SROS2) if given."""
     # realtime: every node's ROS clock follows the plant's /clock (use_sim_time), as ROS users
     # expect. sync: the nodes step on message stamps and never read their ROS clock, and
     # use_sim_time would add one /clock delivery per node and tick (a fifth of the run's
@@ -61,6 +62,8 @@ def command(name: str, params_file: Path, runtime: dict[str, Any]) -> list[str]:
     use_sim_time = runtime.get("clock", "sync") == "realtime"
     cmd = [sys.executable, "-m", "vshp_ros.transport.rclpy_entry", name, "--ros-args",
            "--params-file", str(params_file), "-p", f"use_sim_time:={_fmt(use_sim_time)}"]
+    if enclave:
+        cmd += ["--enclave", enclave]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd
@@ -88,17 +91,31 @@ def run_distributed(request: Any, scenario: Any, cfg: Any, duration_s: float, pa
     runtime = {"scenario": request.scenario, "clock": request.clock, "rtf": rtf,
                "duration_s": float(duration_s), "config_dir": str(conf), "diagnostics_dir": str(reports)}
     env = child_env()  # the children import vshp_ros as this process does (also from a source checkout)
+    enclave = _secure(request, names, conf, env)
     start = time.perf_counter()
     with Supervisor(sigterm_timeout_s=sigterm_timeout_s, sigkill_timeout_s=sigkill_timeout_s) as sup:
         bag = {**runtime, "bag_path": str(partial_dir / "bag")}
-        sup.start(RECORDER, command("recorder", params, bag), logs / f"{RECORDER}.log", env)
+        sup.start(RECORDER, command("recorder", params, bag, enclave(security.RECORDER)), logs / f"{RECORDER}.log",
+                  env)
         for name in reversed(names):  # the plant (time master) last
             extra = {"expect_recorder": True, "progress": progress is not None} if name == PLANT else {}
-            sup.start(name, command(name, params, {**runtime, **extra}), logs / f"{name}.log", env,
+            sup.start(name, command(name, params, {**runtime, **extra}, enclave(name)), logs / f"{name}.log", env,
                       protocol=name == PLANT)
         follow(sup, sup[PLANT], progress, run_limit_s(request.clock, duration_s, rtf))
         wall = time.perf_counter() - start
     return _metrics(names, reports, request.clock, wall, duration_s / cfg_tick(cfg), cfg_tick(cfg))
+
+
+def _secure(request: Any, names: list[str], conf: Path, env: dict[str, str]) -> Callable[[str], str | None]:
+    """For `--secure`: the keystore made ready (its permissions from the policy written to
+    conf/security_policy.xml), the security variables added to `env`; the enclave of each
+    process (None for every process of an unsecured run)."""
+    if not getattr(request, "secure", False):
+        return lambda _name: None
+    keystore = security.check_secure(getattr(request, "keystore", None), env)
+    security.prepare_keystore(keystore, names, None, conf / "security_policy.xml", env)
+    env.update(security.secure_env(keystore))
+    return security.enclave_of
 
 
 def follow(sup: Supervisor, plant: ChildProcess, progress: Callable[[int, int], None] | None,

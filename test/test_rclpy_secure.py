@@ -1,0 +1,208 @@
+"""Secured runs (SROS2, DDS Security in Enforce mode) on a ROS 2 Jazzy machine with sros2
+(skipped elsewhere; the ROS job of .ci/run runs it). The policy itself is checked without ROS
+in test_security_policy.py.
+
+- a secured sync run equals lockstep; a secured realtime run tracks it;
+- an unsecured process that publishes hostile setpoints and converter commands is heard by an
+  unsecured run (the control experiment) and changes nothing in a secured one, where no node
+  even receives it;
+- a process in the PLL's enclave cannot create a /vshp/setpoints publisher;
+- `ros2 bag record` in the recorder's enclave (the launch file's record:=true) records every topic;
+- a keystore made for another domain is exit 2 with one line, before anything starts.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rclpy")
+pytest.importorskip("vshp_msgs")
+pytest.importorskip("sros2")
+
+from vshp_ros.config import load_scenario
+from vshp_ros.nodes.registry import node_names
+from vshp_ros.orchestrator import RunRequest, run
+from vshp_ros.tracking import compare
+from vshp_ros.transport.rclpy_adapter import security
+from vshp_ros.transport.supervisor import child_env
+
+HERE = Path(__file__).resolve().parent
+SCENARIO = "load-step-1pct"
+SKIP = {"mpc_solve_ms"}  # wall-clock timing
+
+
+@pytest.fixture(scope="module")
+def keystore():
+    if security.domain_id() > security.MAX_SECURE_DOMAIN_ID:
+        pytest.skip(f"ROS_DOMAIN_ID {security.domain_id()} cannot be secured (0-230 only)")
+    with tempfile.TemporaryDirectory(prefix="vshp_keystore_") as tmp:
+        path = Path(tmp) / "ks"
+        names = node_names(load_scenario(SCENARIO))
+        security.prepare_keystore(path, names, None, Path(tmp) / "policy.xml")
+        yield path
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _differences(a: Path, b: Path) -> list[str]:
+    """Columns in which two timeseries.csv differ (beyond 1e-9), with the first time."""
+    ra, rb = _rows(a), _rows(b)
+    if len(ra) != len(rb):
+        return [f"{len(ra)} rows against {len(rb)}"]
+    out = []
+    for col in ra[0]:
+        if col in SKIP:
+            continue
+        for x, y in zip(ra, rb, strict=True):
+            try:
+                same = abs(float(x[col]) - float(y[col])) <= 1e-9
+            except ValueError:
+                same = x[col] == y[col]
+            if not same:
+                out.append(f"{col} at t = {x['t']}")
+                break
+    return out
+
+
+def _rejected(metrics_path: Path) -> int:
+    metrics = json.loads(metrics_path.read_text())
+    return sum(e.get("rejected", 0) or 0 for e in metrics["nodes"].values())
+
+
+def _logs_say_enclave(out: Path) -> dict[str, str]:
+    found = {}
+    for log in (out / "logs").glob("*.log"):
+        for line in log.read_text(errors="replace").splitlines():
+            if "Found security directory" in line:
+                found[log.stem] = line.rsplit("enclaves", 1)[-1].strip()
+    return found
+
+
+def test_a_secured_sync_run_equals_lockstep(tmp_path, keystore):
+    common = dict(scenario=SCENARIO, duration_s=2.0, plots=False)
+    run(RunRequest(out=tmp_path / "lock", **common))
+    run(RunRequest(out=tmp_path / "sec", backend="rclpy", clock="sync", secure=True, keystore=keystore, **common))
+    assert _differences(tmp_path / "lock" / "timeseries.csv", tmp_path / "sec" / "timeseries.csv") == []
+    names = node_names(load_scenario(SCENARIO))
+    assert _logs_say_enclave(tmp_path / "sec") == {
+        **{n: f"/vshp/{n}" for n in names}, "vshp_recorder": "/vshp/recorder"}
+    policy = (tmp_path / "sec" / "config" / "security_policy.xml").read_text()
+    assert policy == security.policy_xml(names)
+
+
+def _spoofer(seconds: float, env: dict[str, str]) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, str(HERE / "secure_spoofer.py"), str(seconds)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
+    time.sleep(1.0)  # discovered before the run's nodes come up
+    return proc
+
+
+def _spoofer_report(proc: subprocess.Popen) -> dict:
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_an_unsecured_spoofer_is_heard_without_security_and_not_at_all_with_it(tmp_path, keystore):
+    common = dict(scenario=SCENARIO, duration_s=2.0, plots=False)
+    run(RunRequest(out=tmp_path / "lock", **common))
+    env = child_env()
+    for var in security.SECURITY_ENV:
+        env.pop(var, None)
+    # control experiment: the same spoofer against an unsecured run is heard
+    proc = _spoofer(40.0, env)
+    try:
+        run(RunRequest(out=tmp_path / "open", backend="rclpy", clock="sync", **common))
+    finally:
+        proc.terminate()
+    heard_open = _differences(tmp_path / "lock" / "timeseries.csv", tmp_path / "open" / "timeseries.csv")
+    assert heard_open or _rejected(tmp_path / "open" / "metrics.json") > 0
+    # secured: nothing changes, and no node so much as receives (and rejects) a message
+    proc = _spoofer(40.0, env)
+    try:
+        run(RunRequest(out=tmp_path / "sec", backend="rclpy", clock="sync", secure=True, keystore=keystore,
+                       **common))
+    finally:
+        time.sleep(0.5)
+        report = _spoofer_report(proc)
+    assert _differences(tmp_path / "lock" / "timeseries.csv", tmp_path / "sec" / "timeseries.csv") == []
+    assert _rejected(tmp_path / "sec" / "metrics.json") == 0
+    assert report["sent"] > 100 and report["clock_heard"] == 0  # it could not even read the plant's clock
+
+
+def test_a_secured_realtime_run_tracks_lockstep(tmp_path, keystore):
+    common = dict(scenario=SCENARIO, duration_s=6.0, plots=False)
+    lock = run(RunRequest(out=tmp_path / "lock", **common))
+    rt = run(RunRequest(out=tmp_path / "rt", backend="rclpy", clock="realtime", secure=True, keystore=keystore,
+                        **common))
+    tracking = compare(lock.timeseries, rt.timeseries)
+    assert tracking.failures() == [], tracking.as_dict()
+
+
+PLL_TRIES_SETPOINTS = """
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from vshp_ros import messages as m
+from vshp_ros.nodes import base
+from vshp_ros.transport.rclpy_adapter.convert import ros_class
+rclpy.init(args=["--ros-args", "--enclave", "/vshp/pll_estimator"])
+node = rclpy.create_node("pll_estimator")
+node.create_publisher(ros_class(m.FREQUENCY_ESTIMATE), base.FREQUENCY, 10)
+print("own output: allowed", flush=True)
+try:
+    node.create_publisher(ros_class(m.SETPOINTS), base.SETPOINTS, 10)
+    print("setpoints: allowed", flush=True)
+except RCLError as err:
+    print("setpoints: refused", err, flush=True)
+"""
+
+
+def test_the_plls_enclave_cannot_publish_setpoints(keystore):
+    env = {**child_env(), **security.secure_env(keystore)}
+    done = subprocess.run([sys.executable, "-c", PLL_TRIES_SETPOINTS], env=env, capture_output=True, text=True,
+                          timeout=60)
+    assert "own output: allowed" in done.stdout, done.stderr
+    assert "setpoints: refused" in done.stdout, done.stdout + done.stderr
+    assert "Failed to create publisher" in done.stdout and "rt/vshp/setpoints" in done.stdout  # the DDS refusal
+
+
+def test_ros2_bag_record_in_the_recorders_enclave_records_every_topic(tmp_path, keystore):
+    bag = tmp_path / "bag"
+    cmd = ["ros2", "launch", "vshp_ros", "vshp.launch.py", f"scenario:={SCENARIO}", "duration:=2", "secure:=true",
+           f"keystore:={keystore}", "record:=true", f"bag:={bag}"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert "enclaves/vshp/recorder" in done.stdout + done.stderr
+    import yaml
+
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    names = node_names(load_scenario(SCENARIO))
+    produced = {p.topic for n in names for p in security.node_class(n).outputs}
+    assert produced <= set(counts), produced - set(counts)
+    assert all(counts[t] > 0 for t in produced), counts
+
+
+def test_a_keystore_of_another_domain_is_exit_2_before_anything_starts(tmp_path, keystore):
+    other = str(security.domain_id() + 1 if security.domain_id() < security.MAX_SECURE_DOMAIN_ID else 0)
+    env = {**child_env(), "ROS_DOMAIN_ID": other}
+    done = subprocess.run([sys.executable, "-m", "vshp_ros.cli", "run", SCENARIO, "--backend", "rclpy", "--secure",
+                           "--keystore", str(keystore), "--duration", "1", "--out", str(tmp_path / "run")],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.count("\n") == 1 and f"not {other}" in done.stderr
+    assert not (tmp_path / "run.partial").exists() and not (tmp_path / "run").exists()
+    assert os.environ.get("ROS_DOMAIN_ID", "0") != other
