@@ -7,11 +7,15 @@ it prints, for the same scenario and duration,
 - missed deadlines of the realtime clock at real-time factor 1 (target 0);
 - each run's largest difference to the in-process lockstep run, and each node's CPU time;
 - with --per-message: the CPU time rclpy's SingleThreadedExecutor spends per delivered message
-  (a raw subscription fed at 1 kHz from another process), the profile behind the figures.
+  (a raw subscription fed at 1 kHz from another process), the profile behind the figures;
+- with --secure: the rclpy runs without and with SROS2 (`vshp run --secure`, Enforce) side by
+  side, and the publish->receive latency of a 100 Hz topic between two processes, without and
+  with security (the cost of DDS Security: authentication, encryption, access control).
 
     source /opt/ros/jazzy/env.sh && source <ws>/install/setup.bash
     python bench/rclpy.py                    # 20 s simulated per run, four runs
     python bench/rclpy.py --duration 60 --only sync
+    python bench/rclpy.py --secure           # rclpy with and without SROS2, and the latency
 
 Each run is a `vshp run` child process, so this process loads neither rclpy nor cyclonedds
 (they must never share a process). Cyclone is kept on loopback unless CYCLONEDDS_URI is set;
@@ -48,9 +52,12 @@ def _table(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def _run(scenario: str, duration: float, out: Path, backend: str, clock: str = "sync") -> tuple[dict, float]:
+def _run(scenario: str, duration: float, out: Path, backend: str, clock: str = "sync",
+         keystore: Path | None = None) -> tuple[dict, float]:
     cmd = [sys.executable, "-m", "vshp_ros.cli", "run", scenario, "--duration", str(duration), "--out", str(out),
            "--overwrite", "--no-plots", "-q", "--backend", backend, "--clock", clock]
+    if keystore is not None:
+        cmd += ["--secure", "--keystore", str(keystore)]
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=REPO)
     return json.loads((out / "metrics.json").read_text()), time.perf_counter() - t0
@@ -91,6 +98,59 @@ def per_message() -> None:
     print(f"\n== rclpy executor, per delivered message (raw std_msgs/Header at 1 kHz): {out.strip()}")
 
 
+LATENCY = """
+import sys, time, rclpy
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Header
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+if sys.argv[1] == "bench_pub":
+    pub = node.create_publisher(Header, "/vshp_bench", QoSProfile(depth=10))
+    time.sleep(3.0)
+    end = time.monotonic() + 8.0
+    while time.monotonic() < end:
+        ns = time.monotonic_ns()
+        msg = Header()
+        msg.stamp.sec, msg.stamp.nanosec = divmod(ns, 10**9)
+        pub.publish(msg)
+        time.sleep(0.01)
+else:
+    lat = []
+    def on(msg):
+        lat.append((time.monotonic_ns() - (msg.stamp.sec * 10**9 + msg.stamp.nanosec)) * 1e-6)
+    node.create_subscription(Header, "/vshp_bench", on, QoSProfile(depth=100))
+    end = time.monotonic() + 13.0
+    while time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.1)
+    lat.sort()
+    if lat:
+        print(f"{len(lat)} messages, p50 {lat[len(lat) // 2]:.3f} ms, p99 {lat[int(len(lat) * 0.99)]:.3f} ms")
+    else:
+        print("0 messages")
+"""
+
+def latency(keystore: Path | None) -> str:
+    """Publish->receive latency of std_msgs/Header at 100 Hz between two processes."""
+    env = dict(os.environ)
+    args: dict[str, list[str]] = {"pub": [], "sub": []}
+    if keystore is not None:
+        from vshp_ros.transport.rclpy_adapter.security import Grant, policy_of
+
+        policy = keystore.parent / "bench_policy.xml"
+        policy.write_text(policy_of([Grant("/vshp_bench/pub", "bench_pub", ("/vshp_bench",), ()),
+                                     Grant("/vshp_bench/sub", "bench_sub", (), ("/vshp_bench",))]))
+        subprocess.run([sys.executable, "-m", "vshp_ros.transport.rclpy_adapter.keystore", str(keystore),
+                        str(policy), "/vshp_bench/pub", "/vshp_bench/sub"], check=True, cwd=REPO)
+        env.update({"ROS_SECURITY_KEYSTORE": str(keystore), "ROS_SECURITY_ENABLE": "true",
+                    "ROS_SECURITY_STRATEGY": "Enforce"})
+        args = {n: ["--ros-args", "--enclave", f"/vshp_bench/{n}"] for n in args}
+    sub = subprocess.Popen([sys.executable, "-c", LATENCY, "bench_sub", *args["sub"]], stdout=subprocess.PIPE,
+                           text=True, env=env)
+    subprocess.run([sys.executable, "-c", LATENCY, "bench_pub", *args["pub"]], check=True, env=env)
+    out, _ = sub.communicate(timeout=60)
+    return out.strip()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="load-step-1pct")
@@ -99,6 +159,8 @@ def main() -> int:
     ap.add_argument("--backends", default="rclpy,dds", help="comma-separated (default rclpy,dds)")
     ap.add_argument("--out", help="keep the runs here (default: a temporary folder)")
     ap.add_argument("--per-message", action="store_true", help="also measure rclpy's CPU time per message")
+    ap.add_argument("--secure", action="store_true",
+                    help="rclpy without and with SROS2 side by side (in place of --backends), and the latency")
     args = ap.parse_args()
     os.environ.setdefault("CYCLONEDDS_URI", (REPO / "config" / "cyclonedds-loopback.xml").as_uri())
     os.environ.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
@@ -108,12 +170,16 @@ def main() -> int:
     _run(args.scenario, args.duration, out / "inproc", "inproc")
     ref = _table(out / "inproc" / "timeseries.csv")
     clocks = [c for c in ("sync", "realtime") if args.only in (None, c)]
-    print(f"\n{'backend':8s} {'clock':9s} {'RTF ticks':>9s} {'RTF total':>9s} {'missed':>6s} {'timeouts':>8s} "
+    print(f"\n{'backend':11s} {'clock':9s} {'RTF ticks':>9s} {'RTF total':>9s} {'missed':>6s} {'timeouts':>8s} "
           f"{'max diff':>9s}  cpu s per node")
+    keystore = out / "keystore" if args.secure else None
+    variants = [("rclpy", None), ("rclpy+sros2", keystore)] if args.secure else \
+        [(b, None) for b in args.backends.split(",")]
     for clock in clocks:
-        for backend in args.backends.split(","):
-            folder = out / f"{backend}-{clock}"
-            metrics, wall = _run(args.scenario, args.duration, folder, backend, clock)
+        for label, ks in variants:
+            backend = label.split("+")[0]
+            folder = out / f"{label}-{clock}"
+            metrics, wall = _run(args.scenario, args.duration, folder, backend, clock, ks)
             t = metrics["transport"]
             ts = _table(folder / "timeseries.csv")
             n = min(len(ts["t"]), len(ref["t"]))
@@ -121,13 +187,17 @@ def main() -> int:
             rtf = t.get("simulated_per_wall")
             cpu = t.get("cpu_s") or {n: e.get("cpu_s") for n, e in metrics.get("nodes", {}).items()}
             cpu_text = " ".join(f"{n.split('_')[0]} {v:.1f}" for n, v in cpu.items() if v is not None)
-            print(f"{backend:8s} {clock:9s} {'n/a' if rtf is None else f'{rtf:.2f}x':>9s} "
+            print(f"{label:11s} {clock:9s} {'n/a' if rtf is None else f'{rtf:.2f}x':>9s} "
                   f"{args.duration / wall:8.2f}x {sum(t['missed_deadlines'].values()):6d} "
                   f"{sum(t['sync_timeouts'].values()):8d} {diff:9.2g}  {cpu_text}")
             if clock == "realtime":
-                print(f"{'':19s} missed per node: {t['missed_deadlines']}")
+                print(f"{'':22s} missed per node: {t['missed_deadlines']}")
     if args.per_message:
         per_message()
+    if args.secure:
+        print("\n== publish -> receive latency, std_msgs/Header at 100 Hz between two processes")
+        print(f"without security: {latency(None)}")
+        print(f"with SROS2 (Enforce, encrypted): {latency(keystore)}")
     print(f"\nload average now {os.getloadavg()[0]:.2f}. Targets: rclpy sync >= 3x (ticks); realtime at factor 1 "
           f"with 0 missed deadlines; sync max diff 0 (lockstep numbers; realtime differs by design).")
     return 0

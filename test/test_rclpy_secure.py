@@ -116,31 +116,45 @@ def _spoofer_report(proc: subprocess.Popen) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_an_unsecured_spoofer_is_heard_without_security_and_not_at_all_with_it(tmp_path, keystore):
+def _dds_listener(env: dict[str, str]) -> subprocess.Popen:
+    """A dds-backend participant (pip cyclonedds: no security plugins) that waits for one
+    plant measurement."""
+    return subprocess.Popen([sys.executable, "-m", "vshp_ros.transport.dds.probe", "echo", "/vshp/plant/measurement",
+                             "--count", "1", "--timeout", "60"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_unsecured_rclpy_and_dds_processes_are_heard_without_security_and_not_at_all_with_it(tmp_path, keystore):
     common = dict(scenario=SCENARIO, duration_s=2.0, plots=False)
     run(RunRequest(out=tmp_path / "lock", **common))
     env = child_env()
     for var in security.SECURITY_ENV:
         env.pop(var, None)
-    # control experiment: the same spoofer against an unsecured run is heard
-    proc = _spoofer(40.0, env)
+    # control experiment: the same spoofer against an unsecured run is heard, a dds node hears it
+    proc, listener = _spoofer(40.0, env), _dds_listener(env)
     try:
         run(RunRequest(out=tmp_path / "open", backend="rclpy", clock="sync", **common))
     finally:
         proc.terminate()
     heard_open = _differences(tmp_path / "lock" / "timeseries.csv", tmp_path / "open" / "timeseries.csv")
     assert heard_open or _rejected(tmp_path / "open" / "metrics.json") > 0
-    # secured: nothing changes, and no node so much as receives (and rejects) a message
-    proc = _spoofer(40.0, env)
+    out, err = listener.communicate(timeout=120)
+    assert '"omega"' in out, err  # the dds participant read the unsecured plant
+    # secured: nothing changes, no node so much as receives (and rejects) a message, and the
+    # dds participant (no security plugins) cannot read the plant
+    proc, listener = _spoofer(40.0, env), _dds_listener(env)
     try:
         run(RunRequest(out=tmp_path / "sec", backend="rclpy", clock="sync", secure=True, keystore=keystore,
                        **common))
     finally:
         time.sleep(0.5)
         report = _spoofer_report(proc)
+        listener.terminate()
     assert _differences(tmp_path / "lock" / "timeseries.csv", tmp_path / "sec" / "timeseries.csv") == []
     assert _rejected(tmp_path / "sec" / "metrics.json") == 0
     assert report["sent"] > 100 and report["clock_heard"] == 0  # it could not even read the plant's clock
+    out, _ = listener.communicate(timeout=60)
+    assert '"omega"' not in out
 
 
 def test_a_secured_realtime_run_tracks_lockstep(tmp_path, keystore):

@@ -102,9 +102,15 @@ def _services(parent: ET.Element, names: tuple[str, ...]) -> None:
 
 def policy_xml(names: list[str] | tuple[str, ...] = ALL_NODES, namespace: str | None = None) -> str:
     """The SROS2 policy (sros2 policy.xsd 0.2.0) of a run of `names` in `namespace`."""
+    return policy_of(grants(names, namespace))
+
+
+def policy_of(granted: list[Grant]) -> str:
+    """The SROS2 policy of these grants, each with what every rclpy node needs; the recorder's
+    enclave also holds the profile of `ros2 bag record`."""
     root = ET.Element("policy", {"version": "0.2.0"})
     enclaves = ET.SubElement(root, "enclaves")
-    for g in grants(names, namespace):
+    for g in granted:
         enclave = ET.SubElement(enclaves, "enclave", {"path": g.enclave})
         profiles = ET.SubElement(enclave, "profiles")
         profile = ET.SubElement(profiles, "profile", {"ns": "/", "node": g.node})
