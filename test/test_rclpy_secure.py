@@ -7,7 +7,8 @@ in test_security_policy.py.
   unsecured run (the control experiment) and changes nothing in a secured one, where no node
   even receives it;
 - a process in the PLL's enclave cannot create a /vshp/setpoints publisher;
-- `ros2 bag record` in the recorder's enclave (the launch file's record:=true) records every topic;
+- `ros2 bag record` in the recorder's enclave (the launch file's record:=true) records every topic,
+  and `ros2 topic echo` in the operator's enclave reads the run but cannot publish setpoints;
 - a keystore made for another domain is exit 2 with one line, before anything starts.
 """
 
@@ -193,13 +194,33 @@ def test_the_plls_enclave_cannot_publish_setpoints(keystore):
     assert "Failed to create publisher" in done.stdout and "rt/vshp/setpoints" in done.stdout  # the DDS refusal
 
 
-def test_ros2_bag_record_in_the_recorders_enclave_records_every_topic(tmp_path, keystore):
+def _ros2(args: list[str], keystore: Path, enclave: str, timeout_s: float) -> subprocess.CompletedProcess:
+    """A ROS 2 command line tool in `enclave` (rcl's override variable: ros2cli takes no --enclave)."""
+    env = {**child_env(), **security.secure_env(keystore), "ROS_SECURITY_ENCLAVE_OVERRIDE": enclave}
+    return subprocess.run(["ros2", *args], env=env, capture_output=True, text=True, timeout=timeout_s)
+
+
+def test_ros2_tools_in_the_recorders_and_operators_enclaves(tmp_path, keystore):
+    """`ros2 bag record` (launch record:=true) in the recorder's enclave records every topic;
+    `ros2 topic echo` in the operator's enclave reads the plant, `ros2 topic pub` of setpoints
+    there is refused."""
     bag = tmp_path / "bag"
-    cmd = ["ros2", "launch", "vshp_ros", "vshp.launch.py", f"scenario:={SCENARIO}", "duration:=2", "secure:=true",
+    cmd = ["ros2", "launch", "vshp_ros", "vshp.launch.py", f"scenario:={SCENARIO}", "duration:=6", "secure:=true",
            f"keystore:={keystore}", "record:=true", f"bag:={bag}"]
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    assert "enclaves/vshp/recorder" in done.stdout + done.stderr
+    launch = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path)
+    try:
+        echo = _ros2(["topic", "echo", "--no-daemon", "--once", "/vshp/plant/measurement",
+                      "vshp_msgs/msg/PlantMeasurement"], keystore, "/vshp/operator", 120)
+        pub = _ros2(["topic", "pub", "--once", "/vshp/setpoints", "vshp_msgs/msg/Setpoints", "{g_ref: 1.3}"],
+                    keystore, "/vshp/operator", 60)
+        out, _ = launch.communicate(timeout=300)
+    finally:
+        launch.kill()
+        subprocess.run(["ros2", "daemon", "stop"], capture_output=True, timeout=30)
+    assert launch.returncode == 0, out[-3000:]
+    assert "enclaves/vshp/recorder" in out
+    assert "omega:" in echo.stdout, echo.stdout[-1000:] + echo.stderr[-1000:]
+    assert pub.returncode != 0 and "Failed to create publisher" in pub.stdout + pub.stderr
     import yaml
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]

@@ -56,9 +56,15 @@ def test_the_recorder_reads_every_topic_of_the_run_and_publishes_none():
     assert base.SETPOINTS in produced and base.CLOCK in produced
 
 
+def test_the_operators_tools_read_every_topic_and_command_nothing():
+    got = rules(security.policy_xml(ALL_NODES))["/vshp/operator"]
+    produced = {p.topic for n in ALL_NODES for p in security.node_class(n).outputs}
+    assert produced <= got["subscribe"] and not (got["publish"] & produced)
+
+
 def test_a_namespaced_run_gets_its_own_enclaves_and_topic_names():
     policy = rules(security.policy_xml(["plant_simulator"], namespace="unit2"))
-    assert set(policy) == {"/unit2/plant_simulator", "/unit2/recorder"}
+    assert set(policy) == {"/unit2/plant_simulator", "/unit2/recorder", "/unit2/operator"}
     assert "/unit2/plant/measurement" in policy["/unit2/plant_simulator"]["publish"]
     assert "/vshp/plant/measurement" not in policy["/unit2/plant_simulator"]["publish"]
     assert "/clock" in policy["/unit2/plant_simulator"]["publish"]  # /clock stays global

@@ -39,6 +39,11 @@ ROSBAG2_NODE = "rosbag2_recorder"
 ROSBAG2_SERVICES = ("~/is_paused", "~/pause", "~/resume", "~/snapshot", "~/split_bagfile", "~/toggle_paused",
                     "~/record", "~/stop", "~/get_type_description")
 ROSBAG2_TOPICS = ("events/write_split",)
+#: the enclave of an operator's ROS 2 tools (`ros2 topic echo`, `ros2 bag info`...): it reads
+#: every topic of the run and commands nothing; ros2cli names its node `_ros2cli_<pid>`, so its
+#: own services are granted by a DDS wildcard (fnmatch, DDS Security 1.1 §9.4.1.3)
+OPERATOR = "operator"
+ROS2CLI_NODE = "_ros2cli_*"
 #: what every rclpy node of Jazzy creates: its log, parameter events and services, the type
 #: description service (without it node creation fails), and the sim-time clock it may follow
 NODE_PUBLISH = ("/rosout", "/parameter_events")
@@ -84,6 +89,7 @@ def grants(names: list[str] | tuple[str, ...] = ALL_NODES, namespace: str | None
         run_topics.update(pub)
         out.append(Grant(enclave_of(name, namespace), name, pub, sub))
     out.append(Grant(enclave_of(RECORDER, namespace), "vshp_recorder", (), tuple(sorted(run_topics))))
+    out.append(Grant(enclave_of(OPERATOR, namespace), ROS2CLI_NODE, (), tuple(sorted(run_topics))))
     return out
 
 
