@@ -26,6 +26,7 @@ from typing import Any
 
 from ..supervisor import ChildProcess, Supervisor, child_env
 from ..timeouts import FINISH_GRACE_S, SIGKILL_TIMEOUT_S, SIGTERM_TIMEOUT_S, run_limit_s
+from . import security
 
 PLANT = "plant_simulator"
 RECORDER = "vshp_recorder"
@@ -51,8 +52,8 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def command(name: str, params_file: Path | None, runtime: dict[str, Any]) -> list[str]:
-    """The command that runs node `name` (or the recorder) with rclpy."""
+def command(name: str, params_file: Path | None, runtime: dict[str, Any], enclave: str | None = None) -> list[str]:
+    """The command that runs node `name` (or the recorder) with rclpy; in `enclave` (SROS2) if given."""
     # realtime: every node's ROS clock follows the plant's /clock (use_sim_time), as ROS users
     # expect. sync: the nodes step on message stamps and never read their ROS clock, and
     # use_sim_time would add one /clock delivery per node and tick (a fifth of the run's
@@ -62,6 +63,8 @@ def command(name: str, params_file: Path | None, runtime: dict[str, Any]) -> lis
     if params_file is not None:
         cmd += ["--params-file", str(params_file)]
     cmd += ["-p", f"use_sim_time:={_fmt(use_sim_time)}"]
+    if enclave:
+        cmd += ["--enclave", enclave]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd
@@ -69,7 +72,8 @@ def command(name: str, params_file: Path | None, runtime: dict[str, Any]) -> lis
 
 def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int], None] | None = None, *,
                     sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
-                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
+                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S,
+                    keystore: Path | None = None) -> dict[str, Any]:
     """Run the run spec's nodes (transport/spec.RunSpec, in partial_dir/run.json) on rclpy;
     leave the bag at partial_dir/bag; return the metrics of the transport. Every process reads
     the run from `runtime.spec` (run.json) alone. Raises ValueError where rclpy is missing,
@@ -91,19 +95,32 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
     names = spec.node_names
     runtime = {"spec": str(spec_path), "clock": spec.clock, "diagnostics_dir": str(reports)}
     env = child_env()  # the children import vshp_ros as this process does (also from a source checkout)
+    enclave = _secure(spec, keystore, partial_dir, env)
     start = time.perf_counter()
     # SIGTERM: a KeyboardInterrupt (the orchestrator installs that handler once for the run)
     with Supervisor(handle_sigterm=False, sigterm_timeout_s=sigterm_timeout_s,
                     sigkill_timeout_s=sigkill_timeout_s) as sup:
         bag = {**runtime, "bag_path": str(partial_dir / "bag")}
-        sup.start(RECORDER, command("recorder", None, bag), logs / f"{RECORDER}.log", env)
+        sup.start(RECORDER, command("recorder", None, bag, enclave(security.RECORDER)), logs / f"{RECORDER}.log", env)
         for name in reversed(names):  # the plant (time master) last
             extra = {"expect_recorder": True, "progress": progress is not None} if name == PLANT else {}
-            sup.start(name, command(name, None, {**runtime, **extra}), logs / f"{name}.log", env,
+            sup.start(name, command(name, None, {**runtime, **extra}, enclave(name)), logs / f"{name}.log", env,
                       protocol=name == PLANT)
         follow(sup, sup[PLANT], progress, run_limit_s(spec.clock, spec.duration_s, spec.rtf))
         wall = time.perf_counter() - start
     return _metrics(names, reports, spec.clock, wall, spec.n_ticks, spec.tick_s)
+
+
+def _secure(spec: Any, keystore: Path | None, partial_dir: Path, env: dict[str, str]) -> Callable[[str], str | None]:
+    """For `--secure` (a `keystore`, checked by the backend): the keystore made ready (every
+    enclave's permissions from the policy of the run's schedule, written to
+    partial_dir/security_policy.xml), the security variables added to `env`; the enclave of
+    each process (None for every process of an unsecured run)."""
+    if keystore is None:
+        return lambda _name: None
+    security.prepare_keystore(keystore, spec.schedule, partial_dir / "security_policy.xml", env)
+    env.update(security.secure_env(keystore))
+    return lambda name: security.enclave_of(name, spec.namespace)
 
 
 def follow(sup: Supervisor, plant: ChildProcess, progress: Callable[[int, int], None] | None,
