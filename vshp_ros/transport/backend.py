@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -138,11 +139,16 @@ class InprocBackend:
 def feed_kept_bag(job: BackendJob) -> None:
     """After a failed distributed run: whatever the bag holds into the sink, so that the kept
     folder also has timeseries.csv and metrics.json up to the failure (nothing if the bag
-    cannot be read)."""
+    cannot be read: said on stderr, since the run's own failure is the error to report)."""
     if not (job.partial / "bag").exists():
         return
-    with contextlib.suppress(Exception):
+    try:
         feed_bag(job)
+    except Exception as err:  # a damaged bag must not hide why the run failed; it is named here
+        with contextlib.suppress(OSError, ValueError):
+            sys.stderr.write(f"vshp: warning: the kept bag {job.partial / 'bag'} could not be read into "
+                             f"timeseries.csv ({type(err).__name__}: {err}); "
+                             f"see `vshp bag-info --recover {job.partial / 'bag'}`\n")
 
 
 def feed_bag(job: BackendJob) -> None:
@@ -230,7 +236,6 @@ def node_main(argv: list[str]) -> int:
     """`vshp node NAME [--backend B] ...`: the backend's own single-node program (only dds has
     one; inproc and rclpy say how their nodes run instead). Exit status 2 for bad input."""
     import argparse
-    import sys
 
     from ..exitcodes import EXIT_USAGE
 
