@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .config import list_scenarios, load_scenario, parse_value
+from .config import check_key, list_scenarios, load_scenario, parse_value, quote
 from .errors import InputError, RunError
 from .exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .progress import ProgressBar
@@ -23,8 +23,10 @@ def _overrides(pairs: list[str]) -> dict[str, Any]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise SettingsError(pair, "--set takes KEY=VALUE, e.g. --set vsg.droop=0.04")
-        out[key.strip()] = parse_value(value)
+            raise SettingsError(quote(pair), "--set takes KEY=VALUE, e.g. --set vsg.droop=0.04")
+        key = key.strip()
+        check_key(key)
+        out[key] = parse_value(value, key)
     return out
 
 

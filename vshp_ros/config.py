@@ -15,12 +15,15 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml.composer import Composer
+from yaml.constructor import SafeConstructor
+from yaml.resolver import Resolver
 
 from .errors import InputError
 from .paths import config_dir, scenarios_dir
 from .settings.base import SettingsError, build
 from .settings.plant import SharedSettings
-from .settings.scenario import ScenarioSettings
+from .settings.scenario import MAX_EVENTS, ScenarioSettings
 
 SHARED = "/**"
 
@@ -31,13 +34,100 @@ class ConfigError(InputError):
 
 _FLOAT_TAG = "tag:yaml.org,2002:float"
 
+#: largest parameter, scenario or study file read (a realistic one is a few kB, config/ all
+#: together about 20 kB): a bigger file is a mistake, and reading it would take long
+MAX_YAML_BYTES = 256_000
+#: deepest nesting of mappings and lists (config/ uses 5 levels); deeper is refused before
+#: the recursive composer could overflow the stack
+MAX_YAML_DEPTH = 32
+#: most digits of a number (a double has 17 significant ones): a longer one is a typo, and
+#: Python refuses to convert integers over 4300 digits
+MAX_NUMBER_DIGITS = 40
+#: longest value of --set (the longest list in config/ is under 100 characters)
+MAX_SET_VALUE_CHARS = 10_000
+#: longest --set key (the longest key in config/ is under 60 characters)
+MAX_KEY_CHARS = 200
+#: longest excerpt of an offending value or key quoted in a message
+QUOTE_CHARS = 100
 
-class Yaml12Loader(yaml.SafeLoader):
+
+def quote(value: Any, limit: int = QUOTE_CHARS) -> str:
+    """repr(value) (a str as is) cut to about `limit` characters, saying how long it was."""
+    text = value if isinstance(value, str) else repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
+class _Refused(yaml.YAMLError):
+    """A YAML construct the loader does not accept (alias, depth, duplicate key, number)."""
+
+    def __init__(self, problem: str, mark: Any = None):
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        super().__init__(problem + where)
+        self.problem = problem + where
+
+
+class _Limits:
+    """The limits of the package's YAML loaders, mixed in before PyYAML's Composer and
+    SafeConstructor: no aliases or anchors (`*name`, the "billion laughs" expansion), no
+    nesting deeper than MAX_YAML_DEPTH, no duplicate mapping keys (YAML says keys are unique;
+    PyYAML would silently keep the last) and no number of more than MAX_NUMBER_DIGITS digits."""
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            raise _Refused(f"YAML aliases (*{quote(event.anchor, 40)}) are not accepted: write the value out",
+                           event.start_mark)
+        if getattr(event, "anchor", None) is not None:
+            raise _Refused(f"YAML anchors (&{quote(event.anchor, 40)}) are not accepted: write the value out",
+                           event.start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _Refused(f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
+            return Composer.compose_node(self, parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    raise _Refused("YAML merge keys (<<) are not accepted", key_node.start_mark)
+                key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
+                if key in seen:
+                    raise _Refused(f"duplicate key '{quote(key)}'", key_node.start_mark)
+                seen.add(key)
+        return SafeConstructor.construct_mapping(self, node, deep)
+
+    def _digits(self, node: Any) -> None:
+        if sum(c.isdigit() for c in node.value) > MAX_NUMBER_DIGITS:
+            raise _Refused(f"number {quote(node.value, 40)} has more than {MAX_NUMBER_DIGITS} digits",
+                           node.start_mark)
+
+    def construct_yaml_int(self, node: Any) -> Any:
+        self._digits(node)
+        return SafeConstructor.construct_yaml_int(self, node)
+
+    def construct_yaml_float(self, node: Any) -> Any:
+        self._digits(node)
+        return SafeConstructor.construct_yaml_float(self, node)
+
+
+class Yaml12Loader(_Limits, yaml.SafeLoader):
     """PyYAML's safe loader with YAML 1.2 (core schema) floats: `1e-2`, `1E5`, `.5`, `-3.`
     are numbers (YAML 1.1 reads the first two as strings); `.inf` and `.nan` stay floats so
-    that validation can name them. Integers and everything else resolve as in SafeLoader."""
+    that validation can name them. Integers and everything else resolve as in SafeLoader.
+    With the limits of _Limits, it is the package's one YAML reader (read_yaml, load_yaml,
+    parse_value)."""
 
 
+Yaml12Loader.add_constructor("tag:yaml.org,2002:int", Yaml12Loader.construct_yaml_int)
+Yaml12Loader.add_constructor(_FLOAT_TAG, Yaml12Loader.construct_yaml_float)
 Yaml12Loader.yaml_implicit_resolvers = {
     first: [(tag, rx) for tag, rx in resolvers if tag != _FLOAT_TAG]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
@@ -52,23 +142,59 @@ Yaml12Loader.add_implicit_resolver(
     list("-+0123456789."),
 )
 
+try:  # libyaml's parser (C) under the same composer, constructor and resolver: ~5x faster
+    from yaml._yaml import CParser
+
+    class FastYaml12Loader(_Limits, Composer, SafeConstructor, Resolver, CParser):
+        """Yaml12Loader with libyaml's event parser (the Python composer keeps the limits)."""
+
+        yaml_constructors = Yaml12Loader.yaml_constructors
+        yaml_implicit_resolvers = Yaml12Loader.yaml_implicit_resolvers
+
+        def __init__(self, stream: str) -> None:
+            CParser.__init__(self, stream)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+            Composer.__init__(self)
+
+    _LOADER: type = FastYaml12Loader
+except ImportError:  # PyYAML built without libyaml
+    _LOADER = Yaml12Loader
+
 
 def load_yaml(text: str) -> Any:
-    """Parse YAML text with YAML 1.2 floats (see Yaml12Loader)."""
-    return yaml.load(text, Loader=Yaml12Loader)  # a SafeLoader subclass: safe
-
-
-def read_yaml(path: Path) -> Any:
+    """Parse YAML text with YAML 1.2 floats and the limits of Yaml12Loader (yaml.YAMLError if
+    refused)."""
+    loader = _LOADER(text)  # SafeConstructor: safe
     try:
-        return load_yaml(path.read_text())
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
+def read_yaml(path: Path, max_bytes: int = MAX_YAML_BYTES) -> Any:
+    """The one way a parameter, scenario or study file is read: at most `max_bytes`, parsed by
+    load_yaml; ConfigError naming the file otherwise."""
+    path = Path(path)
+    try:
+        with path.open("rb") as f:
+            data = f.read(max_bytes + 1)
+        if len(data) > max_bytes:
+            raise ConfigError(f"{quote(str(path))}: larger than {max_bytes // 1000} kB; a parameter or scenario "
+                              "file is a few kB (is this the right file?)")
+        return load_yaml(data.decode("utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
+        raise ConfigError(f"{quote(str(path))}: file not found") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a YAML file") from None
+        raise ConfigError(f"{quote(str(path))}: is a folder, not a YAML file") from None
+    except _Refused as err:
+        raise ConfigError(f"{quote(str(path))}: {err.problem}") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot be read: {err}") from None
+        raise ConfigError(f"{quote(str(path))}: cannot be read: {err}") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+        raise ConfigError(f"{quote(str(path))}: not valid YAML: {quote(str(err), 400)}") from None
+    except RecursionError:  # a backstop: MAX_YAML_DEPTH stops the composer long before
+        raise ConfigError(f"{quote(str(path))}: nested too deeply") from None
 
 
 def _flatten(tree: Any, prefix: str, out: dict[str, str], origin: str) -> None:
@@ -79,11 +205,31 @@ def _flatten(tree: Any, prefix: str, out: dict[str, str], origin: str) -> None:
         out[prefix] = origin
 
 
-def parse_value(text: str) -> Any:
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def check_key(key: str, origin: str = "--set") -> None:
+    """A dotted parameter key: at most MAX_KEY_CHARS, words of letters, digits and `_`
+    joined by dots (SettingsError quoting at most QUOTE_CHARS of it)."""
+    if len(key) > MAX_KEY_CHARS:
+        raise SettingsError(quote(key), f"a key of {len(key)} characters; parameter keys are at most "
+                            f"{MAX_KEY_CHARS}", origin)
+    if not _KEY.fullmatch(key):
+        raise SettingsError(quote(key), "not a parameter key (dotted words, e.g. vsg.droop)", origin)
+
+
+def parse_value(text: str, key: str = "") -> Any:
     """A --set value as YAML 1.2 (numbers, true/false, lists), so `0.04` and `1e-2` are floats,
-    `pid` a string."""
+    `pid` a string. A value longer than MAX_SET_VALUE_CHARS, or one the loader refuses (an
+    alias, deep nesting, a number of too many digits) is a SettingsError naming `key`."""
+    name = quote(key) if key else quote(text)
+    if len(text) > MAX_SET_VALUE_CHARS:
+        raise SettingsError(name, f"a value of {len(text)} characters ({quote(text, 40)}); a --set value is at "
+                            f"most {MAX_SET_VALUE_CHARS}", "--set")
     try:
         return load_yaml(text)
+    except _Refused as err:
+        raise SettingsError(name, err.problem, "--set") from None
     except yaml.YAMLError:
         return text
 
@@ -200,6 +346,9 @@ def load_scenario(name: str) -> ScenarioSettings:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping")
     data = {"parameters": {}, "events": [], **{k: v for k, v in data.items() if v is not None}}
+    events = data["events"]
+    if isinstance(events, list) and len(events) > MAX_EVENTS:  # before building each one
+        raise SettingsError("events", f"{len(events)} events; a scenario has at most {MAX_EVENTS}", str(path))
     return build(ScenarioSettings, data, "", lambda _k: str(path))
 
 

@@ -21,7 +21,7 @@ from typing import Any
 
 import yaml
 
-from ...config import SHARED, Config, load_scenario
+from ...config import SHARED, Config, load_scenario, read_yaml
 from ...nodes.registry import entry
 from ...settings.base import SettingsError
 from ...settings.plant import SharedSettings
@@ -230,7 +230,7 @@ def parameters_from_files(files: Iterable[Path | str], node_name: str) -> dict[s
     file wins): the matching sections' ros__parameters, flattened."""
     params: dict[str, Any] = {}
     for path in files:
-        data = yaml.safe_load(Path(path).read_text()) or {}
+        data = read_yaml(Path(path)) or {}  # the package's one YAML reader (limits)
         for section, body in data.items():
             if _matches(str(section), node_name):
                 params.update(flatten((body or {}).get("ros__parameters") or {}))
