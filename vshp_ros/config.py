@@ -241,6 +241,8 @@ class Config:
 
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
     origins: dict[str, str] = field(default_factory=dict)
+    #: where a key that no file sets would have come from (named for a missing parameter)
+    source: str = "config/"
 
     @classmethod
     def load(cls, folder: Path | None = None) -> Config:
@@ -253,7 +255,15 @@ class Config:
             cfg.add_file(path)
         return cfg
 
-    def add_file(self, path: Path) -> None:
+    @classmethod
+    def from_params_file(cls, path: Path) -> Config:
+        """The parameters of one ROS 2 parameter file (`vshp node --params-file`): every key,
+        and every missing one, is said to come from `--params-file PATH`."""
+        cfg = cls(source=f"--params-file {path}")
+        cfg.add_file(Path(path), origin=cfg.source)
+        return cfg
+
+    def add_file(self, path: Path, origin: str | None = None) -> None:
         data = read_yaml(path)
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: expected 'node_name: ros__parameters: ...' sections")
@@ -267,7 +277,7 @@ class Config:
                     raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
             section.update(copy.deepcopy(params))
             flat: dict[str, str] = {}
-            _flatten(params, "" if node == SHARED else str(node), flat, str(path))
+            _flatten(params, "" if node == SHARED else str(node), flat, origin or str(path))
             self.origins.update(flat)
 
     def _locate(self, key: str) -> tuple[str, list[str]]:
@@ -277,7 +287,7 @@ class Config:
         if parts[0] in self.sections and len(parts) > 1:
             return parts[0], parts[1:]
         known = sorted(set(self.sections.get(SHARED, {})) | (set(self.sections) - {SHARED}))
-        raise SettingsError(key, f"unknown parameter group '{parts[0]}'; known: {', '.join(known)}")
+        raise SettingsError(key, f"unknown parameter group '{quote(parts[0])}'; known: {', '.join(known)}")
 
     def set(self, key: str, value: Any, origin: str) -> None:
         """Override one dotted key; the key must exist already (so typos fail loudly)."""
@@ -296,20 +306,20 @@ class Config:
 
     def origin(self, key: str) -> str:
         """The file that set `key` (or, for a group, one of its parameters)."""
-        probe = key
+        probe = re.sub(r"(\[\d+\])+$", "", key)  # a list item comes from where its list was set
         while probe:
             if probe in self.origins:
                 return self.origins[probe]
-            probe = probe.rpartition(".")[0]
-        inside = next((f for k, f in self.origins.items() if k.startswith(key + ".")), None)
-        return inside or "config/"
+            probe = re.sub(r"(\[\d+\])+$", "", probe.rpartition(".")[0])
+        inside = next((f for k, f in self.origins.items() if k.startswith(key + ".")), None) if key else None
+        return inside or self.source
 
     def shared(self) -> SharedSettings:
         return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
 
     def node(self, name: str, cls: type) -> Any:
         if name not in self.sections:
-            raise SettingsError(name, "no ros__parameters section for this node in config/")
+            raise SettingsError(name, f"no ros__parameters section for this node in {self.source}")
         return build(cls, self.sections[name], name, self.origin)
 
     def node_params(self, name: str) -> dict[str, Any]:
@@ -371,6 +381,7 @@ def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
     scenario = load_scenario(scenario_name)
     cfg = Config.load(folder)
     for key, value in scenario.parameters.items():
+        check_key(key, f"scenario {scenario_path(scenario_name)}")
         cfg.set(key, value, f"scenario {scenario_path(scenario_name)}")
     for key, value in (overrides or {}).items():
         cfg.set(key, value, "--set")

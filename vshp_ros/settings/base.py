@@ -22,7 +22,16 @@ class SettingsError(InputError):
     def __init__(self, key: str, problem: str, origin: str = ""):
         self.key, self.problem, self.origin = key, problem, origin
         where = f" (from {origin})" if origin else ""
-        super().__init__(f"parameter '{key}'{where}: {problem}")
+        super().__init__(f"parameter '{_clip(key)}'{where}: {problem}")
+
+
+def _clip(text: str, limit: int = 100) -> str:
+    """At most about `limit` characters of an offending key or value (a message stays a line)."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _show(raw: Any) -> str:
+    return _clip(repr(raw))
 
 
 def param(
@@ -58,7 +67,7 @@ def _convert(key: str, typ: Any, raw: Any, meta: Mapping[str, Any], origin: Orig
     where = origin(key)
     if dataclasses.is_dataclass(typ):
         if not isinstance(raw, Mapping):
-            raise SettingsError(key, f"expected a group of parameters, got {raw!r}", where)
+            raise SettingsError(key, f"expected a group of parameters, got {_show(raw)}", where)
         return build(typ, raw, key, origin)
     org = typing.get_origin(typ)
     if org is dict:
@@ -69,34 +78,34 @@ def _convert(key: str, typ: Any, raw: Any, meta: Mapping[str, Any], origin: Orig
     if org in (list, tuple):
         (item, *_) = typing.get_args(typ)
         if not isinstance(raw, list | tuple):
-            raise SettingsError(key, f"expected a list, got {raw!r}", where)
+            raise SettingsError(key, f"expected a list, got {_show(raw)}", where)
         values = [_convert(f"{key}[{i}]", item, v, meta, origin) for i, v in enumerate(raw)]
         return tuple(values)
     if typ is object:
         return raw
     if typ is float:
         if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise SettingsError(key, f"expected a number, got {raw!r}", where)
+            raise SettingsError(key, f"expected a number, got {_show(raw)}", where)
         value = float(raw)
         if value != value or value in (float("inf"), float("-inf")):
-            raise SettingsError(key, f"expected a finite number, got {raw!r}", where)
+            raise SettingsError(key, f"expected a finite number, got {_show(raw)}", where)
         _check_range(key, value, meta, origin)
         return value
     if typ is int:
         if isinstance(raw, bool) or not isinstance(raw, int):
-            raise SettingsError(key, f"expected an integer, got {raw!r}", where)
+            raise SettingsError(key, f"expected an integer, got {_show(raw)}", where)
         _check_range(key, raw, meta, origin)
         return raw
     if typ is bool:
         if not isinstance(raw, bool):
-            raise SettingsError(key, f"expected true or false, got {raw!r}", where)
+            raise SettingsError(key, f"expected true or false, got {_show(raw)}", where)
         return raw
     if typ is str:
         if not isinstance(raw, str):
-            raise SettingsError(key, f"expected a string, got {raw!r}", where)
+            raise SettingsError(key, f"expected a string, got {_show(raw)}", where)
         choices = meta.get("choices")
         if choices and raw not in choices:
-            raise SettingsError(key, f"{raw!r} is not one of {', '.join(choices)}", where)
+            raise SettingsError(key, f"{_show(raw)} is not one of {', '.join(choices)}", where)
         return raw
     raise TypeError(f"unsupported settings type {typ!r} for {key}")
 

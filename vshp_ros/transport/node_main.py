@@ -109,8 +109,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
             if not path.is_file():
                 raise UsageError(f"--params-file {path}: no such file")
             scenario = load_scenario(args.scenario)
-            cfg = Config()
-            cfg.add_file(path)
+            cfg = Config.from_params_file(path)
             check_events(scenario, cfg.shared(), f"scenario {args.scenario}")
         else:
             scenario, cfg = resolve(args.scenario)
