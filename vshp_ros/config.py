@@ -320,7 +320,31 @@ class Config:
     def node(self, name: str, cls: type) -> Any:
         if name not in self.sections:
             raise SettingsError(name, f"no ros__parameters section for this node in {self.source}")
-        return build(cls, self.sections[name], name, self.origin)
+        settings = build(cls, self.sections[name], name, self.origin)
+        self._check_period(name, settings)
+        return settings
+
+    def _check_period(self, name: str, settings: Any) -> None:
+        """A node's period_s is a whole number of base ticks (plant_simulator.period_s,
+        docs/architecture.md §2): SettingsError naming the key and where it was set."""
+        tick = self.sections.get("plant_simulator", {}).get("period_s")
+        period = getattr(settings, "period_s", None)
+        if not isinstance(period, float) or isinstance(tick, bool) or not isinstance(tick, int | float):
+            return
+        if not 0 < tick < float("inf"):
+            return  # plant_simulator's own settings name it
+        n = round(period / tick)
+        if n < 1 or abs(n * tick - period) > 1e-9:
+            tick_from = self.origin("plant_simulator.period_s")
+            overridden = tick_from.startswith(("--set", "scenario ")) and \
+                not self.origin(f"{name}.period_s").startswith(("--set", "scenario "))
+            key = "plant_simulator.period_s" if overridden else f"{name}.period_s"
+            if overridden:
+                raise SettingsError(key, f"a base tick of {tick} s does not divide {name}.period_s = {period} s "
+                                    f"(from {self.origin(f'{name}.period_s')}): every node period is a whole "
+                                    "number of base ticks", tick_from)
+            raise SettingsError(key, f"{period} s is not a whole multiple of the base tick "
+                                f"plant_simulator.period_s = {tick} s (from {tick_from})", self.origin(key))
 
     def node_params(self, name: str) -> dict[str, Any]:
         """The ROS 2 parameter file content one node needs: its own section and `/**`."""
@@ -372,6 +396,17 @@ def check_events(scenario: ScenarioSettings, shared: SharedSettings, origin: str
         if e.target not in known:
             raise SettingsError(f"events[{i}].target",
                                 f"{e.kind} at unknown {what} '{e.target}'; {where}: {', '.join(known)}", origin)
+        if e.kind == "unit_trip":
+            rating = shared.grid.units[e.target].s_mva
+            if not 0 <= e.value_mw <= rating:
+                raise SettingsError(f"events[{i}].value_mw", f"a unit_trip of {e.value_mw} MW at {e.target}: "
+                                    f"the unit can lose 0 to its rating, {rating} MVA", origin)
+        else:
+            total = shared.grid.s_sys_mva + shared.plant.rating.s_v_mva
+            if abs(e.value_mw) > total:
+                raise SettingsError(f"events[{i}].value_mw", f"a load_step of {e.value_mw} MW is more than the "
+                                    f"grid's whole generation, {total} MVA (grid.s_sys_mva + "
+                                    "plant.rating.s_v_mva)", origin)
 
 
 def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,

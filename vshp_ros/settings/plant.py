@@ -7,13 +7,19 @@ from dataclasses import dataclass
 
 from .base import SettingsError, param
 
+#: grid inertia on the VSHP base that nodes accept (nodes/plausibility.py "h_grid" is 0-1e4 s)
+H_GRID_MIN_S = 0.1
+H_GRID_MAX_S = 1e4
+
 
 @dataclass(frozen=True)
 class RatingSettings:
     s_v_mva: float = param("VSHP rating, the per-unit base of every plant quantity", unit="MVA",
-                           source="inferred from the paper's numbers", lo=0, lo_open=True)
+                           source="inferred from the paper's numbers; range: from a 1 MVA unit to the largest "
+                                  "hydro units built (about 1000 MW, Baihetan)", lo=1, hi=1500)
     p_g0: float = param("initial converter power", source="inferred from the paper", lo=0, hi=1)
-    f_nominal_hz: float = param("nominal grid frequency", unit="Hz", lo=0, lo_open=True)
+    f_nominal_hz: float = param("nominal grid frequency", unit="Hz", source="50 Hz or 60 Hz grids",
+                                lo=45, hi=65)
 
 
 @dataclass(frozen=True)
@@ -36,8 +42,12 @@ class ServoSettings:
 
 @dataclass(frozen=True)
 class WaterwaySettings:
-    t_w2_s: float = param("headrace tunnel water time constant T_w2, eq. (2)", unit="s", lo=0, lo_open=True)
-    c_s_s: float = param("surge tank capacity C_s, eq. (2)", unit="s", lo=0, lo_open=True)
+    t_w2_s: float = param("headrace tunnel water time constant T_w2, eq. (2)", unit="s",
+                          source="paper 2.5 s; range: tunnels of up to tens of km", lo=0, lo_open=True, hi=100)
+    c_s_s: float = param("surge tank capacity C_s, eq. (2)", unit="s",
+                         source="paper 25 s; range: above the Thoma limit, at most 40x the paper's "
+                                "(a larger tank is a reservoir: h_st would not move)",
+                         lo=0, lo_open=True, hi=1000)
     f_p1: float = param("penstock friction factor f_p1", lo=0, hi=0.5)
     f_p2: float = param("headrace tunnel friction factor f_p2", lo=0, lo_open=True, hi=0.5)
     f_0: float = param("surge tank throttle loss factor f_0", lo=0, hi=0.5)
@@ -56,10 +66,13 @@ class WaterwaySettings:
 
 @dataclass(frozen=True)
 class TurbineSettings:
-    t_w1_s: float = param("penstock water time constant T_w1, eq. (3)", unit="s", lo=0, lo_open=True)
+    t_w1_s: float = param("penstock water time constant T_w1, eq. (3)", unit="s",
+                          source="paper 1 s; range: Kundur, T_W of 0.5-4 s (at most 20 s)", lo=0, lo_open=True, hi=20)
     alpha_1r_deg: float = param("rated guide vane angle alpha_1R", unit="deg", lo=0, lo_open=True, hi=45)
     sigma: float = param("turbine speed-head coupling sigma", lo=0, hi=0.9)
-    q_r_over_q_rt: float = param("rated flow over turbine rated flow Q_R/Q_Rt", lo=0, lo_open=True)
+    q_r_over_q_rt: float = param("rated flow over turbine rated flow Q_R/Q_Rt",
+                                 source="paper 1; range: a plant's rated flow within 50 % of its turbine's",
+                                 lo=0.5, hi=1.5)
 
     @property
     def alpha_1r(self) -> float:
@@ -78,15 +91,23 @@ class TurbineSettings:
 
 @dataclass(frozen=True)
 class GeneratorSettings:
-    h_s: float = param("inertia constant of turbine and generator H, eq. (4)", unit="s", lo=0, lo_open=True)
-    d: float = param("generator damping D, eq. (4)", lo=0)
+    h_s: float = param("inertia constant of turbine and generator H, eq. (4)", unit="s",
+                       source="paper 3.5 s; range: Kundur Table 3.2, hydraulic units 2-4 s, any machine 0.5-20 s",
+                       lo=0.5, hi=20)
+    d: float = param("generator damping D, eq. (4)", source="paper 0; range: Kundur, 0-2 pu (at most 10)",
+                     lo=0, hi=10)
 
 
 @dataclass(frozen=True)
 class ConverterSettings:
-    t_c_s: float = param("converter power response time constant T_c", unit="s", lo=0, lo_open=True)
-    p_min: float = param("converter power lower limit (no power from grid to generator)", source="paper", lo=0)
-    p_max: float = param("converter power upper limit", source="paper", lo=0, lo_open=True)
+    t_c_s: float = param("converter power response time constant T_c", unit="s",
+                         source="proposed 20 ms; range: a power converter responds within 1 s", lo=0, lo_open=True,
+                         hi=1)
+    p_min: float = param("converter power lower limit (no power from grid to generator)",
+                         source="paper, Table I (0); range: the converter's rating", lo=0, hi=1)
+    p_max: float = param("converter power upper limit",
+                         source="paper, Table I (1); range: at most a 50 % overload of the rating",
+                         lo=0, lo_open=True, hi=1.5)
 
     def __post_init__(self) -> None:
         if self.p_min >= self.p_max:
@@ -97,14 +118,23 @@ class ConverterSettings:
 class OptimalSpeedSettings:
     """omega*(P_g) of eq. (8): piecewise linear through two knots with the paper's slopes."""
 
-    knots_p_g: tuple[float, ...] = param("P_g at the knots of eq. (8)", source="paper")
-    knots_omega: tuple[float, ...] = param("omega* at the knots of eq. (8)", source="paper")
-    slope_below: float = param("d omega*/d P_g below the first knot", source="paper")
-    slope_above: float = param("d omega*/d P_g above the last knot", source="paper")
+    knots_p_g: tuple[float, ...] = param("P_g at the knots of eq. (8)",
+                                         source="paper; range: the converter's span, 0-1.5 pu", lo=0, hi=1.5)
+    knots_omega: tuple[float, ...] = param("omega* at the knots of eq. (8)",
+                                           source="paper; range: a variable speed unit's speed span, "
+                                                  "+-30 % of synchronous", lo=0.7, hi=1.3)
+    slope_below: float = param("d omega*/d P_g below the first knot",
+                               source="paper (0.15); range: omega* rises with the power, at most 5 pu/pu",
+                               lo=0, hi=5)
+    slope_above: float = param("d omega*/d P_g above the last knot",
+                               source="paper (0.6); range: omega* rises with the power, at most 5 pu/pu",
+                               lo=0, hi=5)
 
     def __post_init__(self) -> None:
         if len(self.knots_p_g) != len(self.knots_omega) or len(self.knots_p_g) < 1:
             raise SettingsError("knots_omega", "needs one omega* per knot_p_g")
+        if len(self.knots_p_g) > 100:
+            raise SettingsError("knots_p_g", f"{len(self.knots_p_g)} knots; at most 100")
         if any(b <= a for a, b in zip(self.knots_p_g, self.knots_p_g[1:], strict=False)):
             raise SettingsError("knots_p_g", "knots must increase")
 
@@ -127,16 +157,21 @@ class PlantSettings:
 
 @dataclass(frozen=True)
 class UnitSettings:
-    s_mva: float = param("unit rating", unit="MVA", source="Kundur", lo=0, lo_open=True)
-    h_s: float = param("unit inertia constant on its own rating", unit="s", source="Kundur", lo=0, lo_open=True)
+    s_mva: float = param("unit rating", unit="MVA", source="Kundur (900 MVA); range: 1 MVA to the largest "
+                         "units built (about 1.8 GVA)", lo=1, hi=2000)
+    h_s: float = param("unit inertia constant on its own rating", unit="s",
+                       source="Kundur (6.175-6.5 s); range: Kundur Table 3.2, any machine 0.5-20 s", lo=0.5, hi=20)
 
 
 @dataclass(frozen=True)
 class GovernorSettings:
     """Transient-droop hydro governor of each other unit (Kundur, Fig. 9.10)."""
 
-    r_p: float = param("permanent droop R_p", lo=0, lo_open=True)
-    r_t: float = param("transient droop R_T", lo=0, lo_open=True)
+    r_p: float = param("permanent droop R_p", source="Kundur (about 5 %); range: grid codes ask 2-12 %, at most 20 %",
+                       lo=0.005, hi=0.2)
+    r_t: float = param("transient droop R_T",
+                       source="Kundur section 9.1.2 (R_T of about 0.2-1 for T_W of 1-4 s); range: 0.01-2",
+                       lo=0.01, hi=2)
     t_r_s: float = param("reset time T_R", unit="s", lo=0, lo_open=True)
     t_g_s: float = param("gate servo time constant", unit="s", lo=0, lo_open=True)
     t_w_s: float = param("water starting time T_W", unit="s", lo=0, lo_open=True)
@@ -146,7 +181,8 @@ class GovernorSettings:
 class GridSettings:
     s_sys_mva: float = param("grid base: total rating of the other units", unit="MVA", source="Kundur",
                              lo=0, lo_open=True)
-    d_l: float = param("load damping D_l on the grid base", lo=0)
+    d_l: float = param("load damping D_l on the grid base", source="Kundur: 1-2 % load change per 1 % "
+                       "frequency change (at most 10)", lo=0, hi=10)
     governor: GovernorSettings
     units: dict[str, UnitSettings]
     load_buses: tuple[str, ...] = param("buses where a scenario's load_step may act (the centre-of-inertia "
@@ -163,17 +199,22 @@ class GridSettings:
 class TsoSettings:
     """Grid data the TSO supplies to the estimator and the MPC (paper, Section III-F)."""
 
-    h_g_s: float = param("mean grid inertia H_g", unit="s", source="paper", lo=0, lo_open=True)
-    h_g_base_mva: float = param("base of H_g", unit="MVA", source="paper", lo=0, lo_open=True)
-    d_m: float = param("grid damping D_m on the VSHP base", source="paper", lo=0)
+    h_g_s: float = param("mean grid inertia H_g", unit="s",
+                         source="paper (25.35 s on 900 MVA); range: a sum of units' H, 0.5-1000 s", lo=0.5, hi=1000)
+    h_g_base_mva: float = param("base of H_g", unit="MVA", source="paper; range as a grid's rating, "
+                                "1 MVA-1000 GVA", lo=1, hi=1e6)
+    d_m: float = param("grid damping D_m on the VSHP base", source="paper (0); range: at most 100 pu", lo=0, hi=100)
 
 
 @dataclass(frozen=True)
 class VsgSettings:
     """VSG law of eq. (5), P_g = P_g* - k_p delta_f - k_d d(delta_f)/dt, shared with the MPC model."""
 
-    droop: float = param("VSG droop (k_p = 1/droop)", source="paper", lo=0, lo_open=True, hi=1)
-    k_d_s: float = param("VSG derivative gain k_d", unit="s", source="proposed", lo=0)
+    droop: float = param("VSG droop (k_p = 1/droop)",
+                         source="paper (1 % and 4 %); range: grid codes ask 2-12 %, the paper goes to 1 %; "
+                                "0.1 % is already a 1000 pu/pu gain", lo=0.001, hi=1)
+    k_d_s: float = param("VSG derivative gain k_d", unit="s",
+                         source="proposed (10 s); range: at most 10x the grid's 2H on the VSHP base", lo=0, hi=1000)
 
     @property
     def k_p(self) -> float:
@@ -188,6 +229,39 @@ class SharedSettings:
     grid: GridSettings
     tso: TsoSettings
     vsg: VsgSettings
+
+    def __post_init__(self) -> None:
+        if self.plant.rating.s_v_mva > self.grid.s_sys_mva:
+            raise SettingsError("plant.rating.s_v_mva", f"{self.plant.rating.s_v_mva} MVA is more than the "
+                                f"rest of the grid (grid.s_sys_mva = {self.grid.s_sys_mva} MVA)")
+        h = self.h_grid_v
+        if not H_GRID_MIN_S <= h <= H_GRID_MAX_S:
+            raise SettingsError("tso.h_g_s", f"gives a grid inertia of {h:.4g} s on the VSHP base "
+                                f"(tso.h_g_s x tso.h_g_base_mva / plant.rating.s_v_mva); a grid has "
+                                f"{H_GRID_MIN_S}-{H_GRID_MAX_S:.0f} s")
+        self._check_operating_point()
+
+    def _check_operating_point(self) -> None:
+        """The run starts at P_g0 and omega*(P_g0), eq. (8): that point must be stationary
+        (eqs. (1)-(3)) with a guide vane opening inside the servo's end stops."""
+        from ..models.optimal_speed import optimal_speed  # models import settings: import late
+        from ..models.steady_state import hydraulic_steady_state
+
+        p = self.plant
+        omega = optimal_speed(p.rating.p_g0, p.optimal_speed)
+        if not 0.7 <= omega <= 1.3:
+            raise SettingsError("plant.optimal_speed", f"omega*(P_g0 = {p.rating.p_g0}) = {omega:.4g}: outside "
+                                "a variable speed unit's span 0.7-1.3 pu (knots and slopes of eq. (8))")
+        try:
+            g = hydraulic_steady_state(p.rating.p_g0, omega, p).g
+        except ValueError:
+            raise SettingsError("plant.optimal_speed", f"no stationary hydraulic point at P_g0 = {p.rating.p_g0} "
+                                f"and omega*(P_g0) = {omega:.4g}: the turbine cannot give that power at that "
+                                "speed (eq. (3), eq. (8))") from None
+        if not p.servo.g_ref_min <= g <= p.servo.g_ref_max:
+            raise SettingsError("plant.optimal_speed", f"the initial point P_g0 = {p.rating.p_g0} at omega* = "
+                                f"{omega:.4g} needs g = {g:.4g}, outside the servo's end stops "
+                                f"[{p.servo.g_ref_min}, {p.servo.g_ref_max}]")
 
     @property
     def h_grid_v(self) -> float:
