@@ -16,6 +16,7 @@ from .progress import ProgressBar
 from .settings.base import SettingsError
 from .settings.scenario import MAX_DURATION_S
 from .transport.backend import BACKENDS
+from .writable import check_out_path
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
@@ -55,11 +56,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         from .paper import run_paper
 
         out = Path(args.out or "runs/paper")
+        check_out_path(out)
         run_paper(out, backend=args.backend, clock=args.clock, overrides=_overrides(args.set),
                   overwrite=args.overwrite, quiet=args.quiet, duration_s=args.duration, realtime_factor=args.rtf)
         print(f"paper figures and runs written to {out}/")
         return EXIT_OK
     out = Path(args.out or f"runs/{args.scenario}")
+    check_out_path(out)  # names that fit the file system, a lock that can be a file
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
                          plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace)

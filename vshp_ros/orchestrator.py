@@ -111,6 +111,10 @@ def check_out(out: Path, overwrite: bool) -> None:
     """`--out` can take a run: a folder (or nothing yet) in a writable place, not holding a
     finished or failed run unless --overwrite. Raises InputError naming --out; writes nothing
     (a probe folder is made and removed to test that the parent is writable)."""
+    holder = live_lock_holder(out)
+    if holder:  # a running run's `.partial` is not a failed run: say it is running
+        raise InputError(f"--out {out}: in use by a running run (pid {holder[0]} on {holder[1]}; lock file "
+                         f"{lock_of(out)}); wait for it or choose another --out")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
@@ -138,6 +142,19 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def live_lock_holder(out: Path) -> tuple[int, str] | None:
+    """(pid, host) of the run holding `<out>.lock` if that run may still be running (another
+    host, or a live process here); None for no lock or a stale one."""
+    try:
+        holder = json.loads(lock_of(out).read_text())
+        pid, host = int(holder["pid"]), str(holder["host"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # no lock, or half-written by a process that died: out_lock decides
+    if host != socket.gethostname() or (pid > 0 and _pid_alive(pid)):
+        return pid, host
+    return None
 
 
 @contextlib.contextmanager

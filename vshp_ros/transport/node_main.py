@@ -194,6 +194,10 @@ def run_dds(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UsageError(str(err)) from None
     check_rtf(args.rtf)
+    if args.report:  # a report that cannot be written is bad input now, not an error after the run
+        from ..writable import check_writable_file
+
+        check_writable_file(Path(args.report), "--report")
     node, schedule, n_ticks, transport = _build(args)
     sync_timeout = args.sync_timeout if args.sync_timeout is not None else transport.sync_timeout_s
     if not sync_timeout > 0:
