@@ -172,6 +172,16 @@ def load_yaml(text: str) -> Any:
         loader.dispose()
 
 
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """A YAML error in one line: what is wrong and where (PyYAML's own text spans lines)."""
+    if isinstance(err, yaml.MarkedYAMLError):
+        what = "; ".join(str(t) for t in (err.context, err.problem) if t)
+        mark = err.problem_mark or err.context_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return quote(" ".join(what.split()), 300) + where
+    return quote(" ".join(str(err).split()), 300)
+
+
 def read_yaml(path: Path, max_bytes: int = MAX_YAML_BYTES) -> Any:
     """The one way a parameter, scenario or study file is read: at most `max_bytes`, parsed by
     load_yaml; ConfigError naming the file otherwise."""
@@ -192,7 +202,7 @@ def read_yaml(path: Path, max_bytes: int = MAX_YAML_BYTES) -> Any:
     except (OSError, UnicodeDecodeError) as err:
         raise ConfigError(f"{quote(str(path))}: cannot be read: {err}") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{quote(str(path))}: not valid YAML: {quote(str(err), 400)}") from None
+        raise ConfigError(f"{quote(str(path))}: not valid YAML: {yaml_problem(err)}") from None
     except RecursionError:  # a backstop: MAX_YAML_DEPTH stops the composer long before
         raise ConfigError(f"{quote(str(path))}: nested too deeply") from None
 
