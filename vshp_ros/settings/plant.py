@@ -167,7 +167,7 @@ class UnitSettings:
 class GovernorSettings:
     """Transient-droop hydro governor of each other unit (Kundur, Fig. 9.10)."""
 
-    r_p: float = param("permanent droop R_p", source="Kundur (about 5 %); range: grid codes ask 2-12 %, at most 20 %",
+    r_p: float = param("permanent droop R_p", source="proposed (8 %); range: grid codes ask 2-12 %, at most 20 %",
                        lo=0.005, hi=0.2)
     r_t: float = param("transient droop R_T",
                        source="Kundur section 9.1.2 (R_T of about 0.2-1 for T_W of 1-4 s); range: 0.01-2",
