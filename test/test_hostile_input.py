@@ -125,6 +125,17 @@ def test_a_million_events_or_a_100_mb_file_is_refused_by_its_size(tmp_path):
         big.unlink()
 
 
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_pipe_or_device_as_scenario_is_refused_not_read(tmp_path, kind):
+    path = tmp_path / "s.yaml"
+    if kind == "fifo":
+        os.mkfifo(path)  # reading it would block for ever
+    else:
+        path.symlink_to("/dev/zero")  # reading it would never end
+    refused(run_scenario(tmp_path, path), str(path), "not a regular file")
+    assert tree(tmp_path) == ["s.yaml"]
+
+
 def test_more_events_than_the_limit_are_refused_and_the_limit_itself_loads(tmp_path):
     from vshp_ros.config import load_scenario
     from vshp_ros.settings.scenario import MAX_EVENTS

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import re
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,6 +188,8 @@ def read_yaml(path: Path, max_bytes: int = MAX_YAML_BYTES) -> Any:
     load_yaml; ConfigError naming the file otherwise."""
     path = Path(path)
     try:
+        if not path.is_dir() and path.exists() and not stat.S_ISREG(path.stat().st_mode):
+            raise ConfigError(f"{quote(str(path))}: not a regular file (a pipe or device would block or never end)")
         with path.open("rb") as f:
             data = f.read(max_bytes + 1)
         if len(data) > max_bytes:
