@@ -322,6 +322,19 @@ def test_a_cyclone_config_cyclone_refuses_is_exit_2_before_any_process(tmp_path,
     assert tree(tmp_path) == ["cyclone.xml"]
 
 
+def test_a_huge_cyclone_file_is_refused_unread(tmp_path):
+    big = tmp_path / "big.xml"
+    with big.open("w") as f:  # sparse: 2 GB of nothing
+        f.write("<CycloneDDS>")
+        f.seek(2 * 10**9)
+        f.write("</CycloneDDS>")
+    res = vshp("run", "steady", "--backend", "dds", "--out", str(tmp_path / "x"), "--duration", "0.1", "-q",
+               env={**dds_env(), "CYCLONEDDS_URI": f"file://{big}"})
+    refused(res, "CYCLONEDDS_URI", "larger than 1 MB")
+    big.unlink()
+    assert tree(tmp_path) == []
+
+
 def test_a_configuration_cyclone_accepts_is_accepted(tmp_path):
     from vshp_ros.transport.backend import check_cyclonedds_uri
 

@@ -167,6 +167,9 @@ def check_cyclonedds_uri(env: dict[str, str] | None = None, ask_cyclone: bool = 
         path = Path(item[len("file://"):] if item.startswith("file://") else item)
         if not path.is_file():
             raise InputError(f"CYCLONEDDS_URI={_clip(uri)}: {path} is not a file")
+        if path.stat().st_size > 1_000_000:  # parsing a huge file would take its size in memory
+            raise InputError(f"CYCLONEDDS_URI={_clip(uri)}: {path} is larger than 1 MB; a Cyclone DDS "
+                             "configuration is a few kB")
         try:
             ET.parse(path)
         except (ET.ParseError, OSError) as err:
