@@ -324,8 +324,9 @@ class Config:
             if probe in self.origins:
                 return self.origins[probe]
             probe = re.sub(r"(\[\d+\])+$", "", probe.rpartition(".")[0])
-        inside = next((f for k, f in self.origins.items() if k.startswith(key + ".")), None) if key else None
-        return inside or self.source
+        inside = list(dict.fromkeys(f for k, f in self.origins.items() if k.startswith(key + "."))) if key else []
+        inside.sort(key=lambda f: not f.startswith(("--set", "scenario ")))  # an override first: it changed
+        return " and ".join(inside) or self.source
 
     def shared(self) -> SharedSettings:
         return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
