@@ -107,7 +107,7 @@ def test_parameters_are_declared_with_descriptors_from_the_settings(params_file)
         plant = VshpNode("plant_simulator")
         (c_s,) = plant.describe_parameters(["plant.waterway.c_s_s"])
         assert "surge tank" in c_s.description
-        assert "unit: s" in c_s.additional_constraints and "range: (0, inf]" in c_s.additional_constraints
+        assert "unit: s" in c_s.additional_constraints and "range: (0, 1000]" in c_s.additional_constraints
         assert c_s.floating_point_range[0].from_value == 0.0
         (seed,) = plant.describe_parameters(["noise.seed"])
         assert seed.integer_range[0].from_value == 0

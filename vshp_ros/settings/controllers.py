@@ -11,7 +11,7 @@ from .base import SettingsError, param
 class VsgControllerSettings:
     """The VSG law's gains are shared (`vsg` in plant.yaml) because the MPC model uses them too."""
 
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; range: at most 10 s "
+    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s "
                             "(a slower loop cannot follow the grid's seconds-long dynamics)", lo=0, lo_open=True, hi=10)
     stale_after_periods: int = param("periods without new setpoints or frequency before they are stale "
                                      "(the last P_g* is then held)", unit="periods", lo=1)
@@ -19,19 +19,19 @@ class VsgControllerSettings:
 
 @dataclass(frozen=True)
 class PidGovernorSettings:
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; range: at most 10 s "
+    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s "
                             "(a slower loop cannot follow the grid's seconds-long dynamics)", lo=0, lo_open=True, hi=10)
     stale_after_periods: int = param("periods without a new measurement before it is stale (g* is then held)",
                                      unit="periods", lo=1)
     k_p: float = param("proportional gain: g* change per pu speed error", unit="pu/pu",
-                       source="1/R_T (Kundur); range: R_T down to 0.001", lo=0, hi=1000)
-    k_i_per_s: float = param("integral gain", unit="1/s", source="K_p/T_R (Kundur); range: at most 1000 1/s",
+                       source="1/R_T (Kundur); bounds: R_T down to 0.001", lo=0, hi=1000)
+    k_i_per_s: float = param("integral gain", unit="1/s", source="K_p/T_R (Kundur); bounds: at most 1000 1/s",
                              lo=0, hi=1000)
     g_ref_min: float = param("lowest guide vane reference g*", source="paper, Table I", lo=0, hi=2)
-    g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I; range: a guide vane "
+    g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I; bounds: a guide vane "
                              "opens at most to 2 pu of rated (nodes/plausibility.py)", lo=0, lo_open=True, hi=2)
     rate_max_per_s: float = param("guide vane reference rate limit, opening and closing alike", unit="pu/s",
-                                  source="paper (0.04 per 0.2 s); range: at most full stroke in 0.1 s",
+                                  source="paper (0.04 per 0.2 s); bounds: at most full stroke in 0.1 s",
                                   lo=0, lo_open=True, hi=10)
 
     def __post_init__(self) -> None:

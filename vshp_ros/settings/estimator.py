@@ -25,7 +25,7 @@ class PowerBalanceSettings:
 
 @dataclass(frozen=True)
 class PllEstimatorSettings:
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; range: at most 10 s",
+    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s",
                             lo=0, lo_open=True, hi=10)
     stale_after_periods: int = param("periods without a new voltage or measurement before it is stale",
                                      unit="periods", lo=1)

@@ -10,7 +10,7 @@ from .base import SettingsError, param
 @dataclass(frozen=True)
 class KalmanFilterSettings:
     period_s: float = param("filter period (also its discretisation step)", unit="s",
-                            source="docs/architecture.md §3; range: at most 10 s", lo=0, lo_open=True, hi=10)
+                            source="docs/architecture.md §3; bounds: at most 10 s", lo=0, lo_open=True, hi=10)
     stale_after_periods: int = param("periods without a new measurement before it is stale (then predict only)",
                                      unit="periods", lo=1)
     linearisation: str = param("'fixed': linearised once at the initial stationary point (the paper); "

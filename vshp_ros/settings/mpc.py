@@ -9,7 +9,7 @@ from .base import SettingsError, param
 
 @dataclass(frozen=True)
 class HorizonSettings:
-    dt_s: float = param("MPC step length", unit="s", source="paper (0.2 s); range: at most 10 s",
+    dt_s: float = param("MPC step length", unit="s", source="paper (0.2 s); bounds: at most 10 s",
                         lo=0, lo_open=True, hi=10)
     n_steps: int = param("prediction horizon N (steps)", unit="steps", source="paper", lo=1, hi=400)
     blocks: tuple[int, ...] = param("input blocking: steps per input block, summing to n_steps",
@@ -42,20 +42,20 @@ class SlackSettings:
     the converter power P_g in [plant.converter.p_min, p_max] is soft as well."""
 
     q_min: float = param("lower soft limit of the turbine flow q",
-                         source="paper, Table II; range: nodes/plausibility.py", lo=0, hi=3)
+                         source="paper, Table II; bounds: nodes/plausibility.py", lo=0, hi=3)
     q_max: float = param("upper soft limit of q",
-                         source="paper, Table II; range: nodes/plausibility.py", lo=0, hi=3)
+                         source="paper, Table II; bounds: nodes/plausibility.py", lo=0, hi=3)
     q_cost: float = param("slack cost S_q (the paper's 1 lets q fall to 0.1; see README)",
                           source="recalibrated (docs/architecture.md §9)", lo=0, lo_open=True)
     h_st_min: float = param("lower soft limit of the surge tank head h_st",
-                            source="paper, Table II; range: nodes/plausibility.py", lo=0, hi=3)
+                            source="paper, Table II; bounds: nodes/plausibility.py", lo=0, hi=3)
     h_st_max: float = param("upper soft limit of h_st",
-                            source="paper, Table II; range: nodes/plausibility.py", lo=0, hi=3)
+                            source="paper, Table II; bounds: nodes/plausibility.py", lo=0, hi=3)
     h_st_cost: float = param("slack cost S_h_st", source="paper, Table II", lo=0, lo_open=True)
     omega_min: float = param("lower soft limit of the turbine speed omega",
-                             source="paper, Table II; range: nodes/plausibility.py", lo=0.05, hi=3)
+                             source="paper, Table II; bounds: nodes/plausibility.py", lo=0.05, hi=3)
     omega_max: float = param("upper soft limit of omega",
-                             source="paper, Table II; range: nodes/plausibility.py", lo=0.05, hi=3)
+                             source="paper, Table II; bounds: nodes/plausibility.py", lo=0.05, hi=3)
     omega_cost: float = param("slack cost S_omega", source="paper, Table II", lo=0, lo_open=True)
     p_g_cost: float = param("slack cost of the converter power rows P_g in [p_min, p_max]",
                             lo=0, lo_open=True)
@@ -71,14 +71,14 @@ class LimitSettings:
     """Hard input limits (Table I and the rate limit of Section III-G)."""
 
     g_ref_min: float = param("lowest guide vane reference g*", source="paper, Table I", lo=0, hi=2)
-    g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I; range: a guide vane "
+    g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I; bounds: a guide vane "
                              "opens at most to 2 pu of rated (nodes/plausibility.py)", lo=0, lo_open=True, hi=2)
     delta_g_ref_max: float = param("largest change of g* per MPC step and at every block boundary",
                                    source="paper (0.2 pu/s x 0.2 s)", lo=0, lo_open=True)
     p_g_ref_min: float = param("lowest VSG power reference P_g*", source="added (docs/architecture.md §9); "
-                               "range: the converter's span with a 50 % overload", lo=-1.5, hi=1.5)
+                               "bounds: the converter's span with a 50 % overload", lo=-1.5, hi=1.5)
     p_g_ref_max: float = param("highest VSG power reference P_g*", source="added (docs/architecture.md §9); "
-                               "range: the converter's span with a 50 % overload", lo=-1.5, hi=1.5)
+                               "bounds: the converter's span with a 50 % overload", lo=-1.5, hi=1.5)
 
     def __post_init__(self) -> None:
         if self.g_ref_min >= self.g_ref_max:
@@ -93,8 +93,8 @@ class StationarySettings:
     stationary point: the affine term f(x_s, u_s) is kept in the model)."""
 
     p_g_min: float = param("lowest P_g of the linearisation point (the hydraulics need P_m > 0)",
-                           source="proposed; range: the converter's span", lo=0, lo_open=True, hi=1.5)
-    p_g_max: float = param("highest P_g of the linearisation point", source="proposed; range: the converter's "
+                           source="proposed; bounds: the converter's span", lo=0, lo_open=True, hi=1.5)
+    p_g_max: float = param("highest P_g of the linearisation point", source="proposed; bounds: the converter's "
                            "span", lo=0, lo_open=True, hi=1.5)
 
     def __post_init__(self) -> None:
@@ -134,7 +134,7 @@ class SolverSettings:
 @dataclass(frozen=True)
 class MpcSettings:
     period_s: float = param("MPC step period (must equal horizon.dt_s)", unit="s", source="paper (0.2 s); "
-                            "range: at most 10 s", lo=0, lo_open=True, hi=10)
+                            "bounds: at most 10 s", lo=0, lo_open=True, hi=10)
     stale_after_periods: int = param("MPC periods after which an input counts as stale", unit="periods", lo=1)
     horizon: HorizonSettings
     cost: CostSettings

@@ -15,7 +15,7 @@ H_GRID_MAX_S = 1e4
 @dataclass(frozen=True)
 class RatingSettings:
     s_v_mva: float = param("VSHP rating, the per-unit base of every plant quantity", unit="MVA",
-                           source="inferred from the paper's numbers; range: from a 1 MVA unit to the largest "
+                           source="inferred from the paper's numbers; bounds: from a 1 MVA unit to the largest "
                                   "hydro units built (about 1000 MW, Baihetan)", lo=1, hi=1500)
     p_g0: float = param("initial converter power", source="inferred from the paper", lo=0, hi=1)
     f_nominal_hz: float = param("nominal grid frequency", unit="Hz", source="50 Hz or 60 Hz grids",
@@ -43,9 +43,9 @@ class ServoSettings:
 @dataclass(frozen=True)
 class WaterwaySettings:
     t_w2_s: float = param("headrace tunnel water time constant T_w2, eq. (2)", unit="s",
-                          source="paper 2.5 s; range: tunnels of up to tens of km", lo=0, lo_open=True, hi=100)
+                          source="paper 2.5 s; bounds: tunnels of up to tens of km", lo=0, lo_open=True, hi=100)
     c_s_s: float = param("surge tank capacity C_s, eq. (2)", unit="s",
-                         source="paper 25 s; range: above the Thoma limit, at most 40x the paper's "
+                         source="paper 25 s; bounds: above the Thoma limit, at most 40x the paper's "
                                 "(a larger tank is a reservoir: h_st would not move)",
                          lo=0, lo_open=True, hi=1000)
     f_p1: float = param("penstock friction factor f_p1", lo=0, hi=0.5)
@@ -67,11 +67,11 @@ class WaterwaySettings:
 @dataclass(frozen=True)
 class TurbineSettings:
     t_w1_s: float = param("penstock water time constant T_w1, eq. (3)", unit="s",
-                          source="paper 1 s; range: Kundur, T_W of 0.5-4 s (at most 20 s)", lo=0, lo_open=True, hi=20)
+                          source="paper 1 s; bounds: Kundur, T_W of 0.5-4 s (at most 20 s)", lo=0, lo_open=True, hi=20)
     alpha_1r_deg: float = param("rated guide vane angle alpha_1R", unit="deg", lo=0, lo_open=True, hi=45)
     sigma: float = param("turbine speed-head coupling sigma", lo=0, hi=0.9)
     q_r_over_q_rt: float = param("rated flow over turbine rated flow Q_R/Q_Rt",
-                                 source="paper 1; range: a plant's rated flow within 50 % of its turbine's",
+                                 source="paper 1; bounds: a plant's rated flow within 50 % of its turbine's",
                                  lo=0.5, hi=1.5)
 
     @property
@@ -92,21 +92,21 @@ class TurbineSettings:
 @dataclass(frozen=True)
 class GeneratorSettings:
     h_s: float = param("inertia constant of turbine and generator H, eq. (4)", unit="s",
-                       source="paper 3.5 s; range: Kundur Table 3.2, hydraulic units 2-4 s, any machine 0.5-20 s",
+                       source="paper 3.5 s; bounds: Kundur Table 3.2, hydraulic units 2-4 s, any machine 0.5-20 s",
                        lo=0.5, hi=20)
-    d: float = param("generator damping D, eq. (4)", source="paper 0; range: Kundur, 0-2 pu (at most 10)",
+    d: float = param("generator damping D, eq. (4)", source="paper 0; bounds: Kundur, 0-2 pu (at most 10)",
                      lo=0, hi=10)
 
 
 @dataclass(frozen=True)
 class ConverterSettings:
     t_c_s: float = param("converter power response time constant T_c", unit="s",
-                         source="proposed 20 ms; range: a power converter responds within 1 s", lo=0, lo_open=True,
+                         source="proposed 20 ms; bounds: a power converter responds within 1 s", lo=0, lo_open=True,
                          hi=1)
     p_min: float = param("converter power lower limit (no power from grid to generator)",
-                         source="paper, Table I (0); range: the converter's rating", lo=0, hi=1)
+                         source="paper, Table I (0); bounds: the converter's rating", lo=0, hi=1)
     p_max: float = param("converter power upper limit",
-                         source="paper, Table I (1); range: at most a 50 % overload of the rating",
+                         source="paper, Table I (1); bounds: at most a 50 % overload of the rating",
                          lo=0, lo_open=True, hi=1.5)
 
     def __post_init__(self) -> None:
@@ -119,15 +119,15 @@ class OptimalSpeedSettings:
     """omega*(P_g) of eq. (8): piecewise linear through two knots with the paper's slopes."""
 
     knots_p_g: tuple[float, ...] = param("P_g at the knots of eq. (8)",
-                                         source="paper; range: the converter's span, 0-1.5 pu", lo=0, hi=1.5)
+                                         source="paper; bounds: the converter's span, 0-1.5 pu", lo=0, hi=1.5)
     knots_omega: tuple[float, ...] = param("omega* at the knots of eq. (8)",
-                                           source="paper; range: a variable speed unit's speed span, "
+                                           source="paper; bounds: a variable speed unit's speed span, "
                                                   "+-30 % of synchronous", lo=0.7, hi=1.3)
     slope_below: float = param("d omega*/d P_g below the first knot",
-                               source="paper (0.15); range: omega* rises with the power, at most 5 pu/pu",
+                               source="paper (0.15); bounds: omega* rises with the power, at most 5 pu/pu",
                                lo=0, hi=5)
     slope_above: float = param("d omega*/d P_g above the last knot",
-                               source="paper (0.6); range: omega* rises with the power, at most 5 pu/pu",
+                               source="paper (0.6); bounds: omega* rises with the power, at most 5 pu/pu",
                                lo=0, hi=5)
 
     def __post_init__(self) -> None:
@@ -157,20 +157,20 @@ class PlantSettings:
 
 @dataclass(frozen=True)
 class UnitSettings:
-    s_mva: float = param("unit rating", unit="MVA", source="Kundur (900 MVA); range: 1 MVA to the largest "
+    s_mva: float = param("unit rating", unit="MVA", source="Kundur (900 MVA); bounds: 1 MVA to the largest "
                          "units built (about 1.8 GVA)", lo=1, hi=2000)
     h_s: float = param("unit inertia constant on its own rating", unit="s",
-                       source="Kundur (6.175-6.5 s); range: Kundur Table 3.2, any machine 0.5-20 s", lo=0.5, hi=20)
+                       source="Kundur (6.175-6.5 s); bounds: Kundur Table 3.2, any machine 0.5-20 s", lo=0.5, hi=20)
 
 
 @dataclass(frozen=True)
 class GovernorSettings:
     """Transient-droop hydro governor of each other unit (Kundur, Fig. 9.10)."""
 
-    r_p: float = param("permanent droop R_p", source="proposed (8 %); range: grid codes ask 2-12 %, at most 20 %",
+    r_p: float = param("permanent droop R_p", source="proposed (8 %); bounds: grid codes ask 2-12 %, at most 20 %",
                        lo=0.005, hi=0.2)
     r_t: float = param("transient droop R_T",
-                       source="Kundur section 9.1.2 (R_T of about 0.2-1 for T_W of 1-4 s); range: 0.01-2",
+                       source="Kundur section 9.1.2 (R_T of about 0.2-1 for T_W of 1-4 s); bounds: 0.01-2",
                        lo=0.01, hi=2)
     t_r_s: float = param("reset time T_R", unit="s", lo=0, lo_open=True)
     t_g_s: float = param("gate servo time constant", unit="s", lo=0, lo_open=True)
@@ -200,10 +200,10 @@ class TsoSettings:
     """Grid data the TSO supplies to the estimator and the MPC (paper, Section III-F)."""
 
     h_g_s: float = param("mean grid inertia H_g", unit="s",
-                         source="paper (25.35 s on 900 MVA); range: a sum of units' H, 0.5-1000 s", lo=0.5, hi=1000)
-    h_g_base_mva: float = param("base of H_g", unit="MVA", source="paper; range as a grid's rating, "
+                         source="paper (25.35 s on 900 MVA); bounds: a sum of units' H, 0.5-1000 s", lo=0.5, hi=1000)
+    h_g_base_mva: float = param("base of H_g", unit="MVA", source="paper; bounds as a grid's rating, "
                                 "1 MVA-1000 GVA", lo=1, hi=1e6)
-    d_m: float = param("grid damping D_m on the VSHP base", source="paper (0); range: at most 100 pu", lo=0, hi=100)
+    d_m: float = param("grid damping D_m on the VSHP base", source="paper (0); bounds: at most 100 pu", lo=0, hi=100)
 
 
 @dataclass(frozen=True)
@@ -211,10 +211,10 @@ class VsgSettings:
     """VSG law of eq. (5), P_g = P_g* - k_p delta_f - k_d d(delta_f)/dt, shared with the MPC model."""
 
     droop: float = param("VSG droop (k_p = 1/droop)",
-                         source="paper (1 % and 4 %); range: grid codes ask 2-12 %, the paper goes to 1 %; "
+                         source="paper (1 % and 4 %); bounds: grid codes ask 2-12 %, the paper goes to 1 %; "
                                 "0.1 % is already a 1000 pu/pu gain", lo=0.001, hi=1)
     k_d_s: float = param("VSG derivative gain k_d", unit="s",
-                         source="proposed (10 s); range: at most 10x the grid's 2H on the VSHP base", lo=0, hi=1000)
+                         source="proposed (10 s); bounds: at most 10x the grid's 2H on the VSHP base", lo=0, hi=1000)
 
     @property
     def k_p(self) -> float:
