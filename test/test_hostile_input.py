@@ -198,6 +198,18 @@ def test_the_yaml_reader_limits_in_process():
             load_yaml(text)
 
 
+def test_a_dumped_config_reads_back_even_with_a_value_used_twice(tmp_path):
+    from vshp_ros.config import Config, resolve
+
+    _, cfg = resolve("steady")
+    shared = [1.0, 1.0, 1.0, 1.0]
+    cfg.set("kalman_filter.r_diag", shared, "--set")
+    cfg.set("kalman_filter.p0_diag", shared, "--set")  # one object twice: a plain dump writes an alias
+    cfg.dump(tmp_path / "params.yaml")
+    back = Config.from_params_file(tmp_path / "params.yaml")
+    assert back.sections["kalman_filter"]["p0_diag"] == shared
+
+
 # -- item 2: physical plausibility at load ------------------------------------------------------
 @pytest.mark.parametrize(
     ("pair", "words"),

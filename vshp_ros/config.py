@@ -173,6 +173,18 @@ def load_yaml(text: str) -> Any:
         loader.dispose()
 
 
+class _NoAliasDumper(yaml.SafeDumper):
+    """SafeDumper that writes a value used twice out twice: read_yaml refuses aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def dump_yaml(data: Any) -> str:
+    """YAML text that read_yaml reads back (no anchors or aliases), keys in their order."""
+    return yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False)
+
+
 def yaml_problem(err: yaml.YAMLError) -> str:
     """A YAML error in one line: what is wrong and where (PyYAML's own text spans lines)."""
     if isinstance(err, yaml.MarkedYAMLError):
@@ -370,7 +382,7 @@ class Config:
     def dump(self, path: Path) -> None:
         """Write all sections as one ROS 2 parameter file (for --params-file)."""
         body = {k: {"ros__parameters": v} for k, v in self.sections.items()}
-        path.write_text(yaml.safe_dump(body, sort_keys=False))
+        path.write_text(dump_yaml(body))
 
 
 def scenario_path(name: str) -> Path:

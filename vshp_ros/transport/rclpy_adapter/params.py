@@ -19,9 +19,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from ...config import SHARED, Config, load_scenario, read_yaml
+from ...config import SHARED, Config, dump_yaml, load_scenario, read_yaml
 from ...nodes.registry import entry
 from ...settings.base import SettingsError
 from ...settings.plant import SharedSettings
@@ -321,5 +319,5 @@ def write_scenario_overrides(scenario: str, path: Path, folder: Path | None = No
     # never an empty file (rcl's parser wants a node section): name the scenario there too
     shared = body.setdefault(SHARED, {"ros__parameters": {}})["ros__parameters"]
     shared[RUNTIME] = {"scenario": scenario}
-    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    path.write_text(dump_yaml(body))  # no aliases: read_yaml reads it back
     return path
