@@ -9,13 +9,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .config import list_scenarios, load_scenario, parse_value
+from .config import check_key, list_scenarios, load_scenario, parse_value, quote
 from .errors import InputError, RunError
 from .exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .progress import ProgressBar
 from .settings.base import SettingsError
 from .settings.scenario import MAX_DURATION_S
 from .transport.backend import BACKENDS
+from .writable import check_out_path
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
@@ -23,8 +24,10 @@ def _overrides(pairs: list[str]) -> dict[str, Any]:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise SettingsError(pair, "--set takes KEY=VALUE, e.g. --set vsg.droop=0.04")
-        out[key.strip()] = parse_value(value)
+            raise SettingsError(quote(pair), "--set takes KEY=VALUE, e.g. --set vsg.droop=0.04")
+        key = key.strip()
+        check_key(key)
+        out[key] = parse_value(value, key)
     return out
 
 
@@ -44,11 +47,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         from .paper import run_paper
 
         out = Path(args.out or "runs/paper")
+        check_out_path(out)
         run_paper(out, backend=args.backend, clock=args.clock, overrides=_overrides(args.set),
                   overwrite=args.overwrite, quiet=args.quiet, duration_s=args.duration, realtime_factor=args.rtf)
         print(f"paper figures and runs written to {out}/")
         return EXIT_OK
     out = Path(args.out or f"runs/{args.scenario}")
+    check_out_path(out)  # names that fit the file system, a lock that can be a file
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
                          plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace,

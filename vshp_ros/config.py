@@ -10,18 +10,22 @@ from __future__ import annotations
 
 import copy
 import re
+import stat
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml.composer import Composer
+from yaml.constructor import SafeConstructor
+from yaml.resolver import Resolver
 
 from .errors import InputError
 from .paths import config_dir, scenarios_dir
 from .settings.base import SettingsError, build
 from .settings.plant import SharedSettings
-from .settings.scenario import ScenarioSettings
+from .settings.scenario import MAX_EVENTS, ScenarioSettings
 
 SHARED = "/**"
 
@@ -32,13 +36,100 @@ class ConfigError(InputError):
 
 _FLOAT_TAG = "tag:yaml.org,2002:float"
 
+#: largest parameter, scenario or study file read (a realistic one is a few kB, config/ all
+#: together about 20 kB): a bigger file is a mistake, and reading it would take long
+MAX_YAML_BYTES = 256_000
+#: deepest nesting of mappings and lists (config/ uses 5 levels); deeper is refused before
+#: the recursive composer could overflow the stack
+MAX_YAML_DEPTH = 32
+#: most digits of a number (a double has 17 significant ones): a longer one is a typo, and
+#: Python refuses to convert integers over 4300 digits
+MAX_NUMBER_DIGITS = 40
+#: longest value of --set (the longest list in config/ is under 100 characters)
+MAX_SET_VALUE_CHARS = 10_000
+#: longest --set key (the longest key in config/ is under 60 characters)
+MAX_KEY_CHARS = 200
+#: longest excerpt of an offending value or key quoted in a message
+QUOTE_CHARS = 100
 
-class Yaml12Loader(yaml.SafeLoader):
+
+def quote(value: Any, limit: int = QUOTE_CHARS) -> str:
+    """repr(value) (a str as is) cut to about `limit` characters, saying how long it was."""
+    text = value if isinstance(value, str) else repr(value)
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text)} characters)"
+
+
+class _Refused(yaml.YAMLError):
+    """A YAML construct the loader does not accept (alias, depth, duplicate key, number)."""
+
+    def __init__(self, problem: str, mark: Any = None):
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        super().__init__(problem + where)
+        self.problem = problem + where
+
+
+class _Limits:
+    """The limits of the package's YAML loaders, mixed in before PyYAML's Composer and
+    SafeConstructor: no aliases or anchors (`*name`, the "billion laughs" expansion), no
+    nesting deeper than MAX_YAML_DEPTH, no duplicate mapping keys (YAML says keys are unique;
+    PyYAML would silently keep the last) and no number of more than MAX_NUMBER_DIGITS digits."""
+
+    _depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            raise _Refused(f"YAML aliases (*{quote(event.anchor, 40)}) are not accepted: write the value out",
+                           event.start_mark)
+        if getattr(event, "anchor", None) is not None:
+            raise _Refused(f"YAML anchors (&{quote(event.anchor, 40)}) are not accepted: write the value out",
+                           event.start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise _Refused(f"nested deeper than {MAX_YAML_DEPTH} levels", event.start_mark)
+            return Composer.compose_node(self, parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        if isinstance(node, yaml.MappingNode):
+            seen: set[Any] = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    raise _Refused("YAML merge keys (<<) are not accepted", key_node.start_mark)
+                key = key_node.value if isinstance(key_node, yaml.ScalarNode) else id(key_node)
+                if key in seen:
+                    raise _Refused(f"duplicate key '{quote(key)}'", key_node.start_mark)
+                seen.add(key)
+        return SafeConstructor.construct_mapping(self, node, deep)
+
+    def _digits(self, node: Any) -> None:
+        if sum(c.isdigit() for c in node.value) > MAX_NUMBER_DIGITS:
+            raise _Refused(f"number {quote(node.value, 40)} has more than {MAX_NUMBER_DIGITS} digits",
+                           node.start_mark)
+
+    def construct_yaml_int(self, node: Any) -> Any:
+        self._digits(node)
+        return SafeConstructor.construct_yaml_int(self, node)
+
+    def construct_yaml_float(self, node: Any) -> Any:
+        self._digits(node)
+        return SafeConstructor.construct_yaml_float(self, node)
+
+
+class Yaml12Loader(_Limits, yaml.SafeLoader):
     """PyYAML's safe loader with YAML 1.2 (core schema) floats: `1e-2`, `1E5`, `.5`, `-3.`
     are numbers (YAML 1.1 reads the first two as strings); `.inf` and `.nan` stay floats so
-    that validation can name them. Integers and everything else resolve as in SafeLoader."""
+    that validation can name them. Integers and everything else resolve as in SafeLoader.
+    With the limits of _Limits, it is the package's one YAML reader (read_yaml, load_yaml,
+    parse_value)."""
 
 
+Yaml12Loader.add_constructor("tag:yaml.org,2002:int", Yaml12Loader.construct_yaml_int)
+Yaml12Loader.add_constructor(_FLOAT_TAG, Yaml12Loader.construct_yaml_float)
 Yaml12Loader.yaml_implicit_resolvers = {
     first: [(tag, rx) for tag, rx in resolvers if tag != _FLOAT_TAG]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
@@ -53,23 +144,83 @@ Yaml12Loader.add_implicit_resolver(
     list("-+0123456789."),
 )
 
+try:  # libyaml's parser (C) under the same composer, constructor and resolver: ~5x faster
+    from yaml._yaml import CParser
+
+    class FastYaml12Loader(_Limits, Composer, SafeConstructor, Resolver, CParser):
+        """Yaml12Loader with libyaml's event parser (the Python composer keeps the limits)."""
+
+        yaml_constructors = Yaml12Loader.yaml_constructors
+        yaml_implicit_resolvers = Yaml12Loader.yaml_implicit_resolvers
+
+        def __init__(self, stream: str) -> None:
+            CParser.__init__(self, stream)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+            Composer.__init__(self)
+
+    _LOADER: type = FastYaml12Loader
+except ImportError:  # PyYAML built without libyaml
+    _LOADER = Yaml12Loader
+
 
 def load_yaml(text: str) -> Any:
-    """Parse YAML text with YAML 1.2 floats (see Yaml12Loader)."""
-    return yaml.load(text, Loader=Yaml12Loader)  # a SafeLoader subclass: safe
-
-
-def read_yaml(path: Path) -> Any:
+    """Parse YAML text with YAML 1.2 floats and the limits of Yaml12Loader (yaml.YAMLError if
+    refused)."""
+    loader = _LOADER(text)  # SafeConstructor: safe
     try:
-        return load_yaml(path.read_text())
+        return loader.get_single_data()
+    finally:
+        loader.dispose()
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    """SafeDumper that writes a value used twice out twice: read_yaml refuses aliases."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
+
+
+def dump_yaml(data: Any) -> str:
+    """YAML text that read_yaml reads back (no anchors or aliases), keys in their order."""
+    return yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False)
+
+
+def yaml_problem(err: yaml.YAMLError) -> str:
+    """A YAML error in one line: what is wrong and where (PyYAML's own text spans lines)."""
+    if isinstance(err, yaml.MarkedYAMLError):
+        what = "; ".join(str(t) for t in (err.context, err.problem) if t)
+        mark = err.problem_mark or err.context_mark
+        where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return quote(" ".join(what.split()), 300) + where
+    return quote(" ".join(str(err).split()), 300)
+
+
+def read_yaml(path: Path, max_bytes: int = MAX_YAML_BYTES) -> Any:
+    """The one way a parameter, scenario or study file is read: at most `max_bytes`, parsed by
+    load_yaml; ConfigError naming the file otherwise."""
+    path = Path(path)
+    try:
+        if not path.is_dir() and path.exists() and not stat.S_ISREG(path.stat().st_mode):
+            raise ConfigError(f"{quote(str(path))}: not a regular file (a pipe or device would block or never end)")
+        with path.open("rb") as f:
+            data = f.read(max_bytes + 1)
+        if len(data) > max_bytes:
+            raise ConfigError(f"{quote(str(path))}: larger than {max_bytes // 1000} kB; a parameter or scenario "
+                              "file is a few kB (is this the right file?)")
+        return load_yaml(data.decode("utf-8"))
     except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
+        raise ConfigError(f"{quote(str(path))}: file not found") from None
     except IsADirectoryError:
-        raise ConfigError(f"{path}: is a folder, not a YAML file") from None
+        raise ConfigError(f"{quote(str(path))}: is a folder, not a YAML file") from None
+    except _Refused as err:
+        raise ConfigError(f"{quote(str(path))}: {err.problem}") from None
     except (OSError, UnicodeDecodeError) as err:
-        raise ConfigError(f"{path}: cannot be read: {err}") from None
+        raise ConfigError(f"{quote(str(path))}: cannot be read: {err}") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+        raise ConfigError(f"{quote(str(path))}: not valid YAML: {yaml_problem(err)}") from None
+    except RecursionError:  # a backstop: MAX_YAML_DEPTH stops the composer long before
+        raise ConfigError(f"{quote(str(path))}: nested too deeply") from None
 
 
 def flatten(tree: Any, prefix: str = "", *, empty_groups: bool = True) -> dict[str, Any]:
@@ -90,11 +241,31 @@ def flatten(tree: Any, prefix: str = "", *, empty_groups: bool = True) -> dict[s
     return out
 
 
-def parse_value(text: str) -> Any:
+_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def check_key(key: str, origin: str = "--set") -> None:
+    """A dotted parameter key: at most MAX_KEY_CHARS, words of letters, digits and `_`
+    joined by dots (SettingsError quoting at most QUOTE_CHARS of it)."""
+    if len(key) > MAX_KEY_CHARS:
+        raise SettingsError(quote(key), f"a key of {len(key)} characters; parameter keys are at most "
+                            f"{MAX_KEY_CHARS}", origin)
+    if not _KEY.fullmatch(key):
+        raise SettingsError(quote(key), "not a parameter key (dotted words, e.g. vsg.droop)", origin)
+
+
+def parse_value(text: str, key: str = "") -> Any:
     """A --set value as YAML 1.2 (numbers, true/false, lists), so `0.04` and `1e-2` are floats,
-    `pid` a string."""
+    `pid` a string. A value longer than MAX_SET_VALUE_CHARS, or one the loader refuses (an
+    alias, deep nesting, a number of too many digits) is a SettingsError naming `key`."""
+    name = quote(key) if key else quote(text)
+    if len(text) > MAX_SET_VALUE_CHARS:
+        raise SettingsError(name, f"a value of {len(text)} characters ({quote(text, 40)}); a --set value is at "
+                            f"most {MAX_SET_VALUE_CHARS}", "--set")
     try:
         return load_yaml(text)
+    except _Refused as err:
+        raise SettingsError(name, err.problem, "--set") from None
     except yaml.YAMLError:
         return text
 
@@ -106,6 +277,8 @@ class Config:
 
     sections: dict[str, dict[str, Any]] = field(default_factory=dict)
     origins: dict[str, str] = field(default_factory=dict)
+    #: where a key that no file sets would have come from (named for a missing parameter)
+    source: str = "config/"
 
     @classmethod
     def load(cls, folder: Path | None = None) -> Config:
@@ -118,7 +291,15 @@ class Config:
             cfg.add_file(path)
         return cfg
 
-    def add_file(self, path: Path) -> None:
+    @classmethod
+    def from_params_file(cls, path: Path) -> Config:
+        """The parameters of one ROS 2 parameter file (`vshp node --params-file`): every key,
+        and every missing one, is said to come from `--params-file PATH`."""
+        cfg = cls(source=f"--params-file {path}")
+        cfg.add_file(Path(path), origin=cfg.source)
+        return cfg
+
+    def add_file(self, path: Path, origin: str | None = None) -> None:
         data = read_yaml(path)
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: expected 'node_name: ros__parameters: ...' sections")
@@ -132,7 +313,7 @@ class Config:
                     raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
             section.update(copy.deepcopy(params))
             flat = flatten(params, "" if node == SHARED else str(node))
-            self.origins.update(dict.fromkeys(flat, str(path)))
+            self.origins.update(dict.fromkeys(flat, origin or str(path)))
 
     def locate(self, key: str) -> tuple[str, list[str]]:
         """(section, the key's parts inside it) of a dotted key such as `vsg.droop` (shared)
@@ -143,7 +324,7 @@ class Config:
         if parts[0] in self.sections and len(parts) > 1:
             return parts[0], parts[1:]
         known = sorted(set(self.sections.get(SHARED, {})) | (set(self.sections) - {SHARED}))
-        raise SettingsError(key, f"unknown parameter group '{parts[0]}'; known: {', '.join(known)}")
+        raise SettingsError(key, f"unknown parameter group '{quote(parts[0])}'; known: {', '.join(known)}")
 
     def set(self, key: str, value: Any, origin: str) -> None:
         """Override one dotted key; the key must exist already (so typos fail loudly)."""
@@ -162,21 +343,46 @@ class Config:
 
     def origin(self, key: str) -> str:
         """The file that set `key` (or, for a group, one of its parameters)."""
-        probe = key
+        probe = re.sub(r"(\[\d+\])+$", "", key)  # a list item comes from where its list was set
         while probe:
             if probe in self.origins:
                 return self.origins[probe]
-            probe = probe.rpartition(".")[0]
-        inside = next((f for k, f in self.origins.items() if k.startswith(key + ".")), None)
-        return inside or "config/"
+            probe = re.sub(r"(\[\d+\])+$", "", probe.rpartition(".")[0])
+        inside = list(dict.fromkeys(f for k, f in self.origins.items() if k.startswith(key + "."))) if key else []
+        inside.sort(key=lambda f: not f.startswith(("--set", "scenario ")))  # an override first: it changed
+        return " and ".join(inside) or self.source
 
     def shared(self) -> SharedSettings:
         return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
 
     def node(self, name: str, cls: type) -> Any:
         if name not in self.sections:
-            raise SettingsError(name, "no ros__parameters section for this node in config/")
-        return build(cls, self.sections[name], name, self.origin)
+            raise SettingsError(name, f"no ros__parameters section for this node in {self.source}")
+        settings = build(cls, self.sections[name], name, self.origin)
+        self._check_period(name, settings)
+        return settings
+
+    def _check_period(self, name: str, settings: Any) -> None:
+        """A node's period_s is a whole number of base ticks (plant_simulator.period_s,
+        docs/architecture.md §2): SettingsError naming the key and where it was set."""
+        tick = self.sections.get("plant_simulator", {}).get("period_s")
+        period = getattr(settings, "period_s", None)
+        if not isinstance(period, float) or isinstance(tick, bool) or not isinstance(tick, int | float):
+            return
+        if not 0 < tick < float("inf"):
+            return  # plant_simulator's own settings name it
+        n = round(period / tick)
+        if n < 1 or abs(n * tick - period) > 1e-9:
+            tick_from = self.origin("plant_simulator.period_s")
+            overridden = tick_from.startswith(("--set", "scenario ")) and \
+                not self.origin(f"{name}.period_s").startswith(("--set", "scenario "))
+            key = "plant_simulator.period_s" if overridden else f"{name}.period_s"
+            if overridden:
+                raise SettingsError(key, f"a base tick of {tick} s does not divide {name}.period_s = {period} s "
+                                    f"(from {self.origin(f'{name}.period_s')}): every node period is a whole "
+                                    "number of base ticks", tick_from)
+            raise SettingsError(key, f"{period} s is not a whole multiple of the base tick "
+                                f"plant_simulator.period_s = {tick} s (from {tick_from})", self.origin(key))
 
     def node_params(self, name: str) -> dict[str, Any]:
         """The ROS 2 parameter file content one node needs: its own section and `/**`."""
@@ -188,7 +394,7 @@ class Config:
     def dump(self, path: Path) -> None:
         """Write all sections as one ROS 2 parameter file (for --params-file)."""
         body = {k: {"ros__parameters": v} for k, v in self.sections.items()}
-        path.write_text(yaml.safe_dump(body, sort_keys=False))
+        path.write_text(dump_yaml(body))
 
 
 def scenario_path(name: str) -> Path:
@@ -212,6 +418,9 @@ def load_scenario(name: str) -> ScenarioSettings:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping")
     data = {"parameters": {}, "events": [], **{k: v for k, v in data.items() if v is not None}}
+    events = data["events"]
+    if isinstance(events, list) and len(events) > MAX_EVENTS:  # before building each one
+        raise SettingsError("events", f"{len(events)} events; a scenario has at most {MAX_EVENTS}", str(path))
     return build(ScenarioSettings, data, "", lambda _k: str(path))
 
 
@@ -225,6 +434,17 @@ def check_events(scenario: ScenarioSettings, shared: SharedSettings, origin: str
         if e.target not in known:
             raise SettingsError(f"events[{i}].target",
                                 f"{e.kind} at unknown {what} '{e.target}'; {where}: {', '.join(known)}", origin)
+        if e.kind == "unit_trip":
+            rating = shared.grid.units[e.target].s_mva
+            if not 0 <= e.value_mw <= rating:
+                raise SettingsError(f"events[{i}].value_mw", f"a unit_trip of {e.value_mw} MW at {e.target}: "
+                                    f"the unit can lose 0 to its rating, {rating} MVA", origin)
+        else:
+            total = shared.grid.s_sys_mva + shared.plant.rating.s_v_mva
+            if abs(e.value_mw) > total:
+                raise SettingsError(f"events[{i}].value_mw", f"a load_step of {e.value_mw} MW is more than the "
+                                    f"grid's whole generation, {total} MVA (grid.s_sys_mva + "
+                                    "plant.rating.s_v_mva)", origin)
 
 
 def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
@@ -234,6 +454,7 @@ def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
     scenario = load_scenario(scenario_name)
     cfg = Config.load(folder)
     for key, value in scenario.parameters.items():
+        check_key(key, f"scenario {scenario_path(scenario_name)}")
         cfg.set(key, value, f"scenario {scenario_path(scenario_name)}")
     for key, value in (overrides or {}).items():
         cfg.set(key, value, "--set")

@@ -105,8 +105,7 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
             if not path.is_file():
                 raise UsageError(f"--params-file {path}: no such file")
             scenario = load_scenario(args.scenario)
-            cfg = Config()
-            cfg.add_file(path)
+            cfg = Config.from_params_file(path)
             check_events(scenario, cfg.shared(), f"scenario {args.scenario}")
         else:
             scenario, cfg = resolve(args.scenario)
@@ -202,11 +201,16 @@ def run_dds(args: argparse.Namespace) -> int:
     from .participant import domain_id_from_env
     from .runner import NodeRunner, SyncTimeoutsExceeded
 
-    check_cyclonedds_uri()
+    # a node the launcher starts (--control stdin) runs with the URI the launcher checked
+    check_cyclonedds_uri(ask_cyclone=args.control != "stdin")
     try:
         domain_id_from_env()
     except ValueError as err:
         raise UsageError(str(err)) from None
+    if args.report:  # a report that cannot be written is bad input now, not an error after the run
+        from ...writable import check_writable_file
+
+        check_writable_file(Path(args.report), "--report")
     node, spec, transport = _build(args)
     schedule, n_ticks, clock = spec.schedule, spec.n_ticks, spec.clock
     sync_timeout = args.sync_timeout if args.sync_timeout is not None else transport.sync_timeout_s

@@ -18,9 +18,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from ...config import SHARED, Config, load_scenario, read_yaml
+from ...config import SHARED, Config, dump_yaml, load_scenario, read_yaml
 from ...config import flatten as config_flatten
 from ...nodes.registry import entry
 from ...settings.base import SettingsError, build, field_meta, param
@@ -203,7 +201,7 @@ def parameters_from_files(files: Iterable[Path | str], node_name: str) -> dict[s
     file wins): the matching sections' ros__parameters, flattened."""
     params: dict[str, Any] = {}
     for path in files:
-        data = read_yaml(Path(path)) or {}  # YAML 1.2 numbers, as config/ is read
+        data = read_yaml(Path(path)) or {}  # the package's one YAML reader (YAML 1.2, limits)
         for section, body in data.items():
             if _matches(str(section), node_name):
                 params.update(flatten((body or {}).get("ros__parameters") or {}))
@@ -289,5 +287,5 @@ def write_scenario_overrides(scenario: str, path: Path, folder: Path | None = No
     # never an empty file (rcl's parser wants a node section): name the scenario there too
     shared = body.setdefault(SHARED, {"ros__parameters": {}})["ros__parameters"]
     shared[RUNTIME] = {"scenario": scenario}
-    path.write_text(yaml.safe_dump(body, sort_keys=False))
+    path.write_text(dump_yaml(body))  # no aliases: read_yaml reads it back
     return path
