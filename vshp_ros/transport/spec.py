@@ -201,10 +201,10 @@ def build_spec(scenario_name: str, scenario: Any, cfg: Any, *, duration_s: float
     check_rtf(rtf)
     duration = check_duration(scenario.duration_s if duration_s is None else duration_s)
     tick = tick_of(cfg)
+    schedule = schedule_of(cfg, scenario, tick, run_id, namespace)  # every node's settings and period first
     n_ticks = n_ticks_of(duration, tick)
     if n_ticks < 1:
         raise InputError(f"--duration {duration}: shorter than one tick ({tick} s)")
-    schedule = schedule_of(cfg, scenario, tick, run_id, namespace)
     return RunSpec(scenario_name, _scenario_values(scenario), json.loads(json.dumps(cfg.sections)),
                    dict(cfg.origins), duration, tick, n_ticks, clock, float(rtf), schedule, backend)
 
