@@ -12,7 +12,13 @@ bag stays readable when msg_defs/ changes.
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import os
+import shutil
+import struct
 import threading
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -255,11 +261,19 @@ def _open_reader(path: Path | str) -> Reader:
                 f"`vshp bag-info --recover {path}` or see README 'Faults and isolation')") \
             if any(path.glob("*.mcap")) else ""
         raise BagError(f"{path} is not a rosbag2 bag: no metadata.yaml{hint}")
+    for file in _bag_files(path):
+        try:
+            scan = scan_mcap(file)
+        except OSError as err:
+            raise BagError(f"{path}: {file.name} cannot be read: {err.strerror or err}") from None
+        if not scan.intact:
+            raise BagError(f"{path}: {file.name} is {'damaged' if scan.closed or scan.stop else 'not closed'}"
+                           f" ({scan.why()}); `vshp bag-info --recover {path}` keeps every message before that")
     try:
         reader = Reader(path)
         reader.open()
     except Exception as err:  # rosbags raises its own ReaderError and lower-level ones
-        raise BagError(f"{path} is not a readable rosbag2 bag: {err}") from None
+        raise BagError(f"{path} is not a readable rosbag2 bag: {_one_line(err)}") from None
     return reader
 
 
@@ -291,12 +305,23 @@ def read_messages(path: Path | str, topics: Sequence[str] | None = None,
         missing = [c.topic for c in reader.connections if not c.msgdef.data]
         if missing:
             raise BagError(f"{path}: no message definition embedded for {', '.join(missing)}")
-        store = typestore_from_bag(reader.connections)
+        try:
+            store = typestore_from_bag(reader.connections)
+        except Exception as err:  # a damaged definition: rosbags' parser raises its own errors
+            raise BagError(f"{path}: an embedded message definition does not parse: {_one_line(err)}") from None
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:  # rosbags reads every connection when given none
             return
-        for conn, _, data in reader.messages(connections=conns):
-            yield conn.topic, store.deserialize_cdr(data, conn.msgtype)
+        messages = reader.messages(connections=conns)
+        while True:
+            try:
+                conn, _, data = next(messages)
+                msg = store.deserialize_cdr(data, conn.msgtype)
+            except StopIteration:
+                return
+            except Exception as err:  # a damaged chunk or message that the scan could not see
+                raise BagError(f"{path}: a damaged message: {_one_line(err)}") from None
+            yield conn.topic, msg
     finally:
         reader.close()
 
@@ -316,9 +341,36 @@ def _fmt_time(ns: int) -> str:
     return f"{when:%b %d %Y %H:%M:%S}.{ns % 1_000_000_000:09d} ({ns / 1e9:.9f})"
 
 
+def _one_line(err: BaseException, limit: int = 200) -> str:
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def _metadata(path: Path) -> dict[str, Any]:
-    data = yaml.safe_load((path / "metadata.yaml").read_text())
-    return data["rosbag2_bagfile_information"]
+    """metadata.yaml's rosbag2_bagfile_information, bounded in size and checked in shape."""
+    file = path / "metadata.yaml"
+    try:
+        if file.stat().st_size > MAX_METADATA_BYTES:
+            raise BagError(f"{file}: {file.stat().st_size} bytes, larger than a bag's metadata can be")
+        data = yaml.safe_load(file.read_text(errors="replace"))
+        meta = data["rosbag2_bagfile_information"]
+        files = meta["relative_file_paths"]
+        if not isinstance(meta, dict) or not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+            raise TypeError("relative_file_paths is not a list of names")
+    except BagError:
+        raise
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError, RecursionError) as err:
+        raise BagError(f"{path} is not a readable rosbag2 bag: metadata.yaml: {_one_line(err)}") from None
+    return meta
+
+
+def _bag_files(path: Path) -> list[Path]:
+    """The storage files metadata.yaml names, inside the bag folder."""
+    files = [path / Path(f).name for f in _metadata(path)["relative_file_paths"]]
+    for f in files:
+        if not f.is_file():
+            raise BagError(f"{path} is not a readable rosbag2 bag: metadata.yaml names {f.name}, which is not there")
+    return files
 
 
 def info(path: Path | str) -> str:
@@ -328,10 +380,14 @@ def info(path: Path | str) -> str:
     reader = _open_reader(path)
     try:
         meta = _metadata(path)
-        files = [path / Path(f).name for f in meta["relative_file_paths"]]
-        count = int(meta["message_count"])
-        start = int(meta["starting_time"]["nanoseconds_since_epoch"]) if count else 0
-        end = start + int(meta["duration"]["nanoseconds"]) if count else 0
+        files = _bag_files(path)
+        try:
+            count = int(meta["message_count"])
+            start = int(meta["starting_time"]["nanoseconds_since_epoch"]) if count else 0
+            end = start + int(meta["duration"]["nanoseconds"]) if count else 0
+            _fmt_time(start), _fmt_time(end)
+        except (KeyError, TypeError, ValueError, OverflowError, OSError) as err:
+            raise BagError(f"{path} is not a readable rosbag2 bag: metadata.yaml: {_one_line(err)}") from None
         lines = [
             f"Files:             {', '.join(f.name for f in files)}",
             f"Bag size:          {sum(f.stat().st_size for f in files) / 1024:.1f} KiB",
@@ -366,65 +422,314 @@ def message_counts(path: Path | str) -> dict[str, int]:
         reader.close()
 
 
-# -- recovery --------------------------------------------------------------------------------
-def _u(data: bytes, pos: int, n: int) -> tuple[int, int]:
-    return int.from_bytes(data[pos:pos + n], "little"), pos + n
+# -- bounded MCAP scan ------------------------------------------------------------------------
+# MCAP (https://mcap.dev/spec): magic, then records of (opcode u8, length u64, body). The scan
+# below reads any file in bounded time and memory: every length is checked against what is
+# left of the file (or of the record that holds it) before it is used, and the first record
+# that does not fit ends the scan with a message naming it and its byte offset.
+MAGIC = b"\x89MCAP0\r\n"
+RECORD_NAMES = {0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message",
+                0x06: "chunk", 0x07: "message index", 0x08: "chunk index", 0x09: "attachment",
+                0x0A: "attachment index", 0x0B: "statistics", 0x0C: "metadata", 0x0D: "metadata index",
+                0x0E: "summary offset", 0x0F: "data end"}
+_IN_CHUNK = (0x03, 0x04, 0x05)
+#: a record the scan reads into memory (chunks, index and summary records) is never larger
+#: than this: rosbags and rosbag2 write chunks of about 1 MiB
+MAX_RECORD_BYTES = 64 << 20
+#: metadata.yaml is a few KiB; a larger one is not a bag's
+MAX_METADATA_BYTES = 16 << 20
 
 
-def _s(data: bytes, pos: int) -> tuple[str, int]:
-    n, pos = _u(data, pos, 4)
-    return data[pos:pos + n].decode(errors="replace"), pos + n
+class _NothingToRecover(Exception):
+    pass
 
 
-def _scan_mcap(data: bytes) -> tuple[dict[int, tuple[str, str, str]], list[tuple[int, int, bytes]], str]:
-    """Every complete record of an MCAP file, also one that was never finished (no summary,
-    no footer: its writer was killed): channels {id: (topic, type, offered QoS YAML)},
-    messages [(channel id, log time, data)], and why the scan stopped."""
-    if data[:8] != b"\x89MCAP0\r\n":
-        raise BagError("not an MCAP file (bad magic)")
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str, str]] = {}
-    messages: list[tuple[int, int, bytes]] = []
+class _Damage(Exception):
+    """A record that does not fit: ends the scan (message names the record and its offset)."""
 
-    def records(buf: bytes, pos: int, end: int, top: bool) -> str:
-        while pos + 9 <= end:
-            op = buf[pos]
-            length, body = _u(buf, pos + 1, 8)
-            if body + length > end:
-                return "a record cut off at the end (the writer was killed there)"
-            rec = buf[body:body + length]
-            if op == 0x03:  # schema
-                sid, p = _u(rec, 0, 2)
-                schemas[sid], p = _s(rec, p)
-            elif op == 0x04:  # channel
-                cid, p = _u(rec, 0, 2)
-                sid, p = _u(rec, p, 2)
-                topic, p = _s(rec, p)
-                _enc, p = _s(rec, p)
-                mlen, p = _u(rec, p, 4)
-                meta, q = {}, p
-                while q < p + mlen:
-                    k, q = _s(rec, q)
-                    meta[k], q = _s(rec, q)
-                channels[cid] = (topic, schemas.get(sid, ""), meta.get("offered_qos_profiles", ""))
-            elif op == 0x05:  # message
-                cid, _ = _u(rec, 0, 2)
-                log_time, _ = _u(rec, 6, 8)
-                messages.append((cid, log_time, rec[22:]))
-            elif op == 0x06 and top:  # chunk
-                p = 8 + 8 + 8 + 4
-                compression, p = _s(rec, p)
-                size, p = _u(rec, p, 8)
-                inner = rec[p:p + size]
-                if compression:  # the project's bags are uncompressed
-                    raise BagError(f"MCAP chunk compression '{compression}' is not supported here")
-                records(inner, 0, len(inner), False)
-            elif op == 0x02 and top:  # footer
-                return "complete"
-            pos = body + length
-        return "complete" if pos == end else "a record cut off at the end (the writer was killed there)"
 
-    return channels, messages, records(data, 8, len(data), True)
+class _Fields:
+    """The fields of one record body, each read only if it lies inside the body."""
+
+    def __init__(self, buf: memoryview, what: str):
+        self.buf, self.pos, self.what = buf, 0, what
+
+    def u(self, n: int) -> int:
+        end = self.pos + n
+        if end > len(self.buf):
+            raise _Damage(f"{self.what} ends inside a field")
+        value = int.from_bytes(self.buf[self.pos:end], "little")
+        self.pos = end
+        return value
+
+    def raw(self, len_bytes: int = 4) -> memoryview:
+        n = self.u(len_bytes)
+        end = self.pos + n
+        if end > len(self.buf):
+            raise _Damage(f"{self.what} has a field of {n} bytes where {len(self.buf) - self.pos} are left")
+        value = self.buf[self.pos:end]
+        self.pos = end
+        return value
+
+    def s(self) -> str:
+        try:
+            return bytes(self.raw()).decode()
+        except UnicodeDecodeError:
+            raise _Damage(f"{self.what} holds a string that is not UTF-8") from None
+
+    def rest(self) -> memoryview:
+        return self.buf[self.pos:]
+
+    def done(self) -> None:
+        if self.pos != len(self.buf):
+            raise _Damage(f"{self.what} has {len(self.buf) - self.pos} bytes after its last field")
+
+
+@dataclass
+class McapScan:
+    """What a bounded scan of one MCAP file found."""
+
+    path: Path
+    size: int
+    schemas: dict[int, str]  # id -> type name
+    channels: dict[int, tuple[str, str, str]]  # id -> (topic, type, offered QoS YAML)
+    messages: int = 0  # messages in intact records (counted only when the chunks are read)
+    closed: bool = False  # a footer and the closing magic, with a summary that fits the file
+    stop: str | None = None  # why the scan ended before a closed file's end (None: it did not)
+    good_bytes: int = 8  # the file up to the end of the last intact record
+
+    @property
+    def intact(self) -> bool:
+        return self.closed and self.stop is None
+
+    def why(self) -> str:
+        return self.stop or ("complete" if self.closed else "complete records, no footer")
+
+
+MessageSink = Any  # Callable[[int, int, bytes], None]: (channel id, log time ns, data)
+
+
+def scan_mcap(path: Path | str, on_message: MessageSink | None = None,
+              on_channel: Any = None) -> McapScan:
+    """Walk an MCAP file record by record in bounded time and memory (never more than one
+    chunk of MAX_RECORD_BYTES held), also one that was never finished (its writer was killed:
+    no summary, no footer) or is damaged (bit flips, truncation, garbage): the scan ends at the
+    first record that does not fit, with `stop` saying which and where. With `on_message`,
+    every message in an intact chunk is handed over (chunk by chunk, after the chunk checked
+    out), in file order; `on_channel(id, topic, type, qos)` is called for each new channel
+    first. Raises BagError only for a file that is no MCAP at all."""
+    path = Path(path)
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if f.read(8) != MAGIC:
+            raise BagError(f"{path}: not an MCAP file (bad magic)")
+        scan = McapScan(path, size, {}, {})
+        _Scanner(f, scan, on_message, on_channel).run()
+    return scan
+
+
+class _Scanner:
+    def __init__(self, f: Any, scan: McapScan, on_message: MessageSink | None, on_channel: Any):
+        self.f, self.scan = f, scan
+        self.on_message, self.on_channel = on_message, on_channel
+        self.tops: set[int] = set()  # offsets of the top-level records seen
+        self.chunks: dict[int, tuple[int, int]] = {}  # offset -> (record length, records size)
+        self.last_chunk_size: int | None = None
+
+    def run(self) -> None:
+        scan, f, pos = self.scan, self.f, 8
+        while True:
+            left = scan.size - pos
+            if left == 0:  # every record whole, but no footer: an unclosed recording
+                return
+            if left < 9:
+                scan.stop = f"a record cut off at byte {pos} ({left} bytes left; the writer stopped there)"
+                return
+            f.seek(pos)
+            head = f.read(9)
+            op, length = head[0], int.from_bytes(head[1:9], "little")
+            name = RECORD_NAMES.get(op)
+            if name is None:
+                scan.stop = f"damaged record at byte {pos}: unknown record type 0x{op:02x}"
+                return
+            if length > left - 9:
+                scan.stop = (f"a {name} record at byte {pos} claims {length} bytes where {left - 9} are left "
+                             "(cut off or damaged there)")
+                return
+            try:
+                end = self.record(op, name, pos, length)
+            except _Damage as err:
+                scan.stop = f"damaged {name} record at byte {pos}: {err}"
+                return
+            self.tops.add(pos)
+            scan.good_bytes = pos + 9 + length
+            if end:
+                return
+            pos += 9 + length
+
+    def body(self, name: str, pos: int, length: int) -> memoryview:
+        if length > MAX_RECORD_BYTES:
+            raise _Damage(f"{length} bytes, more than any bag's {name} ({MAX_RECORD_BYTES >> 20} MiB)")
+        data = self.f.read(length)
+        if len(data) != length:  # the file shrank under us
+            raise _Damage(f"only {len(data)} of its {length} bytes could be read")
+        return memoryview(data)
+
+    def record(self, op: int, name: str, pos: int, length: int) -> bool:
+        """Check (and use) one top-level record; True if it ends the file (the footer)."""
+        what = f"{name} of {length} bytes"
+        if op in (0x09, 0x0A, 0x0C):  # attachments and metadata: not needed, skipped by length
+            return False
+        rec = _Fields(self.body(name, pos, length), what)
+        if op == 0x01:
+            rec.s()
+            rec.s()
+        elif op in (0x03, 0x04, 0x05):
+            msg = self.small(op, rec)
+            if msg is not None and self.on_message is not None:
+                self.on_message(*msg)
+        elif op == 0x06:
+            self.chunk(pos, length, rec)
+        elif op == 0x07:
+            rec.u(2)
+            entries = rec.raw(4)
+            rec.done()
+            if len(entries) % 16 or self.last_chunk_size is None:
+                raise _Damage("entries do not follow a chunk" if self.last_chunk_size is None
+                              else f"an entry list of {len(entries)} bytes (not a multiple of 16)")
+            for _t, offset in struct.iter_unpack("<QQ", entries):
+                if offset >= self.last_chunk_size:
+                    raise _Damage(f"a message offset {offset} outside its chunk of {self.last_chunk_size} bytes")
+        elif op == 0x08:
+            rec.u(8)
+            rec.u(8)
+            start, clen = rec.u(8), rec.u(8)
+            offsets = rec.raw(4)
+            rec.u(8)
+            compression = rec.s()
+            rec.u(8)
+            usize = rec.u(8)
+            rec.done()
+            if self.chunks.get(start, (None, None))[0] != clen or (not compression and self.chunks[start][1] != usize):
+                raise _Damage(f"it points at byte {start}, where no chunk of {clen} bytes is")
+            if len(offsets) % 10:
+                raise _Damage("a message index list that is not a multiple of 10 bytes")
+            for _cid, offset in struct.iter_unpack("<HQ", offsets):
+                if offset not in self.tops:
+                    raise _Damage(f"a message index offset {offset} where no record starts")
+        elif op == 0x0B:
+            for n in (8, 2, 4, 4, 4, 4, 8, 8):
+                rec.u(n)
+            counts = rec.raw(4)
+            rec.done()
+            if len(counts) % 10:
+                raise _Damage("channel counts that are not a multiple of 10 bytes")
+        elif op == 0x0D:
+            offset = rec.u(8)
+            rec.u(8)
+            rec.s()
+            rec.done()
+            if offset not in self.tops:
+                raise _Damage(f"it points at byte {offset}, where no record starts")
+        elif op == 0x0E:
+            rec.u(1)
+            start, glen = rec.u(8), rec.u(8)
+            rec.done()
+            if start not in self.tops or start + glen > pos:
+                raise _Damage(f"a group at byte {start} of {glen} bytes that is not in the summary")
+        elif op == 0x0F:
+            rec.u(4)
+        elif op == 0x02:
+            return self.footer(pos, length, rec)
+        return False
+
+    def small(self, op: int, rec: _Fields) -> tuple[int, int, bytes] | None:
+        """A schema, channel or message record (top level or in a chunk)."""
+        scan = self.scan
+        if op == 0x03:
+            sid = rec.u(2)
+            scan.schemas[sid] = rec.s()
+            rec.s()
+            rec.raw(4)
+            rec.done()
+        elif op == 0x04:
+            cid, sid = rec.u(2), rec.u(2)
+            topic = rec.s()
+            rec.s()
+            meta_fields = _Fields(rec.raw(4), "channel metadata")
+            rec.done()
+            meta = {}
+            while meta_fields.pos < len(meta_fields.buf):
+                key = meta_fields.s()
+                meta[key] = meta_fields.s()
+            if sid and sid not in scan.schemas:
+                raise _Damage(f"channel {cid} ({topic}) names schema {sid}, which the file has not defined")
+            new = cid not in scan.channels
+            scan.channels[cid] = (topic, scan.schemas.get(sid, ""), meta.get("offered_qos_profiles", ""))
+            if new and self.on_channel is not None:
+                self.on_channel(cid, *scan.channels[cid])
+        else:
+            cid = rec.u(2)
+            rec.u(4)
+            log_time = rec.u(8)
+            rec.u(8)
+            if cid not in scan.channels:
+                raise _Damage(f"a message on channel {cid}, which the file has not defined")
+            return cid, log_time, bytes(rec.rest())
+        return None
+
+    def chunk(self, pos: int, length: int, rec: _Fields) -> None:
+        rec.u(8)
+        rec.u(8)
+        usize, crc = rec.u(8), rec.u(4)
+        compression = rec.s()
+        records = rec.raw(8)
+        rec.done()
+        if compression:  # the project's bags and rosbag2's default are uncompressed
+            raise _Damage(f"compression '{compression}', which this scan does not read")
+        if usize != len(records):
+            raise _Damage(f"it says {usize} bytes of records and holds {len(records)}")
+        if crc and zlib.crc32(records) != crc:
+            raise _Damage("its records fail the chunk's CRC")
+        self.chunks[pos] = (length + 9, usize)
+        self.last_chunk_size = usize
+        if self.on_message is None and self.on_channel is None:
+            return
+        found: list[tuple[int, int, bytes]] = []
+        p = 0
+        while p < usize:
+            if usize - p < 9:
+                raise _Damage(f"a record cut off inside the chunk at +{p}")
+            op, n = records[p], int.from_bytes(records[p + 1:p + 9], "little")
+            if op not in _IN_CHUNK:
+                raise _Damage(f"a record of type 0x{op:02x} inside it at +{p}")
+            if n > usize - p - 9:
+                raise _Damage(f"a {RECORD_NAMES[op]} at +{p} claims {n} bytes where {usize - p - 9} are left")
+            msg = self.small(op, _Fields(records[p + 9:p + 9 + n], f"{RECORD_NAMES[op]} at +{p}"))
+            if msg is not None:
+                found.append(msg)
+            p += 9 + n
+        self.scan.messages += len(found)
+        if self.on_message is not None:  # only a chunk that checked out whole
+            for msg in found:
+                self.on_message(*msg)
+
+    def footer(self, pos: int, length: int, rec: _Fields) -> bool:
+        summary_start, offsets_start, crc = rec.u(8), rec.u(8), rec.u(4)
+        rec.done()
+        end = pos + 9 + length
+        self.f.seek(end)
+        if end + len(MAGIC) != self.scan.size or self.f.read(len(MAGIC)) != MAGIC:
+            raise _Damage("the file does not end with the closing magic right after it")
+        for what, offset in (("summary", summary_start), ("summary offsets", offsets_start)):
+            if offset and offset not in self.tops:
+                raise _Damage(f"the {what} start {offset} is not where a record starts")
+        if crc and summary_start:
+            self.f.seek(summary_start)
+            if zlib.crc32(self.f.read(pos + 9 + 16 - summary_start)) != crc:
+                raise _Damage("the summary fails its CRC")
+        self.scan.closed = True
+        return True
 
 
 def _qos_name(offered: str) -> QosLike:
@@ -441,28 +746,104 @@ def _qos_name(offered: str) -> QosLike:
     return "data"
 
 
+def _free_bytes(path: Path) -> int:
+    try:
+        return shutil.disk_usage(path).free
+    except OSError:
+        return -1
+
+
 def recover(path: Path | str) -> str:
     """Make a readable bag of a bag folder whose recording was not closed (metadata.yaml
-    missing, MCAP without its summary, as a killed recorder leaves it): every message in
-    a complete record is written to a new, closed bag at `path`; the unclosed original is
-    kept beside it as `<path>.unclosed/`. Returns a one-line report."""
+    missing, MCAP without its summary, as a killed recorder leaves it) or whose closed file is
+    damaged (truncated, bit flips): every message in an intact record before the first damage
+    is written, streamed, to a new closed bag at `path`; the original is kept beside it as
+    `<path>.unclosed/` (or `<path>.damaged/`). Needs about the bag's size free on its disk,
+    and says so when it is not. Returns a one-line report."""
     path = Path(path)
-    if (path / "metadata.yaml").exists():
-        raise BagError(f"{path} has its metadata.yaml: nothing to recover")
+    if not path.is_dir():
+        raise BagError(f"{path}: no such bag folder" if not path.exists() else f"{path} is not a bag folder")
     files = sorted(path.glob("*.mcap"))
     if not files:
         raise BagError(f"{path}: no .mcap file to recover")
-    data = b"".join(f.read_bytes() for f in files[:1])
-    channels, messages, why = _scan_mcap(data)
-    kept = path.with_name(path.name + ".unclosed")
+    src = files[0]
+    closed = (path / "metadata.yaml").exists()
+    try:
+        first = scan_mcap(src)
+    except OSError as err:
+        raise BagError(f"{src}: cannot be read: {err.strerror or err}") from None
+    if closed and first.intact:
+        raise BagError(f"{path} is closed and intact: nothing to recover")
+    kept = path.with_name(path.name + (".damaged" if closed else ".unclosed"))
     if kept.exists():
         raise BagError(f"{kept} exists already; move it away first")
-    path.rename(kept)
-    writer = BagWriter(path, [(t, typ, _qos_name(q)) for t, typ, q in channels.values()],
-                       custom_data={"vshp_ros.recovered_from": str(kept / files[0].name)})
-    with writer:
-        for cid, stamp, payload in sorted(messages, key=lambda x: x[1]):
-            if cid in channels:
-                writer.write(channels[cid][0], stamp, payload)
-    return (f"recovered {len(messages)} messages on {len(channels)} topics into {path} "
-            f"(scan: {why}); the unclosed original is kept in {kept}")
+    need, free = first.good_bytes + (1 << 20), _free_bytes(path.parent)
+    if 0 <= free < need:
+        raise BagError(f"recovering {path} needs about {need / 1e6:.1f} MB free on {device_of(path)}, "
+                       f"{free / 1e6:.1f} MB are: free space there, or copy {path} to a disk with room and "
+                       "recover the copy")
+    try:
+        path.rename(kept)
+    except OSError as err:
+        raise BagError(f"cannot recover {path} in place ({err.strerror or err}): copy it somewhere writable "
+                       "and recover the copy") from None
+    topics: dict[int, str] = {}
+    skipped: set[str] = set()
+    writer: BagWriter | None = None
+    try:
+        writer = BagWriter(path, custom_data={"vshp_ros.recovered_from": str(kept / src.name)})
+
+        def channel(cid: int, topic: str, typename: str, qos: str) -> None:
+            try:
+                writer.add_topic(topic, typename, _qos_name(qos))
+                topics[cid] = topic
+            except BagError:  # a type this project does not know: not ours to rewrite
+                skipped.add(topic)
+
+        def message(cid: int, stamp: int, payload: bytes) -> None:
+            if cid in topics:
+                writer.write(topics[cid], stamp, payload)
+
+        scan = scan_mcap(kept / src.name, on_message=message, on_channel=channel)
+        writer.close()
+        if not sum(writer.counts.values()):
+            raise _NothingToRecover(f"{path}: no intact message to recover (scan: {scan.why()}); the bag is as it was")
+    except BaseException as err:
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.abort()
+        shutil.rmtree(path, ignore_errors=True)
+        with contextlib.suppress(OSError):
+            kept.rename(path)
+        if isinstance(err, _NothingToRecover):
+            raise BagError(str(err)) from None
+        if isinstance(err, OSError) and err.errno == errno.ENOSPC:
+            raise BagError(f"no space left on {device_of(path)} while recovering {path}: it needs about "
+                           f"{need / 1e6:.1f} MB free; the bag is as it was") from None
+        if isinstance(err, OSError):
+            raise BagError(f"recovering {path} failed: {err.strerror or err}; the bag is as it was") from None
+        raise
+    n = sum(writer.counts.values())
+    note = f"; not rewritten (unknown types): {', '.join(sorted(skipped))}" if skipped else ""
+    return (f"recovered {n} messages on {len(topics)} topics into {path} (scan: {scan.why()}); "
+            f"the original is kept in {kept}{note}")
+
+
+def device_of(path: Path | str) -> str:
+    """The device (and mount point) holding `path`, as /proc/mounts names it."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    best, dev = "", str(p)
+    try:
+        with open("/proc/mounts") as f:
+            for line in f:
+                parts = line.split()
+                if len(parts) >= 2:
+                    mnt = parts[1].replace("\\040", " ")
+                    inside = str(p) == mnt or str(p).startswith(mnt.rstrip("/") + "/")
+                    if inside and len(mnt) > len(best):
+                        best, dev = mnt, f"{parts[0]} ({mnt})"
+    except OSError:
+        pass
+    return dev
