@@ -110,7 +110,7 @@ def test_a_closed_but_truncated_bag_is_recovered_up_to_the_damage(good, tmp_path
     rc, out, err, wall = cli("bag-info", str(path))
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "damaged" in err and "--recover" in err, err
     rc, out, err, wall = cli("bag-info", "--recover", str(path))
-    assert rc == 0, err
+    assert rc == 0 and out.startswith("recovered ") and "damaged" in out.splitlines()[0], err
     assert wall < 10
     kept = sum(bag.message_counts(path).values())
     assert 0.3 * n < kept < n, (kept, n)  # the chunks before the cut, all of them
@@ -133,7 +133,8 @@ def test_garbage_that_is_no_mcap(tmp_path):
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "not an MCAP file" in err, err
     (path / "bag.mcap").write_bytes(bag.MAGIC + random.Random(1).randbytes(10_000))  # magic, then noise
     rc, out, err, wall = cli("bag-info", "--recover", str(path))
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "no intact message to recover" in err, err
+    assert rc == 2 and not out and wall < 10
+    assert len(err.strip().splitlines()) == 1 and "no intact message to recover" in err, err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bag"]  # left as it was
 
 
@@ -141,7 +142,8 @@ def test_metadata_that_is_garbage_is_one_line(good, tmp_path):
     path = damaged_copy(good[0], tmp_path / "bag", lambda d: d)
     (path / "metadata.yaml").write_bytes(b"rosbag2_bagfile_information: [\x00\xff" + b"{" * 5000)
     rc, out, err, wall = cli("bag-info", str(path))
-    assert rc == 2 and len(err.strip().splitlines()) == 1 and "metadata.yaml" in err, err
+    assert rc == 2 and not out and wall < 10
+    assert len(err.strip().splitlines()) == 1 and "metadata.yaml" in err, err
 
 
 @pytest.mark.parametrize("closed", [True, False], ids=["closed", "unclosed"])
