@@ -180,3 +180,28 @@ def test_random_damage_always_ends_with_a_result_or_a_bag_error(tmp_path, closed
         assert time.monotonic() - start < 10, i
         shutil.rmtree(path.parent)
     assert outcomes["read"] and outcomes["refused"], outcomes  # both outcomes happen: the test can fail
+
+
+def test_a_bag_with_compressed_chunks_reads_and_a_damaged_one_is_refused(tmp_path):
+    """`ros2 bag record` can compress MCAP chunks (zstd, lz4): the scan decompresses them,
+    bounded by the size the chunk declares."""
+    from rosbags.rosbag2 import Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    path = tmp_path / "bag"
+    writer = Writer(path, version=9, storage_plugin=bag.StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    writer.open()
+    msgdef, digest = bag.message_definition(m.PLANT_STATE)
+    conn = writer.add_connection(topics.STATE, m.PLANT_STATE, msgdef=msgdef, rihs01=digest)
+    for k in range(50):
+        writer.write(conn, int(k * 1e7), m.serialize(sample(m.PLANT_STATE, k)))
+    writer.close()
+    assert bag.scan_mcap(path / "bag.mcap", on_message=lambda *a: None).messages == 50
+    assert len(list(bag.read_messages(path))) == 50
+    data = bytearray((path / "bag.mcap").read_bytes())
+    i = data.index(b"zstd") + 4 + 8 + 20  # into the compressed records of the (first) chunk
+    data[i] ^= 0xFF
+    (path / "bag.mcap").write_bytes(bytes(data))
+    with pytest.raises(bag.BagError, match="damaged"):
+        bag.info(path)

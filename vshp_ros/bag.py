@@ -302,16 +302,16 @@ def read_messages(path: Path | str, topics: Sequence[str] | None = None,
         return
     reader = _open_reader(path)
     try:
-        missing = [c.topic for c in reader.connections if not c.msgdef.data]
-        if missing:
-            raise BagError(f"{path}: no message definition embedded for {', '.join(missing)}")
-        try:
-            store = typestore_from_bag(reader.connections)
-        except Exception as err:  # a damaged definition: rosbags' parser raises its own errors
-            raise BagError(f"{path}: an embedded message definition does not parse: {_one_line(err)}") from None
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         if not conns:  # rosbags reads every connection when given none
             return
+        missing = [c.topic for c in conns if not c.msgdef.data]
+        if missing:
+            raise BagError(f"{path}: no message definition embedded for {', '.join(missing)}")
+        try:
+            store = typestore_from_bag(conns)
+        except Exception as err:  # a damaged definition: rosbags' parser raises its own errors
+            raise BagError(f"{path}: an embedded message definition does not parse: {_one_line(err)}") from None
         messages = reader.messages(connections=conns)
         while True:
             try:
@@ -413,6 +413,12 @@ def info(path: Path | str) -> str:
         reader.close()
 
 
+def custom_data(path: Path | str) -> dict[str, str]:
+    """The bag's custom_data (metadata.yaml): what the writer noted, e.g. vshp_ros.namespace."""
+    data = _metadata(Path(path)).get("custom_data") or {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
+
 def message_counts(path: Path | str) -> dict[str, int]:
     """Messages per topic, from the bag's metadata."""
     reader = _open_reader(path)
@@ -446,6 +452,27 @@ class _NothingToRecover(Exception):
 
 class _Damage(Exception):
     """A record that does not fit: ends the scan (message names the record and its offset)."""
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    """A compressed chunk's records, never more than `size` + 1 bytes of output."""
+    try:
+        if compression == "zstd":
+            try:
+                from compression import zstd  # type: ignore[import-not-found]
+            except ImportError:
+                from backports import zstd  # type: ignore[import-not-found, no-redef]
+            return zstd.ZstdDecompressor().decompress(data, max_length=size + 1)
+        if compression == "lz4":
+            import lz4.frame  # type: ignore[import-untyped]
+
+            out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+            return out
+    except ImportError:
+        raise _Damage(f"compression '{compression}', whose library is not installed") from None
+    except Exception as err:  # each library raises its own error for a damaged frame
+        raise _Damage(f"its {compression} data does not decompress ({_one_line(err, 80)})") from None
+    raise _Damage(f"compression '{compression}', which this scan does not read")
 
 
 class _Fields:
@@ -685,8 +712,10 @@ class _Scanner:
         compression = rec.s()
         records = rec.raw(8)
         rec.done()
-        if compression:  # the project's bags and rosbag2's default are uncompressed
-            raise _Damage(f"compression '{compression}', which this scan does not read")
+        if compression:  # the project's bags are uncompressed; `ros2 bag record` may compress
+            if usize > MAX_RECORD_BYTES:
+                raise _Damage(f"{usize} bytes of records, more than any bag's chunk ({MAX_RECORD_BYTES >> 20} MiB)")
+            records = memoryview(_decompress(compression, bytes(records), usize))
         if usize != len(records):
             raise _Damage(f"it says {usize} bytes of records and holds {len(records)}")
         if crc and zlib.crc32(records) != crc:

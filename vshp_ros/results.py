@@ -12,9 +12,10 @@ from __future__ import annotations
 import csv
 import heapq
 import json
+import logging
 import math
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -151,6 +152,7 @@ def _fmt(v: Any) -> str:
 
 #: rows buffered before they are written to timeseries.csv and folded into the metrics
 CHUNK_ROWS = 2000
+log = logging.getLogger("vshp_ros.results")
 _NUMERIC_STATE = STATE_COLUMNS
 
 
@@ -222,6 +224,8 @@ class ResultStream:
         self._truth: tuple[int, dict[str, Any]] | None = None
         self.kf_sq = {s: 0.0 for s in KF_STATES}
         self.kf_n = 0
+        #: messages a bag held that came later than REORDER_WINDOW_S behind the newest (per topic)
+        self.late: dict[str, int] = {}
         self.closed = False
 
     # -- in ------------------------------------------------------------------------------------
@@ -359,7 +363,64 @@ class ResultStream:
         if self.kf_n:
             out["kalman_rmse"] = {s: math.sqrt(self.kf_sq[s] / self.kf_n) for s in KF_STATES}
         out["events"] = self.events
+        if self.late:
+            out["late_messages"] = dict(sorted(self.late.items()))
         return out
+
+
+#: a bag recorded by `ros2 bag record` is in the order the messages arrived, which can trail
+#: their stamps by the transport's latency, topic against topic; the merge by stamp holds
+#: this much (simulated time) of messages back, so memory stays bounded whatever the run's
+#: length. A message arriving later than that behind the newest is counted and left out.
+REORDER_WINDOW_S = 2.0
+#: the topics a result stream reads (the plant's state, every estimate column's topic, events
+#: and MPC diagnostics)
+RESULT_TOPICS = tuple(dict.fromkeys((topics.STATE, topics.EVENTS, topics.MPC_DIAGNOSTICS,
+                                     *(t for t, _ in ESTIMATE_COLUMNS.values()))))
+
+
+def merge_by_stamp(stream: Iterable[tuple[str, Any]], window_s: float = REORDER_WINDOW_S,
+                   late: dict[str, int] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """(topic, stamp ns, scalar fields) of every message of `stream` (roughly in stamp order:
+    a bag's record order) in stamp order with the plant's state first at each stamp, through a
+    heap that holds at most `window_s` of simulated time. Messages more than the window
+    behind are counted in `late` (per topic) and dropped."""
+    window = int(window_s * 1e9)
+    heap: list[tuple[int, int, int, str, dict[str, Any]]] = []
+    newest = emitted = -(1 << 63)
+    for seq, (topic, msg) in enumerate(stream):
+        if topic == topics.CLOCK:
+            continue
+        stamp = m.stamp_ns(msg)
+        if stamp < emitted:
+            if late is not None:
+                late[topic] = late.get(topic, 0) + 1
+            continue
+        heapq.heappush(heap, (stamp, 0 if topic == topics.STATE else 1, seq, topic, _scalars(msg)))
+        newest = max(newest, stamp)
+        while heap[0][0] < newest - window:
+            s, _, _, t, f = heapq.heappop(heap)
+            emitted = s + 1  # the next message at this stamp would be out of order
+            yield t, s, f
+    while heap:
+        s, _, _, t, f = heapq.heappop(heap)
+        yield t, s, f
+
+
+def stream_bag(path: Path, sink: ResultStream, namespace: str | None = None) -> dict[str, int]:
+    """Every message of a run's bag into `sink`, in one streaming pass merged by stamp
+    (bag.read_messages: one MCAP chunk decoded at a time); returns the late messages per
+    topic (see REORDER_WINDOW_S). `namespace`: the run's (topics /NS/...)."""
+    from .bag import read_messages
+
+    late = sink.late
+    for topic, stamp, fields in merge_by_stamp(read_messages(path, RESULT_TOPICS, namespace=namespace),
+                                               late=late):
+        sink.message(topic, stamp, fields)
+    if late:
+        log.warning("%s: %d messages arrived more than %.1f s (simulated) behind the newest and are "
+                    "left out of the results: %s", path, sum(late.values()), REORDER_WINDOW_S, late)
+    return late
 
 
 def compute_metrics(rec: Recorder, limits: Mapping[str, float], csv_path: Path | None = None) -> dict[str, Any]:

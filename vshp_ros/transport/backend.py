@@ -175,12 +175,9 @@ def feed_kept_bag(job: BackendJob) -> None:
 
 def feed_bag(job: BackendJob) -> None:
     """The run's messages, read back from `job.partial/bag`, into the job's sink."""
-    from ..bag import read_messages
-    from ..results import Recorder
+    from ..results import stream_bag
 
-    rec = Recorder()
-    rec.feed(read_messages(job.partial / "bag", namespace=job.request.namespace))
-    job.sink.feed_recorder(rec)
+    stream_bag(job.partial / "bag", job.sink, namespace=job.request.namespace)  # streamed, merged by stamp
 
 
 def run_launched(launcher: Callable[..., dict[str, Any]], job: BackendJob, progress: Progress | None) -> dict[str, Any]:
