@@ -19,9 +19,9 @@ from vshp_ros.results import ResultStream, merge_by_stamp, stream_bag
 from vshp_ros.transport.inproc import LockstepRuntime
 
 
-def _recorded_run(tmp_path, seconds: float, jitter_s: float = 0.0, seed: int = 0):
+def _recorded_run(tmp_path, seconds: float, jitter_s: float = 0.0, seed: int = 0, namespace: str | None = None):
     """A lockstep run into a live ResultStream and into a bag whose log times are the stamps
-    plus up to `jitter_s` (the arrival order a recorder sees)."""
+    plus up to `jitter_s` (the arrival order a recorder sees), topics in `namespace`."""
     scenario, cfg = resolve("load-step-1pct")
     nodes = create_nodes(cfg, scenario)
     limits = hard_limits(cfg, nodes)
@@ -29,12 +29,13 @@ def _recorded_run(tmp_path, seconds: float, jitter_s: float = 0.0, seed: int = 0
     live = ResultStream(limits, produced, tmp_path / "live.csv")
     rng = random.Random(seed)
     port_types = {p.topic: p.msg_type for n in nodes for p in n.outputs}
-    writer = bag.BagWriter(tmp_path / "bag", [(t, typ, "data") for t, typ in sorted(port_types.items())])
+    wire = {t: topics.topic_name(t, namespace) for t in port_types}
+    writer = bag.BagWriter(tmp_path / "bag", [(wire[t], typ, "data") for t, typ in sorted(port_types.items())])
 
     def both(topic, msg):
         live(topic, msg)
         if topic in port_types:
-            writer.write(topic, m.stamp_ns(msg) + int(rng.uniform(0, jitter_s) * 1e9), m.serialize(msg))
+            writer.write(wire[topic], m.stamp_ns(msg) + int(rng.uniform(0, jitter_s) * 1e9), m.serialize(msg))
 
     LockstepRuntime(nodes, 0.01, both).run(int(round(seconds / 0.01)))
     writer.close()

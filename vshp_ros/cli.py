@@ -99,6 +99,19 @@ def cmd_bag_info(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_results(args: argparse.Namespace) -> int:
+    from .bag_results import results_from_bag
+
+    out = Path(args.out)
+    metrics = results_from_bag(Path(args.bag), out, scenario=args.scenario, overrides=_overrides(args.set),
+                               namespace=args.namespace, plots=not args.no_plots, overwrite=args.overwrite)
+    late = sum(metrics.get("late_messages", {}).values())
+    print(f"{args.bag}: {metrics['duration_s']:.2f} s, {metrics['ticks']} ticks "
+          f"(parameters from {metrics['parameters_from']})" + (f"; {late} late messages left out" if late else ""))
+    print(f"outputs in {out}/ (timeseries.csv, metrics.json{'' if args.no_plots else ', plots/'})")
+    return EXIT_OK
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     from .paramdoc import parameter_table
 
@@ -144,6 +157,19 @@ def parser() -> argparse.ArgumentParser:
                    help="first rebuild a bag whose recording was not closed (no metadata.yaml: the recorder "
                         "was killed); the original is kept as BAG.unclosed/")
     b.set_defaults(func=cmd_bag_info)
+
+    rs = sub.add_parser("results", help="timeseries.csv, metrics.json and plots from any bag of a run "
+                        "(also one `ros2 bag record` made), streamed")
+    rs.add_argument("bag", help="bag folder, e.g. runs/load-step-1pct/bag")
+    rs.add_argument("--out", required=True, help="folder to write the results into")
+    rs.add_argument("--scenario", help="the run's scenario, for its hard limits (default: as the bag or its run "
+                    "folder names it)")
+    rs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a parameter the run had, for its hard limits (repeatable)")
+    rs.add_argument("--namespace", metavar="NS", help="the run's namespace (default: from the bag)")
+    rs.add_argument("--overwrite", action="store_true", help="replace results already in --out")
+    rs.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    rs.set_defaults(func=cmd_results)
 
     pa = sub.add_parser("params", help="list every parameter with unit, source and meaning")
     pa.add_argument("node", nargs="?", help="only this node's section")

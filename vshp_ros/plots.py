@@ -22,7 +22,9 @@ PANELS = (
     (("h_st",), "h_st [pu]"),
 )
 STYLES = ("-", "--")
-
+#: a plot reads at most this many rows of timeseries.csv (every k-th): the figures are 1100
+#: pixels wide, and a long run then plots in bounded memory
+PLOT_MAX_ROWS = 20_000
 
 
 def save_figure(fig, path, title: str) -> None:
@@ -111,3 +113,13 @@ def plot_kalman(ts: Timeseries, path: Path, title: str = "") -> Path | None:
         ax.set_xlabel("t [s]")
     save_figure(fig, path, title or "Kalman filter: true (solid) and estimated (dashed)")
     return path
+
+
+def plot_run(csv_path: Path, plots_dir: Path, title: str = "") -> list[Path]:
+    """The panels and, where the run has a Kalman filter, its figure, from a run's
+    timeseries.csv read with at most PLOT_MAX_ROWS rows."""
+    ts = Timeseries.read_csv(csv_path, max_rows=PLOT_MAX_ROWS)
+    plots_dir.mkdir(parents=True, exist_ok=True)
+    out = [plot_panels({title or csv_path.parent.name: ts}, plots_dir / "panels.png", title)]
+    kalman = plot_kalman(ts, plots_dir / "kalman.png")
+    return out + ([kalman] if kalman else [])

@@ -128,12 +128,26 @@ class Timeseries:
         return cls(cols)
 
     @classmethod
-    def read_csv(cls, path: Path) -> Timeseries:
+    def read_csv(cls, path: Path, max_rows: int | None = None) -> Timeseries:
+        """The table of a timeseries.csv; with `max_rows`, every k-th row only (k the
+        smallest that keeps at most max_rows, the last row always kept), so that plotting a
+        long run reads it in bounded memory."""
+        stride, n = 1, None
+        if max_rows:
+            with open(path, "rb") as f:
+                n = sum(block.count(b"\n") for block in iter(lambda: f.read(1 << 20), b"")) - 1
+            stride = max(1, -(-n // max_rows))
         with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
+            reader = csv.reader(f)
+            header = next(reader)
+            raw: list[list[str]] = [[] for _ in header]
+            for i, row in enumerate(reader):
+                if i % stride and (n is None or i != n - 1):
+                    continue
+                for col, value in zip(raw, row, strict=False):
+                    col.append(value)
         cols: dict[str, Any] = {}
-        for name in rows[0]:
-            values = [r[name] for r in rows]
+        for name, values in zip(header, raw, strict=True):
             try:
                 cols[name] = np.array([float(v) if v != "" else np.nan for v in values])
             except ValueError:
