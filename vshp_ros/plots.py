@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from .models.layout import KALMAN_ESTIMATE
 from .results import KF_STATES, Timeseries
 
 # (column(s), y label): the panels of the paper's Figures 7 and 8.
@@ -102,15 +103,20 @@ def plot_kalman(ts: Timeseries, path: Path, title: str = "") -> Path | None:
     """Kalman filter estimates (dashed) against the true states (solid): the paper's Fig. 6."""
     if "g_hat" not in ts:
         return None
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    for i, (ax, s) in enumerate(zip(axes.flat, KF_STATES, strict=True)):
+    n_cols = 2
+    n_rows = -(-len(KF_STATES) // n_cols)  # one panel per state, as many rows as they need
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(10, 3 * n_rows), sharex=True, squeeze=False)
+    for ax in axes.flat[len(KF_STATES):]:
+        ax.set_visible(False)
+    for i, (ax, s) in enumerate(zip(axes.flat, KF_STATES, strict=False)):
         ax.plot(ts.t, ts[s], "-", color=f"C{i}", lw=1.3, label=f"{s} (true)")
         ax.plot(ts.t, ts[f"{s}_hat"], "--", color="k", lw=0.9, label=f"{s} (KF)")
-        ax.set_ylabel(f"{s} [pu]")
+        ax.set_ylabel(f"{s} [{KALMAN_ESTIMATE[s].unit}]")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
-    for ax in axes[-1]:
+    for ax in axes.flat:
         ax.set_xlabel("t [s]")
+        ax.xaxis.set_tick_params(labelbottom=True)
     save_figure(fig, path, title or "Kalman filter: true (solid) and estimated (dashed)")
     return path
 

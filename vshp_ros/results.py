@@ -22,19 +22,18 @@ from typing import Any
 import numpy as np
 
 from . import messages as m
+from .models.layout import ESTIMATE_COLUMN_ORDER, HYDRAULIC_STATES, contract_order, state_columns
 from .models.timebase import REL_TOL, TIME_TOL_S
 from .nodes import base as topics
 from .stats import Samples, summary
 
-# PlantState fields written to timeseries.csv, in this order, after t.
-STATE_COLUMNS = ("delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega",
-                 "omega_ref", "p_m", "p_load", "p_g_cmd", "rocof", "p_units", "h_grid")
-# Columns from other topics: column -> (topic, field).
-ESTIMATE_COLUMNS = {
-    "g_hat": (topics.KALMAN, "g"),
-    "q_hat": (topics.KALMAN, "q"),
-    "q_hr_hat": (topics.KALMAN, "q_hr"),
-    "h_st_hat": (topics.KALMAN, "h_st"),
+# PlantState fields written to timeseries.csv, in this order, after t (models/layout.py).
+STATE_COLUMNS = state_columns()
+#: the Kalman filter's states: a column `<state>_hat` each, and an RMSE in metrics.json
+KF_STATES = HYDRAULIC_STATES
+# Columns from other topics: column -> (topic, field), in the contract's order (new ones last).
+_ESTIMATES = {
+    **{f"{s}_hat": (topics.KALMAN, s) for s in KF_STATES},
     "p_pb_hat": (topics.POWER_BALANCE, "p_pb"),
     "delta_f_hat": (topics.FREQUENCY, "delta_f"),
     "rocof_hat": (topics.FREQUENCY, "rocof"),
@@ -48,7 +47,7 @@ ESTIMATE_COLUMNS = {
     "mpc_slack_h_st": (topics.MPC_DIAGNOSTICS, "slack_h_st"),
     "mpc_slack_omega": (topics.MPC_DIAGNOSTICS, "slack_omega"),
 }
-KF_STATES = ("g", "q", "q_hr", "h_st")
+ESTIMATE_COLUMNS = {c: _ESTIMATES[c] for c in contract_order(_ESTIMATES, ESTIMATE_COLUMN_ORDER)}
 SLACKS = ("q", "h_st", "omega")
 SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 

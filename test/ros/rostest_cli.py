@@ -5,6 +5,8 @@ workspace built and sourced; run by `colcon test`, see docs/ros2.md):
   get` and `ros2 param describe` work on it, SIGINT stops it with exit 0;
 - `ros2 topic info -v` shows the QoS of the QoS table (docs/architecture.md §5);
 - `ros2 bag play` of a `--backend dds` run's bag reaches an rclpy subscriber;
+- `vshp results` of a bag that `ros2 bag record` made of a `--backend dds` run gives the
+  run's own timeseries.csv;
 - a mixed loop, some nodes rclpy (`ros2 run`), the rest `vshp node NAME --backend dds`
   processes, in both directions, equals the in-process lockstep run in sync.
 
@@ -131,6 +133,33 @@ def test_vshp_runs_in_the_workspace_through_ros2_run(tmp_path):
                            "--out", str(out), "--no-plots", "-q"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 101
+
+
+def test_vshp_results_of_a_ros2_bag_record_of_a_dds_run_equal_the_run(tmp_path):
+    """rosbag2's own MCAP writer, log times of arrival: `vshp results` merges by stamp."""
+    from vshp_ros.results import RESULT_TOPICS
+
+    recorded = tmp_path / "ros2bag"
+    log = tmp_path / "ros2bag.log"
+    rec = _start(["ros2", "bag", "record", "-s", "mcap", "-o", str(recorded), *RESULT_TOPICS], log)
+    try:
+        end = time.monotonic() + WAIT_S
+        while "Listening for topics" not in log.read_text() and "Recording" not in log.read_text():
+            assert rec.poll() is None and time.monotonic() < end, log.read_text()
+            time.sleep(0.2)
+        out = tmp_path / "dds_run"
+        subprocess.run([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
+                        "--duration", "3", "--out", str(out), "--no-plots", "-q"], check=True, timeout=600)
+        time.sleep(2.0)  # the last messages on their way to the recorder
+    finally:
+        assert _stop(rec) == 0, log.read_text()
+    assert message_counts(recorded)[topics.STATE] == 301, log.read_text()
+    res = subprocess.run([sys.executable, "-m", "vshp_ros.cli", "results", str(recorded),
+                          "--out", str(tmp_path / "res"), "--scenario", "load-step-1pct"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "res" / "timeseries.csv").read_text() == (out / "timeseries.csv").read_text()
+    assert (tmp_path / "res" / "plots" / "panels.png").exists()
 
 
 def test_ros2_bag_play_of_a_dds_run_reaches_an_rclpy_subscriber(tmp_path):

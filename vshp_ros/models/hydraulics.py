@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..settings.plant import PlantSettings
+from .layout import HYDRAULIC_STATES
 from .servo import guide_vane_rate
 from .turbine import flow_rate, inlet_angle, mechanical_power
 from .waterway import headrace_flow_rate, surge_tank_rate, turbine_head
 
-STATES = ("g", "q", "q_hr", "h_st")
+STATES = HYDRAULIC_STATES  # ("g", "q", "q_hr", "h_st"), declared in models/layout.py
 G, Q, Q_HR, H_ST = range(len(STATES))
 N_STATES = len(STATES)
 INPUTS = ("g_ref", "omega")

@@ -102,7 +102,7 @@ class KalmanFilterNode(Node):
         else:
             x, cov = self.filter.x, self.filter.covariance
         return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, g=x[0], q=x[1], q_hr=x[2], h_st=x[3],
-                               covariance=cov.reshape(16))}
+                               covariance=cov.reshape(-1))}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()

@@ -10,6 +10,7 @@ from typing import Any
 
 from .. import messages as m
 from ..control.mpc.controller import MpcController, MpcInputs, MpcOutput
+from ..models.layout import HYDRAULIC_STATES
 from ..settings.mpc import MpcSettings
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
@@ -29,7 +30,7 @@ class MpcControllerNode(Node):
     name = NAME
     inputs = (
         Port(KALMAN, m.HYDRAULIC_ESTIMATE,
-             limits=plausible("g", "q", "q_hr", "h_st")),
+             limits=plausible(*HYDRAULIC_STATES)),
         Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits=plausible("delta_f", "rocof")),
         Port(POWER_BALANCE, m.POWER_BALANCE, limits=plausible("p_pb", "h_grid")),
         Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),
