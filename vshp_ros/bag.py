@@ -34,6 +34,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from . import messages as m
+from .diskspace import device_of
 
 VERSION = 9
 STORAGE = "mcap"
@@ -224,17 +225,37 @@ class BagWriter:
                 bio.flush()
 
     def close(self) -> None:
-        """Finish the MCAP file and write metadata.yaml; safe to call twice."""
+        """Finish the MCAP file and write metadata.yaml; safe to call twice. On a full disk
+        (OSError) the file is let go unfinished, as far as it got (`vshp bag-info --recover`
+        makes it readable where there is room), and the error raised."""
         with self._lock:
             if self._open:
                 self._open = False
-                self._writer.close()
+                try:
+                    self._writer.close()
+                except OSError:
+                    self._let_go()
+                    raise
 
     def abort(self) -> None:
+        """Let the file go without its summary (also when the disk is full)."""
         with self._lock:
             if self._open:
                 self._open = False
-                self._writer.abort()
+                try:
+                    self._writer.abort()
+                except OSError:
+                    self._let_go()
+
+    def _let_go(self) -> None:
+        """Close the MCAP file's handle, whatever its buffer can still write."""
+        bio = getattr(getattr(self._writer, "storage", None), "bio", None)
+        if bio is not None:
+            with contextlib.suppress(OSError, ValueError):
+                bio.close()
+            raw = getattr(bio, "raw", None)
+            with contextlib.suppress(OSError, ValueError, AttributeError):
+                raw.close()
 
     def _check_open(self) -> None:
         if not self._open:
@@ -775,6 +796,22 @@ def _qos_name(offered: str) -> QosLike:
     return "data"
 
 
+def last_stamp(file: Path | str) -> int | None:
+    """The newest log time (ns) of an MCAP file's intact messages, by a bounded scan (None:
+    no message, or not an MCAP file)."""
+    newest: list[int] = []
+
+    def message(_cid: int, stamp: int, _data: bytes) -> None:
+        if not newest or stamp > newest[0]:
+            newest[:] = [stamp]
+
+    try:
+        scan_mcap(file, on_message=message)
+    except (BagError, OSError):
+        return None
+    return newest[0] if newest else None
+
+
 def _free_bytes(path: Path) -> int:
     try:
         return shutil.disk_usage(path).free
@@ -856,23 +893,3 @@ def recover(path: Path | str) -> str:
     note = f"; not rewritten (unknown types): {', '.join(sorted(skipped))}" if skipped else ""
     return (f"recovered {n} messages on {len(topics)} topics into {path} (scan: {scan.why()}); "
             f"the original is kept in {kept}{note}")
-
-
-def device_of(path: Path | str) -> str:
-    """The device (and mount point) holding `path`, as /proc/mounts names it."""
-    p = Path(path).absolute()
-    while not p.exists() and p != p.parent:
-        p = p.parent
-    best, dev = "", str(p)
-    try:
-        with open("/proc/mounts") as f:
-            for line in f:
-                parts = line.split()
-                if len(parts) >= 2:
-                    mnt = parts[1].replace("\\040", " ")
-                    inside = str(p) == mnt or str(p).startswith(mnt.rstrip("/") + "/")
-                    if inside and len(mnt) > len(best):
-                        best, dev = mnt, f"{parts[0]} ({mnt})"
-    except OSError:
-        pass
-    return dev

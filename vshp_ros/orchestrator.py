@@ -25,6 +25,17 @@ from pathlib import Path
 from typing import Any
 
 from .config import Config, resolve
+from .diskspace import (
+    FULL_BELOW_BYTES,
+    RESERVE_BYTES,
+    DiskFull,
+    Reserve,
+    atomic_write_text,
+    device_of,
+    disk_full_message,
+    free_bytes,
+    is_enospc,
+)
 from .errors import InputError, RunError
 from .nodes.base import Node, normalize_namespace
 from .nodes.registry import create_nodes
@@ -163,8 +174,15 @@ def out_lock(out: Path) -> Any:
             with contextlib.suppress(FileNotFoundError):
                 lock.unlink()  # stale: its process is gone
             continue
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(me))
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(me))
+        except OSError as err:  # a full disk: no 0-byte lock is left behind
+            with contextlib.suppress(OSError):
+                lock.unlink()
+            if is_enospc(err):
+                raise RunError(disk_full_message(lock, None) + "; nothing was run") from None
+            raise
         break
     else:
         raise InputError(f"--out {out}: could not take the lock file {lock}")
@@ -224,25 +242,54 @@ def plan(request: RunRequest) -> RunPlan:
     return RunPlan(request, backend, scenario, cfg, nodes, duration, n_ticks)
 
 
-def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> None:
+def _write_failure(partial: Path, err: BaseException, stream: ResultStream,
+                   disk_full: tuple[Path, float | None] | None = None) -> None:
     """failure.json (what happened) and, where the stream allows, timeseries.csv and
-    metrics.json of what ran."""
+    metrics.json of what ran. failure.json is written first and small, so it fits on a
+    full disk (with the room diskspace.Reserve kept); then metrics.json, then failure.json
+    again with the launcher's note merged in. Each is written whole or not at all."""
+    kept = partial / "failure.json"
+    launcher_note: dict[str, Any] = {}
+    with contextlib.suppress(OSError, ValueError):  # the launcher's own note (bag closed?) wins
+        launcher_note = json.loads(kept.read_text())
     with contextlib.suppress(Exception):
         stream.close()
-    note: dict[str, Any] = {"failed": True, "error": type(err).__name__, "message": str(err),
-                            "interrupted": isinstance(err, KeyboardInterrupt),
+    message = disk_full_message(*disk_full) if disk_full else str(err)
+    note: dict[str, Any] = {"failed": True, "error": "DiskFull" if disk_full else type(err).__name__,
+                            "message": message, "interrupted": isinstance(err, KeyboardInterrupt),
                             "ticks_recorded": stream.ticks, "t_last_s": stream.t_last}
-    if not isinstance(err, RunError | KeyboardInterrupt):
+    if disk_full:
+        note["disk_full"] = {"file": str(disk_full[0]), "t_s": disk_full[1], "device": device_of(partial)}
+    with contextlib.suppress(OSError):
+        atomic_write_text(kept, dump_json(note))
+    if not isinstance(err, RunError | KeyboardInterrupt) and not disk_full:
         note["traceback"] = traceback.format_exception(err)
     try:
         write_metrics(stream.metrics(), partial / "metrics.json")
         note["metrics"] = "metrics.json (up to the failure)"
-    except Exception:  # nothing recorded yet: failure.json alone
+    except Exception:  # nothing recorded yet, or no room: failure.json alone
         note["metrics"] = None
-    kept = partial / "failure.json"
-    with contextlib.suppress(OSError, ValueError):  # the launcher's own note (bag closed?) wins
-        note.update(json.loads(kept.read_text()))
-    kept.write_text(dump_json(note))
+    note.update(launcher_note)
+    if disk_full:
+        note["message"] = message
+    with contextlib.suppress(OSError):  # no room for the long note: the short one stays
+        atomic_write_text(kept, dump_json(note))
+
+
+def _disk_full(err: BaseException, partial: Path, stream: ResultStream) -> tuple[Path, float | None] | None:
+    """(file, t) if the run failed for lack of space: an ENOSPC here, or any failure of a
+    run whose disk is (all but) full, as when a dds recorder or node hit it in its process."""
+    if is_enospc(err):
+        t = err.t_s if isinstance(err, DiskFull) else stream.t_csv
+        return Path(getattr(err, "filename", None) or partial), t
+    if isinstance(err, RunError) and 0 <= free_bytes(partial) < FULL_BELOW_BYTES + RESERVE_BYTES:
+        from .bag import last_stamp
+
+        bag = partial / "bag"
+        files = sorted(bag.glob("*.mcap")) if bag.is_dir() else []
+        t = last_stamp(files[0]) if files else None
+        return (files[0] if files else partial), (t * 1e-9 if t is not None else stream.t_csv)
+    return None
 
 
 def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
@@ -259,9 +306,17 @@ def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
 
 def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
     request, out = p.request, p.request.out
-    partial = prepare_out(out)
-    stream = ResultStream(hard_limits(p.cfg, p.nodes), {port.topic for n in p.nodes for port in n.outputs},
-                          partial / "timeseries.csv")
+    try:  # room kept for failure.json and metrics.json (diskspace.Reserve)
+        partial = prepare_out(out)
+        reserve = Reserve(partial)
+        stream = ResultStream(hard_limits(p.cfg, p.nodes), {port.topic for n in p.nodes for port in n.outputs},
+                              partial / "timeseries.csv")
+    except OSError as err:
+        if not is_enospc(err):
+            raise
+        shutil.rmtree(partial_of(out), ignore_errors=True)  # it holds nothing: the next run may go
+        raise RunError(disk_full_message(getattr(err, "filename", None) or partial_of(out), None)
+                       + "; nothing was run") from None
     job = BackendJob(request, p.scenario, p.cfg, p.nodes, p.duration_s, p.n_ticks, partial, stream)
     start = time.perf_counter()
     try:
@@ -278,13 +333,18 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
             plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", p.scenario.description)
             plot_kalman(ts, partial / "plots" / "kalman.png")
     except BaseException as err:
-        _write_failure(partial, err, stream)
+        reserve.release()
+        full = _disk_full(err, partial, stream)
+        _write_failure(partial, err, stream, full)
+        if full:
+            raise RunError(f"{disk_full_message(*full)}; what fit is kept in {partial}/ (failure.json)") from None
         if isinstance(err, KeyboardInterrupt):
             raise RunInterrupted(partial, str(err)) from None
         if isinstance(err, RunError):
             raise RunError(f"{err}\nwhat was recorded is kept in {partial}/ (failure.json)") from None
         err.add_note(f"vshp: what was recorded is kept in {partial}/ (failure.json)")
         raise
+    reserve.release()
     finish_out(partial, out)
     return RunResult(out, metrics, wall)
 

@@ -9,11 +9,13 @@ back from disk. `Recorder` keeps every message (for a bag read back, and for tes
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import heapq
 import json
 import logging
 import math
+import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -22,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from . import messages as m
+from .diskspace import DiskFull, atomic_write_text, is_enospc
 from .models.layout import ESTIMATE_COLUMN_ORDER, HYDRAULIC_STATES, contract_order, state_columns
 from .models.timebase import REL_TOL, TIME_TOL_S
 from .nodes import base as topics
@@ -214,10 +217,17 @@ class ResultStream:
         self._latest: dict[str, dict[str, Any]] = {}
         self._pending: tuple[int, dict[str, Any]] | None = None
         self._rows: list[list[Any]] = []
+        self.csv_path = csv_path
+        self._good_bytes, self._t_csv, self._csv_failed = 0, None, False
         self._file = open(csv_path, "w", newline="") if csv_path is not None else None  # noqa: SIM115
         self._csv = csv.writer(self._file) if self._file is not None else None
         if self._csv is not None:
-            self._csv.writerow(self.columns)
+            try:
+                self._csv.writerow(self.columns)
+                self._file.flush()
+                self._good_bytes = self._file.tell()
+            except OSError as err:
+                self._disk_full(err)
         self.ticks = 0
         self.t0: float | None = None
         self.t_last: float | None = None
@@ -303,11 +313,16 @@ class ResultStream:
 
     def _flush(self) -> None:
         rows, self._rows = self._rows, []
-        if not rows:
+        if not rows or self._csv_failed:  # after a full disk the metrics stay those of the table
             return
         if self._csv is not None:
-            self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
-            self._file.flush()
+            try:
+                self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
+                self._file.flush()
+                self._good_bytes = self._file.tell()
+                self._t_csv = rows[-1][0]
+            except OSError as err:
+                self._disk_full(err)
         n_state = 1 + len(STATE_COLUMNS)
         block = np.array([r[:n_state] for r in rows], dtype=float)
         t = block[:, 0]
@@ -326,16 +341,40 @@ class ResultStream:
         if upto.size:
             self.p_g_at_2s = float(block[upto[-1], 1 + STATE_COLUMNS.index("p_g")])
 
+    def _disk_full(self, err: OSError) -> None:
+        """A write of timeseries.csv failed: cut the file back to its last whole row (which
+        needs no space) and stop writing it; DiskFull names the file and the last row's t."""
+        file, self._file, self._csv, self._csv_failed = self._file, None, None, True
+        with contextlib.suppress(OSError, ValueError):
+            file.close()  # its flush may write part of what is buffered, or fail
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            file.buffer.raw.close()  # closed even when the flush failed
+        with contextlib.suppress(OSError, ValueError):
+            os.truncate(self.csv_path, self._good_bytes)  # back to the last whole row
+        if is_enospc(err):
+            raise DiskFull(self.csv_path, self.t_csv) from None
+        raise err
+
+    @property
+    def t_csv(self) -> float | None:
+        """t of the last row timeseries.csv holds whole (None: no row yet)."""
+        return self._t_csv
+
     def close(self) -> None:
         """Write the last rows and close timeseries.csv (also after a failed run: it then holds
         every tick up to the failure)."""
         if self.closed:
             return
+        self.closed = True
         self._row_done()
         self._flush()
         if self._file is not None:
-            self._file.close()
-        self.closed = True
+            file, self._file = self._file, None
+            try:
+                file.close()
+            except OSError as err:
+                self._file = file
+                self._disk_full(err)
 
     # -- out -----------------------------------------------------------------------------------
     def metrics(self) -> dict[str, Any]:
@@ -559,7 +598,8 @@ def dump_json(data: Any) -> str:
 
 
 def write_metrics(metrics: Mapping[str, Any], path: Path) -> None:
-    path.write_text(dump_json(metrics))
+    """metrics.json, whole or not at all (temporary file renamed over it: never 0 bytes)."""
+    atomic_write_text(path, dump_json(metrics))
 
 
 def _json_default(o: Any) -> Any:
