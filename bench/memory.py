@@ -44,7 +44,9 @@ def vshp(args: list[str]) -> tuple[float, float, float]:
     """(own peak RSS MB, largest child's MB, wall s) of one `vshp` command."""
     cmd = [sys.executable, "-c", WRAPPER, *args]
     start = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # from outside any checkout: `python -c` puts the working folder first on sys.path, which
+    # would take the package from there instead of PYTHONPATH's
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tempfile.gettempdir())
     wall = time.perf_counter() - start
     marks = [ln.split() for ln in proc.stderr.splitlines() if ln.startswith("BENCH_MAXRSS_KB")]
     if proc.returncode != 0 or not marks:
@@ -55,7 +57,7 @@ def vshp(args: list[str]) -> tuple[float, float, float]:
 
 def has_results_command() -> bool:
     code = "import sys; from vshp_ros.cli import parser; parser().parse_args(['results', '--help'])"
-    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, cwd=tempfile.gettempdir()).returncode == 0
 
 
 def main() -> None:
@@ -65,6 +67,9 @@ def main() -> None:
     p.add_argument("--durations", type=float, nargs="+", default=[20.0, 200.0], metavar="S")
     args = p.parse_args()
     results = args.backend != "inproc" and has_results_command()
+    package = subprocess.run([sys.executable, "-c", "import vshp_ros; print(vshp_ros.__path__[0])"], text=True,
+                             capture_output=True, cwd=tempfile.gettempdir()).stdout.strip()
+    print(f"measuring {package}", flush=True)
     rows = []
     with tempfile.TemporaryDirectory(prefix="vshp-memory-") as tmp:
         for i, d in enumerate(args.durations):
