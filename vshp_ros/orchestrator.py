@@ -327,11 +327,9 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
                        real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:
-            from .plots import plot_kalman, plot_panels
+            from .plots import plot_run
 
-            ts = Timeseries.read_csv(partial / "timeseries.csv")
-            plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", p.scenario.description)
-            plot_kalman(ts, partial / "plots" / "kalman.png")
+            plot_run(partial / "timeseries.csv", partial / "plots", p.scenario.description, label=request.scenario)
     except BaseException as err:
         reserve.release()
         full = _disk_full(err, partial, stream)

@@ -121,11 +121,11 @@ def plot_kalman(ts: Timeseries, path: Path, title: str = "") -> Path | None:
     return path
 
 
-def plot_run(csv_path: Path, plots_dir: Path, title: str = "") -> list[Path]:
-    """The panels and, where the run has a Kalman filter, its figure, from a run's
-    timeseries.csv read with at most PLOT_MAX_ROWS rows."""
+def plot_run(csv_path: Path, plots_dir: Path, title: str = "", label: str | None = None) -> list[Path]:
+    """panels.png and, where the run has a Kalman filter, kalman.png, from a run's
+    timeseries.csv read with at most PLOT_MAX_ROWS rows (bounded memory for any length)."""
     ts = Timeseries.read_csv(csv_path, max_rows=PLOT_MAX_ROWS)
     plots_dir.mkdir(parents=True, exist_ok=True)
-    out = [plot_panels({title or csv_path.parent.name: ts}, plots_dir / "panels.png", title)]
+    out = [plot_panels({label or title or csv_path.parent.name: ts}, plots_dir / "panels.png", title)]
     kalman = plot_kalman(ts, plots_dir / "kalman.png")
     return out + ([kalman] if kalman else [])
