@@ -24,6 +24,17 @@ from pathlib import Path
 from typing import Any
 
 from .config import Config, resolve
+from .diskspace import (
+    FULL_BELOW_BYTES,
+    RESERVE_BYTES,
+    DiskFull,
+    Reserve,
+    atomic_write_text,
+    device_of,
+    disk_full_message,
+    free_bytes,
+    is_enospc,
+)
 from .errors import InputError, RunError
 from .nodes.base import Node
 from .nodes.registry import entry
@@ -199,8 +210,15 @@ def out_lock(out: Path) -> Any:
             with contextlib.suppress(FileNotFoundError):
                 lock.unlink()  # stale: its process is gone
             continue
-        with os.fdopen(fd, "w") as f:
-            f.write(json.dumps(me))
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(json.dumps(me))
+        except OSError as err:  # a full disk: no 0-byte lock is left behind
+            with contextlib.suppress(OSError):
+                lock.unlink()
+            if is_enospc(err):
+                raise RunError(disk_full_message(lock, None) + "; nothing was run") from None
+            raise
         break
     else:
         raise InputError(f"--out {out}: could not take the lock file {lock}")
@@ -271,24 +289,52 @@ def _kept(partial: Path) -> str:
     return f"what was recorded is kept in {partial}/ ({what}failure.json)"
 
 
-def _write_failure(partial: Path, err: BaseException, stream: ResultStream) -> None:
+def _write_failure(partial: Path, err: BaseException, stream: ResultStream,
+                   disk_full: tuple[Path, float | None] | None = None) -> None:
     """failure.json, written here only: what happened (and, from a launcher, its structured
     account `err.failure`: phase, processes, bag), and where the stream allows timeseries.csv
-    and metrics.json of what ran."""
+    and metrics.json of what ran. failure.json is written first and small, so it fits on a
+    full disk (with the room diskspace.Reserve kept); then metrics.json, then failure.json
+    again with the launcher's account merged in. Each is written whole or not at all."""
+    kept = partial / "failure.json"
     with contextlib.suppress(Exception):  # a stream that cannot close has nothing more to give
         stream.close()
-    note: dict[str, Any] = {"failed": True, "error": type(err).__name__, "message": str(err),
-                            "interrupted": isinstance(err, KeyboardInterrupt),
+    message = disk_full_message(*disk_full) if disk_full else str(err)
+    note: dict[str, Any] = {"failed": True, "error": "DiskFull" if disk_full else type(err).__name__,
+                            "message": message, "interrupted": isinstance(err, KeyboardInterrupt),
                             "ticks_recorded": stream.ticks, "t_last_s": stream.t_last}
-    if not isinstance(err, RunError | KeyboardInterrupt):
+    if disk_full:
+        note["disk_full"] = {"file": str(disk_full[0]), "t_s": disk_full[1], "device": device_of(partial)}
+    with contextlib.suppress(OSError):
+        atomic_write_text(kept, dump_json(note))
+    if not isinstance(err, RunError | KeyboardInterrupt) and not disk_full:
         note["traceback"] = traceback.format_exception(err)
     try:
         write_metrics(stream.metrics(), partial / "metrics.json")
         note["metrics"] = "metrics.json (up to the failure)"
-    except Exception:  # nothing recorded yet: failure.json alone
+    except Exception:  # nothing recorded yet, or no room: failure.json alone
         note["metrics"] = None
     note.update(getattr(err, "failure", None) or {})  # the launcher's account (bag closed?) wins
-    (partial / "failure.json").write_text(dump_json(note))
+    if disk_full:
+        note["message"] = message
+    with contextlib.suppress(OSError):  # no room for the long note: the short one stays
+        atomic_write_text(kept, dump_json(note))
+
+
+def _disk_full(err: BaseException, partial: Path, stream: ResultStream) -> tuple[Path, float | None] | None:
+    """(file, t) if the run failed for lack of space: an ENOSPC here, or any failure of a
+    run whose disk is (all but) full, as when a dds recorder or node hit it in its process."""
+    if is_enospc(err):
+        t = err.t_s if isinstance(err, DiskFull) else stream.t_csv
+        return Path(getattr(err, "filename", None) or partial), t
+    if isinstance(err, RunError) and 0 <= free_bytes(partial) < FULL_BELOW_BYTES + RESERVE_BYTES:
+        from .bag import last_stamp
+
+        bag = partial / "bag"
+        files = sorted(bag.glob("*.mcap")) if bag.is_dir() else []
+        t = last_stamp(files[0]) if files else None
+        return (files[0] if files else partial), (t * 1e-9 if t is not None else stream.t_csv)
+    return None
 
 
 def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
@@ -305,11 +351,19 @@ def execute(p: RunPlan, progress: Progress | None = None) -> RunResult:
 
 def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
     request, out = p.request, p.request.out
-    partial = prepare_out(out)
     spec = p.spec
-    spec.write(partial / RUN_SPEC)  # the run, once: every process of it reads this
-    stream = ResultStream(hard_limits(spec.config(), spec.node_names),
-                          {e[0] for s in spec.schedule.nodes for e in s.outputs}, partial / "timeseries.csv")
+    try:  # room kept for failure.json and metrics.json (diskspace.Reserve)
+        partial = prepare_out(out)
+        reserve = Reserve(partial)
+        spec.write(partial / RUN_SPEC)  # the run, once: every process of it reads this
+        stream = ResultStream(hard_limits(spec.config(), spec.node_names),
+                              {e[0] for s in spec.schedule.nodes for e in s.outputs}, partial / "timeseries.csv")
+    except OSError as err:
+        if not is_enospc(err):
+            raise
+        shutil.rmtree(partial_of(out), ignore_errors=True)  # it holds nothing: the next run may go
+        raise RunError(disk_full_message(getattr(err, "filename", None) or partial_of(out), None)
+                       + "; nothing was run") from None
     job = BackendJob(request, spec, partial, stream, p.nodes)
     start = time.perf_counter()
     try:
@@ -320,13 +374,15 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
                        real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:
-            from .plots import plot_kalman, plot_panels
+            from .plots import plot_run
 
-            ts = Timeseries.read_csv(partial / "timeseries.csv")
-            plot_panels({request.scenario: ts}, partial / "plots" / "panels.png", p.scenario.description)
-            plot_kalman(ts, partial / "plots" / "kalman.png")
+            plot_run(partial / "timeseries.csv", partial / "plots", p.scenario.description, label=request.scenario)
     except BaseException as err:
-        _write_failure(partial, err, stream)
+        reserve.release()
+        full = _disk_full(err, partial, stream)
+        _write_failure(partial, err, stream, full)
+        if full:
+            raise RunError(f"{disk_full_message(*full)}; what fit is kept in {partial}/ (failure.json)") from None
         if isinstance(err, KeyboardInterrupt):
             what = str(err) or "interrupted"
             what = what if what.startswith("interrupted") else f"interrupted ({what})"
@@ -336,6 +392,7 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
             raise
         err.add_note(f"vshp: {_kept(partial)}")  # a bug: its traceback, and where the run is kept
         raise
+    reserve.release()
     finish_out(partial, out)
     return RunResult(out, metrics, wall)
 

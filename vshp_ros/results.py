@@ -9,31 +9,34 @@ back from disk. `Recorder` keeps every message (for a bag read back, and for tes
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import heapq
 import json
+import logging
 import math
+import os
 from collections import defaultdict
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from . import messages as m
+from .diskspace import DiskFull, atomic_write_text, is_enospc
+from .models.layout import ESTIMATE_COLUMN_ORDER, HYDRAULIC_STATES, contract_order, state_columns
 from .models.timebase import REL_TOL, TIME_TOL_S
 from .nodes import base as topics
 from .stats import Samples, summary
 
-# PlantState fields written to timeseries.csv, in this order, after t.
-STATE_COLUMNS = ("delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega",
-                 "omega_ref", "p_m", "p_load", "p_g_cmd", "rocof", "p_units", "h_grid")
-# Columns from other topics: column -> (topic, field).
-ESTIMATE_COLUMNS = {
-    "g_hat": (topics.KALMAN, "g"),
-    "q_hat": (topics.KALMAN, "q"),
-    "q_hr_hat": (topics.KALMAN, "q_hr"),
-    "h_st_hat": (topics.KALMAN, "h_st"),
+# PlantState fields written to timeseries.csv, in this order, after t (models/layout.py).
+STATE_COLUMNS = state_columns()
+#: the Kalman filter's states: a column `<state>_hat` each, and an RMSE in metrics.json
+KF_STATES = HYDRAULIC_STATES
+# Columns from other topics: column -> (topic, field), in the contract's order (new ones last).
+_ESTIMATES = {
+    **{f"{s}_hat": (topics.KALMAN, s) for s in KF_STATES},
     "p_pb_hat": (topics.POWER_BALANCE, "p_pb"),
     "delta_f_hat": (topics.FREQUENCY, "delta_f"),
     "rocof_hat": (topics.FREQUENCY, "rocof"),
@@ -47,7 +50,7 @@ ESTIMATE_COLUMNS = {
     "mpc_slack_h_st": (topics.MPC_DIAGNOSTICS, "slack_h_st"),
     "mpc_slack_omega": (topics.MPC_DIAGNOSTICS, "slack_omega"),
 }
-KF_STATES = ("g", "q", "q_hr", "h_st")
+ESTIMATE_COLUMNS = {c: _ESTIMATES[c] for c in contract_order(_ESTIMATES, ESTIMATE_COLUMN_ORDER)}
 SLACKS = ("q", "h_st", "omega")
 SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 
@@ -127,12 +130,26 @@ class Timeseries:
         return cls(cols)
 
     @classmethod
-    def read_csv(cls, path: Path) -> Timeseries:
+    def read_csv(cls, path: Path, max_rows: int | None = None) -> Timeseries:
+        """The table of a timeseries.csv; with `max_rows`, every k-th row only (k the
+        smallest that keeps at most max_rows, the last row always kept), so that plotting a
+        long run reads it in bounded memory."""
+        stride, n = 1, None
+        if max_rows:
+            with open(path, "rb") as f:
+                n = sum(block.count(b"\n") for block in iter(lambda: f.read(1 << 20), b"")) - 1
+            stride = max(1, -(-n // max_rows))
         with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
+            reader = csv.reader(f)
+            header = next(reader)
+            raw: list[list[str]] = [[] for _ in header]
+            for i, row in enumerate(reader):
+                if i % stride and (n is None or i != n - 1):
+                    continue
+                for col, value in zip(raw, row, strict=False):
+                    col.append(value)
         cols: dict[str, Any] = {}
-        for name in rows[0]:
-            values = [r[name] for r in rows]
+        for name, values in zip(header, raw, strict=True):
             try:
                 cols[name] = np.array([float(v) if v != "" else np.nan for v in values])
             except ValueError:
@@ -151,6 +168,7 @@ def _fmt(v: Any) -> str:
 
 #: rows buffered before they are written to timeseries.csv and folded into the metrics
 CHUNK_ROWS = 2000
+log = logging.getLogger("vshp_ros.results")
 _NUMERIC_STATE = STATE_COLUMNS
 
 
@@ -199,10 +217,17 @@ class ResultStream:
         self._latest: dict[str, dict[str, Any]] = {}
         self._pending: tuple[int, dict[str, Any]] | None = None
         self._rows: list[list[Any]] = []
+        self.csv_path = csv_path
+        self._good_bytes, self._t_csv, self._csv_failed = 0, None, False
         self._file = open(csv_path, "w", newline="") if csv_path is not None else None  # noqa: SIM115
         self._csv = csv.writer(self._file) if self._file is not None else None
         if self._csv is not None:
-            self._csv.writerow(self.columns)
+            try:
+                self._csv.writerow(self.columns)
+                self._file.flush()
+                self._good_bytes = self._file.tell()
+            except OSError as err:
+                self._disk_full(err)
         self.ticks = 0
         self.t0: float | None = None
         self.t_last: float | None = None
@@ -222,6 +247,8 @@ class ResultStream:
         self._truth: tuple[int, dict[str, Any]] | None = None
         self.kf_sq = {s: 0.0 for s in KF_STATES}
         self.kf_n = 0
+        #: messages a bag held that came later than REORDER_WINDOW_S behind the newest (per topic)
+        self.late: dict[str, int] = {}
         self.closed = False
 
     # -- in ------------------------------------------------------------------------------------
@@ -286,11 +313,16 @@ class ResultStream:
 
     def _flush(self) -> None:
         rows, self._rows = self._rows, []
-        if not rows:
+        if not rows or self._csv_failed:  # after a full disk the metrics stay those of the table
             return
         if self._csv is not None:
-            self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
-            self._file.flush()
+            try:
+                self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
+                self._file.flush()
+                self._good_bytes = self._file.tell()
+                self._t_csv = rows[-1][0]
+            except OSError as err:
+                self._disk_full(err)
         n_state = 1 + len(STATE_COLUMNS)
         block = np.array([r[:n_state] for r in rows], dtype=float)
         t = block[:, 0]
@@ -309,16 +341,40 @@ class ResultStream:
         if upto.size:
             self.p_g_at_2s = float(block[upto[-1], 1 + STATE_COLUMNS.index("p_g")])
 
+    def _disk_full(self, err: OSError) -> None:
+        """A write of timeseries.csv failed: cut the file back to its last whole row (which
+        needs no space) and stop writing it; DiskFull names the file and the last row's t."""
+        file, self._file, self._csv, self._csv_failed = self._file, None, None, True
+        with contextlib.suppress(OSError, ValueError):
+            file.close()  # its flush may write part of what is buffered, or fail
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            file.buffer.raw.close()  # closed even when the flush failed
+        with contextlib.suppress(OSError, ValueError):
+            os.truncate(self.csv_path, self._good_bytes)  # back to the last whole row
+        if is_enospc(err):
+            raise DiskFull(self.csv_path, self.t_csv) from None
+        raise err
+
+    @property
+    def t_csv(self) -> float | None:
+        """t of the last row timeseries.csv holds whole (None: no row yet)."""
+        return self._t_csv
+
     def close(self) -> None:
         """Write the last rows and close timeseries.csv (also after a failed run: it then holds
         every tick up to the failure)."""
         if self.closed:
             return
+        self.closed = True
         self._row_done()
         self._flush()
         if self._file is not None:
-            self._file.close()
-        self.closed = True
+            file, self._file = self._file, None
+            try:
+                file.close()
+            except OSError as err:
+                self._file = file
+                self._disk_full(err)
 
     # -- out -----------------------------------------------------------------------------------
     def metrics(self) -> dict[str, Any]:
@@ -359,7 +415,64 @@ class ResultStream:
         if self.kf_n:
             out["kalman_rmse"] = {s: math.sqrt(self.kf_sq[s] / self.kf_n) for s in KF_STATES}
         out["events"] = self.events
+        if self.late:
+            out["late_messages"] = dict(sorted(self.late.items()))
         return out
+
+
+#: a bag recorded by `ros2 bag record` is in the order the messages arrived, which can trail
+#: their stamps by the transport's latency, topic against topic; the merge by stamp holds
+#: this much (simulated time) of messages back, so memory stays bounded whatever the run's
+#: length. A message arriving later than that behind the newest is counted and left out.
+REORDER_WINDOW_S = 2.0
+#: the topics a result stream reads (the plant's state, every estimate column's topic, events
+#: and MPC diagnostics)
+RESULT_TOPICS = tuple(dict.fromkeys((topics.STATE, topics.EVENTS, topics.MPC_DIAGNOSTICS,
+                                     *(t for t, _ in ESTIMATE_COLUMNS.values()))))
+
+
+def merge_by_stamp(stream: Iterable[tuple[str, Any]], window_s: float = REORDER_WINDOW_S,
+                   late: dict[str, int] | None = None) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """(topic, stamp ns, scalar fields) of every message of `stream` (roughly in stamp order:
+    a bag's record order) in stamp order with the plant's state first at each stamp, through a
+    heap that holds at most `window_s` of simulated time. Messages more than the window
+    behind are counted in `late` (per topic) and dropped."""
+    window = int(window_s * 1e9)
+    heap: list[tuple[int, int, int, str, dict[str, Any]]] = []
+    newest = emitted = -(1 << 63)
+    for seq, (topic, msg) in enumerate(stream):
+        if topic == topics.CLOCK:
+            continue
+        stamp = m.stamp_ns(msg)
+        if stamp < emitted:
+            if late is not None:
+                late[topic] = late.get(topic, 0) + 1
+            continue
+        heapq.heappush(heap, (stamp, 0 if topic == topics.STATE else 1, seq, topic, _scalars(msg)))
+        newest = max(newest, stamp)
+        while heap[0][0] < newest - window:
+            s, _, _, t, f = heapq.heappop(heap)
+            emitted = s + 1  # the next message at this stamp would be out of order
+            yield t, s, f
+    while heap:
+        s, _, _, t, f = heapq.heappop(heap)
+        yield t, s, f
+
+
+def stream_bag(path: Path, sink: ResultStream, namespace: str | None = None) -> dict[str, int]:
+    """Every message of a run's bag into `sink`, in one streaming pass merged by stamp
+    (bag.read_messages: one MCAP chunk decoded at a time); returns the late messages per
+    topic (see REORDER_WINDOW_S). `namespace`: the run's (topics /NS/...)."""
+    from .bag import read_messages
+
+    late = sink.late
+    for topic, stamp, fields in merge_by_stamp(read_messages(path, RESULT_TOPICS, namespace=namespace),
+                                               late=late):
+        sink.message(topic, stamp, fields)
+    if late:
+        log.warning("%s: %d messages arrived more than %.1f s (simulated) behind the newest and are "
+                    "left out of the results: %s", path, sum(late.values()), REORDER_WINDOW_S, late)
+    return late
 
 
 def compute_metrics(rec: Recorder, limits: Mapping[str, float], csv_path: Path | None = None) -> dict[str, Any]:
@@ -485,7 +598,8 @@ def dump_json(data: Any) -> str:
 
 
 def write_metrics(metrics: Mapping[str, Any], path: Path) -> None:
-    path.write_text(dump_json(metrics))
+    """metrics.json, whole or not at all (temporary file renamed over it: never 0 bytes)."""
+    atomic_write_text(path, dump_json(metrics))
 
 
 def _json_default(o: Any) -> Any:

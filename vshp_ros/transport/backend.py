@@ -151,6 +151,8 @@ def feed_kept_bag(job: BackendJob) -> None:
     try:
         feed_bag(job)
     except Exception as err:  # a damaged bag must not hide why the run failed; it is named here
+        if not (job.partial / "bag" / "metadata.yaml").exists():
+            return  # not closed: the failure's message says so and how to recover it (orchestrator._kept)
         with contextlib.suppress(OSError, ValueError):
             sys.stderr.write(f"vshp: warning: the kept bag {job.partial / 'bag'} could not be read into "
                              f"timeseries.csv ({type(err).__name__}: {err}); "
@@ -159,12 +161,9 @@ def feed_kept_bag(job: BackendJob) -> None:
 
 def feed_bag(job: BackendJob) -> None:
     """The run's messages, read back from `job.partial/bag`, into the job's sink."""
-    from ..bag import read_messages
-    from ..results import Recorder
+    from ..results import stream_bag
 
-    rec = Recorder()
-    rec.feed(read_messages(job.partial / "bag", namespace=job.spec.namespace))
-    job.sink.feed_recorder(rec)
+    stream_bag(job.partial / "bag", job.sink, namespace=job.spec.namespace)  # streamed, merged by stamp
 
 
 def run_launched(launcher: Callable[..., dict[str, Any]], job: BackendJob, progress: Progress | None) -> dict[str, Any]:
