@@ -7,18 +7,17 @@ limited by the fast converter pole.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from ..settings.plant import SharedSettings
 from . import hydraulics as hyd
 from .converter import clip_command, converter_power
-from .generator import speed_rate
-from .grid import GOVERNOR_STATES, GridNetwork, frequency_rate, governor_rates
+from .grid import GOVERNOR_STATES, GridNetwork
 from .optimal_speed import optimal_speed
 from .steady_state import hydraulic_steady_state
-from .turbine import mechanical_power
-from .waterway import turbine_head
 
 # the hydraulic block of models.hydraulics first, then the rotor and the grid
 G, Q, Q_HR, H_ST = hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST
@@ -48,6 +47,7 @@ class PlantModel:
         self.p_g0 = shared.plant.rating.p_g0
         self.two_pi_f0 = 2.0 * math.pi * shared.plant.rating.f_nominal_hz
         self.n_units = len(self.network.units)
+        self._rhs = self._make_rhs()
 
     # -- initial point ---------------------------------------------------------------------
     def stationary_state(self, p_g: float | None = None) -> tuple[list[float], float]:
@@ -62,44 +62,96 @@ class PlantModel:
         return x, p_g
 
     # -- dynamics --------------------------------------------------------------------------
+    def _make_rhs(self) -> Callable[[Sequence[float], float, float], tuple]:
+        """The right-hand side of eqs. (1)-(4), (6) and (8) with the unit governors, as one
+        closure over the constant parameters: the plant ticks call it eight times a tick, so it
+        reads no settings attribute, builds no intermediate list and no dataclass. It computes
+        exactly what the component functions compute, operation by operation (models.servo,
+        models.waterway, models.turbine, models.generator, models.grid, models.optimal_speed):
+        test/test_plant_physics.py checks it against their composition bit for bit.
+
+        Returns (dx/dt, h, P_m, rocof, omega*, dP_units); the grid's load, inertia and unit
+        weights are read at each call (events change them)."""
+        s, net = self.s.plant, self.network
+        ww, tb, gen, gov = s.waterway, s.turbine, s.generator, self.s.grid.governor
+        f_0, f_p1, f_p2, t_w2, c_s = ww.f_0, ww.f_p1, ww.f_p2, ww.t_w2_s, ww.c_s_s
+        t_g = s.servo.t_g_s
+        q_r, hr, sigma = tb.q_r_over_q_rt, s.h_r_over_h_rt, tb.sigma
+        sin_r, tan_r, xi, psi = math.sin(tb.alpha_1r), math.tan(tb.alpha_1r), tb.xi, tb.psi
+        kq_den = tb.t_w1_s * tb.q_r_over_q_rt
+        two_h_s, d_gen = 2.0 * gen.h_s, gen.d
+        two_pi_f0, vshp_scale, p_g0, d_l = self.two_pi_f0, self.vshp_scale, self.p_g0, self.s.grid.d_l
+        os_ = s.optimal_speed
+        knots = tuple(zip(os_.knots_p_g, os_.knots_omega, strict=True))
+        segments = tuple((x0, y0, x1, y1 - y0, x1 - x0) for (x0, y0), (x1, y1) in itertools.pairwise(knots))
+        x_first, y_first, x_last, y_last = knots[0][0], knots[0][1], knots[-1][0], knots[-1][1]
+        slope_below, slope_above = os_.slope_below, os_.slope_above
+        r_p = gov.r_p
+        t_2 = gov.t_r_s * gov.r_t / gov.r_p
+        lead = gov.t_r_s / t_2
+        lag = 1.0 - lead
+        gov_t_g, half_t_w = gov.t_g_s, 0.5 * gov.t_w_s
+        units = tuple(range(N_PLANT, N_PLANT + GOVERNOR_STATES * self.n_units, GOVERNOR_STATES))
+        asin, sin, cos = math.asin, math.sin, math.cos
+
+        def rhs(x: Sequence[float], p_g: float, g_ref: float) -> tuple:
+            g, q, q_hr, h_st, omega, delta_f = x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA], x[DELTA_F]
+            dq = q_hr - q
+            h_j = h_st + f_0 * dq * abs(dq)  # eq. (2)
+            h = h_j - f_p1 * q * abs(q)
+            a1 = asin(max(-1.0, min(1.0, q_r * g * sin_r)))  # eq. (3)
+            p_m = q_r * q * omega * (xi * (q / g) * (tan_r * sin(a1) + cos(a1)) - psi * omega)
+            if p_g <= x_first:  # eq. (8)
+                omega_ref = y_first + slope_below * (p_g - x_first)
+            else:
+                for x0, y0, x1, dy, dx_ in segments:
+                    if p_g <= x1:
+                        omega_ref = y0 + dy * (p_g - x0) / dx_
+                        break
+                else:
+                    omega_ref = y_last + slope_above * (p_g - x_last)
+            dx = [(g_ref - g) / t_g,  # eq. (1)
+                  (h * hr - sigma * (omega * omega - 1.0) - (q / g) ** 2) / kq_den,  # eq. (3)
+                  (1.0 - h_j - f_p2 * q_hr * abs(q_hr)) / t_w2,  # eq. (2)
+                  dq / c_s,
+                  (p_m - p_g - d_gen * (omega - omega_ref) * omega) / (two_h_s * omega),  # eq. (4)
+                  0.0,
+                  two_pi_f0 * delta_f]
+            u = -delta_f / r_p
+            dp_units = 0.0
+            for k, weight in zip(units, net._weights, strict=True):  # the unit governors (models.grid)
+                z, gate, w = x[k], x[k + 1], x[k + 2]
+                dx += ((u - z) / t_2, (lead * u + lag * z - gate) / gov_t_g, (gate - w) / half_t_w)
+                dp_units += weight * (3.0 * w - 2.0 * gate)
+            rocof = (dp_units + vshp_scale * (p_g - p_g0) - net.dp_load - d_l * delta_f) / (2.0 * net._h_sys)
+            dx[DELTA_F] = rocof  # eq. (6)
+            return dx, h, p_m, rocof, omega_ref, dp_units
+
+        return rhs
+
     def rates(self, x: list[float], p_g: float, g_ref: float) -> tuple[list[float], Outputs]:
         """dx/dt at state x with converter power p_g and guide vane reference g_ref:
         eqs. (1)-(4) for the plant, the centre-of-inertia grid and the unit governors."""
-        s = self.s.plant
-        g, q, q_hr, h_st, omega, delta_f = x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA], x[DELTA_F]
-        h = turbine_head(h_st, q, q_hr, s.waterway)
-        p_m = mechanical_power(q, g, omega, s)
-        omega_ref = optimal_speed(p_g, s.optimal_speed)
-        dx = [
-            *hyd.derivatives(g, q, q_hr, h_st, g_ref, omega, s, h),
-            speed_rate(omega, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d),
-            0.0,
-            self.two_pi_f0 * delta_f,
-        ]
-        gov = self.s.grid.governor
-        dp_units = 0.0
-        for i, weight in enumerate(self.network.weights()):
-            k = N_PLANT + GOVERNOR_STATES * i
-            dz, dgate, dw, dp_m = governor_rates(x[k], x[k + 1], x[k + 2], delta_f, gov)
-            dx += [dz, dgate, dw]
-            dp_units += weight * dp_m
-        rocof = frequency_rate(self.network.h_sys(), dp_units, self.vshp_scale * (p_g - self.p_g0),
-                               self.network.dp_load, delta_f, self.s.grid.d_l)
-        dx[DELTA_F] = rocof
+        dx, h, p_m, rocof, omega_ref, dp_units = self._rhs(x, p_g, g_ref)
         return dx, Outputs(h=h, p_m=p_m, rocof=rocof, omega_ref=omega_ref, dp_units=dp_units)
 
     def advance(self, x: list[float], p_g: float, g_ref: float, p_g_cmd: float,
                 dt: float, substeps: int) -> tuple[list[float], float]:
         """Integrate [t, t + dt) holding g_ref and the converter command (zero-order hold):
-        classical RK4 on x (models.hydraulics.rk4_step), the exact lag solution for P_g at each
-        stage. Returns (x, P_g) at t + dt."""
+        classical RK4 on x (as models.hydraulics.rk4_step, inlined), the exact lag solution for
+        P_g at each stage (models.converter). Returns (x, P_g) at t + dt."""
         c = self.s.plant.converter
         cmd = clip_command(p_g_cmd, c.p_min, c.p_max)
         h = dt / substeps
+        hh, h6 = 0.5 * h, h / 6.0
+        rhs = self._rhs
         pg = p_g
         for _ in range(substeps):
-            stage_pg = {0.0: pg, 0.5: converter_power(pg, cmd, 0.5 * h, c.t_c_s),
-                        1.0: converter_power(pg, cmd, h, c.t_c_s)}
-            x = hyd.rk4_step(lambda z, frac, stage_pg=stage_pg: self.rates(z, stage_pg[frac], g_ref)[0], x, h)
-            pg = stage_pg[1.0]
+            pg_half, pg_end = converter_power(pg, cmd, 0.5 * h, c.t_c_s), converter_power(pg, cmd, h, c.t_c_s)
+            k1 = rhs(x, pg, g_ref)[0]
+            k2 = rhs([a + hh * b for a, b in zip(x, k1, strict=True)], pg_half, g_ref)[0]
+            k3 = rhs([a + hh * b for a, b in zip(x, k2, strict=True)], pg_half, g_ref)[0]
+            k4 = rhs([a + h * b for a, b in zip(x, k3, strict=True)], pg_end, g_ref)[0]
+            x = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+            pg = pg_end
         return x, pg

@@ -1,0 +1,112 @@
+"""The fast paths of the models compute what the component functions compute, bit for bit.
+
+The plant's right-hand side (models.plant.PlantModel._make_rhs) and the hydraulic block's RK4
+prediction and Jacobians (models.hydraulics) are written out with their constants hoisted, for
+speed. Here they are checked against the readable composition of the component functions of
+models.servo, models.waterway, models.turbine, models.generator, models.grid and
+models.optimal_speed, at random states away from the stationary point, with a tripped unit and
+a load change: equal to the last bit, so studies and runs give unchanged results.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vshp_ros.models import hydraulics as hyd
+from vshp_ros.models.converter import clip_command, converter_power
+from vshp_ros.models.generator import speed_rate
+from vshp_ros.models.grid import GOVERNOR_STATES, frequency_rate, governor_rates
+from vshp_ros.models.optimal_speed import optimal_speed
+from vshp_ros.models.plant import DELTA_F, H_ST, N_PLANT, OMEGA, Q_HR, G, PlantModel, Q
+from vshp_ros.models.servo import guide_vane_rate
+from vshp_ros.models.turbine import flow_rate, mechanical_power
+from vshp_ros.models.waterway import headrace_flow_rate, surge_tank_rate, turbine_head
+
+
+def composed_rates(model: PlantModel, x, p_g, g_ref):
+    """dx/dt of eqs. (1)-(4), (6), (8) composed from the component functions (the plant model
+    as it was written before its fast path)."""
+    s = model.s.plant
+    g, q, q_hr, h_st, omega, delta_f = x[G], x[Q], x[Q_HR], x[H_ST], x[OMEGA], x[DELTA_F]
+    h = turbine_head(h_st, q, q_hr, s.waterway)
+    p_m = mechanical_power(q, g, omega, s)
+    omega_ref = optimal_speed(p_g, s.optimal_speed)
+    dx = [guide_vane_rate(g, g_ref, s.servo.t_g_s), flow_rate(q, g, h, omega, s),
+          headrace_flow_rate(h_st, q, q_hr, s.waterway), surge_tank_rate(q, q_hr, s.waterway.c_s_s),
+          speed_rate(omega, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d), 0.0,
+          model.two_pi_f0 * delta_f]
+    dp_units = 0.0
+    for i, weight in enumerate(model.network.weights()):
+        k = N_PLANT + GOVERNOR_STATES * i
+        dz, dgate, dw, dp_m = governor_rates(x[k], x[k + 1], x[k + 2], delta_f, model.s.grid.governor)
+        dx += [dz, dgate, dw]
+        dp_units += weight * dp_m
+    rocof = frequency_rate(model.network.h_sys(), dp_units, model.vshp_scale * (p_g - model.p_g0),
+                           model.network.dp_load, delta_f, model.s.grid.d_l)
+    dx[DELTA_F] = rocof
+    return dx, (h, p_m, rocof, omega_ref, dp_units)
+
+
+def composed_advance(model: PlantModel, x, p_g, g_ref, p_g_cmd, dt, substeps):
+    """RK4 through models.hydraulics.rk4_step with the exact converter lag at each stage."""
+    c = model.s.plant.converter
+    cmd = clip_command(p_g_cmd, c.p_min, c.p_max)
+    h = dt / substeps
+    pg = p_g
+    for _ in range(substeps):
+        stage = {0.0: pg, 0.5: converter_power(pg, cmd, 0.5 * h, c.t_c_s), 1.0: converter_power(pg, cmd, h, c.t_c_s)}
+        x = hyd.rk4_step(lambda z, frac, stage=stage: composed_rates(model, z, stage[frac], g_ref)[0], x, h)
+        pg = stage[1.0]
+    return x, pg
+
+
+def random_states(model: PlantModel, n: int, seed: int = 7):
+    rng = np.random.default_rng(seed)
+    x0, p_g0 = model.stationary_state()
+    for _ in range(n):
+        x = [v + float(d) for v, d in zip(x0, rng.normal(0.0, 0.05, len(x0)), strict=True)]
+        yield x, p_g0 + float(rng.normal(0.0, 0.15)), x0[G] + float(rng.normal(0.0, 0.1))
+
+
+@pytest.mark.parametrize("grid_event", ["none", "load", "trip"])
+def test_plant_rates_equal_the_composed_equations_bit_for_bit(shared, grid_event):
+    model = PlantModel(shared)
+    if grid_event == "load":
+        model.network.add_load(-160.0)
+    elif grid_event == "trip":
+        unit = model.network.units[1]
+        model.network.trip(unit.name, 350.0, 0.5)
+    checked = 0
+    for x, p_g, g_ref in random_states(model, 200):
+        dx, out = model.rates(x, p_g, g_ref)
+        ref, (h, p_m, rocof, omega_ref, dp_units) = composed_rates(model, x, p_g, g_ref)
+        assert dx == ref
+        assert (out.h, out.p_m, out.rocof, out.omega_ref, out.dp_units) == (h, p_m, rocof, omega_ref, dp_units)
+        checked += 1
+    assert checked == 200
+
+
+def test_plant_rates_cover_every_piece_of_the_optimal_speed_curve(shared):
+    """Eq. (8) is piecewise: below the first knot, between knots and above the last."""
+    model = PlantModel(shared)
+    x, _ = model.stationary_state()
+    knots = shared.plant.optimal_speed.knots_p_g
+    for p_g in (knots[0] - 0.2, knots[0], 0.5 * (knots[0] + knots[-1]), knots[-1], knots[-1] + 0.1):
+        assert model.rates(x, p_g, x[G])[1].omega_ref == optimal_speed(p_g, shared.plant.optimal_speed)
+
+
+def test_plant_advance_equals_rk4_over_the_composed_equations_bit_for_bit(shared):
+    model = PlantModel(shared)
+    model.network.add_load(-160.0)
+    x, p_g = model.stationary_state()
+    x_ref, p_g_ref = list(x), p_g
+    g0 = x[G]
+    for k in range(300):
+        g_ref, cmd = g0 - 0.02 * math.sin(0.05 * k), 0.8 - 0.2 * math.sin(0.03 * k)
+        x, p_g = model.advance(x, p_g, g_ref, cmd, 0.01, 2)
+        x_ref, p_g_ref = composed_advance(model, x_ref, p_g_ref, g_ref, cmd, 0.01, 2)
+        assert x == x_ref and p_g == p_g_ref
+    assert abs(x[H_ST] - model.stationary_state()[0][H_ST]) > 1e-4  # the state moved
