@@ -110,3 +110,64 @@ def test_plant_advance_equals_rk4_over_the_composed_equations_bit_for_bit(shared
         x_ref, p_g_ref = composed_advance(model, x_ref, p_g_ref, g_ref, cmd, 0.01, 2)
         assert x == x_ref and p_g == p_g_ref
     assert abs(x[H_ST] - model.stationary_state()[0][H_ST]) > 1e-4  # the state moved
+
+
+def composed_jacobians(x, u, p):
+    """models.hydraulics.jacobians as written before its fast path: element by element."""
+    g, q, q_hr = float(x[hyd.G]), float(x[hyd.Q]), float(x[hyd.Q_HR])
+    omega = float(u[hyd.OMEGA])
+    ww, tb = p.waterway, p.turbine
+    throttle = 2.0 * ww.f_0 * abs(q_hr - q)
+    dh = np.zeros(4)
+    dh[hyd.Q], dh[hyd.Q_HR], dh[hyd.H_ST] = -throttle - 2.0 * ww.f_p1 * abs(q), throttle, 1.0
+    kq = 1.0 / (tb.t_w1_s * tb.q_r_over_q_rt)
+    a = np.zeros((4, 4))
+    a[hyd.G, hyd.G] = -1.0 / p.servo.t_g_s
+    a[hyd.Q] = kq * p.h_r_over_h_rt * dh
+    a[hyd.Q, hyd.G] += kq * 2.0 * q * q / g**3
+    a[hyd.Q, hyd.Q] -= kq * 2.0 * q / g**2
+    a[hyd.Q_HR, hyd.Q] = throttle / ww.t_w2_s
+    a[hyd.Q_HR, hyd.Q_HR] = (-throttle - 2.0 * ww.f_p2 * abs(q_hr)) / ww.t_w2_s
+    a[hyd.Q_HR, hyd.H_ST] = -1.0 / ww.t_w2_s
+    a[hyd.H_ST, hyd.Q] = -1.0 / ww.c_s_s
+    a[hyd.H_ST, hyd.Q_HR] = 1.0 / ww.c_s_s
+    b = np.zeros((4, 2))
+    b[hyd.G, hyd.G_REF] = 1.0 / p.servo.t_g_s
+    b[hyd.Q, hyd.OMEGA] = -kq * 2.0 * tb.sigma * omega
+    dpm_dq, dpm_dg, dpm_domega = hyd.power_slopes(q, g, omega, p)
+    dpm = np.zeros(4)
+    dpm[hyd.G], dpm[hyd.Q] = dpm_dg, dpm_dq
+    return a, b, dh, dpm, dpm_domega
+
+
+def hydraulic_points(shared, n=200, seed=3):
+    rng = np.random.default_rng(seed)
+    model = PlantModel(shared)
+    x0, _ = model.stationary_state()
+    for _ in range(n):
+        x = np.array(x0[:4]) + rng.normal(0.0, 0.05, 4)
+        yield x, np.array([x0[G] + rng.normal(0.0, 0.1), x0[OMEGA] + rng.normal(0.0, 0.05)])
+
+
+def test_hydraulic_jacobians_equal_the_element_by_element_construction(shared):
+    p = shared.plant
+    for x, u in hydraulic_points(shared):
+        jac = hyd.jacobians(x, u, p)
+        a, b, dh, dpm, dpm_domega = composed_jacobians(x, u, p)
+        for got, want in ((jac.a, a), (jac.b, b), (jac.dh_dx, dh), (jac.dpm_dx, dpm)):
+            assert got.shape == want.shape and got.dtype == want.dtype
+            assert np.array_equal(got, want)
+        assert jac.dpm_domega == dpm_domega
+
+
+def test_hydraulic_integrate_equals_rk4_over_derivatives(shared):
+    p = shared.plant
+    for x, u in hydraulic_points(shared, 50):
+        def f(z, _c, u=u):
+            return hyd.derivatives(z[0], z[1], z[2], z[3], float(u[0]), float(u[1]), p)
+
+        z = [float(v) for v in x]
+        for _ in range(3):
+            z = hyd.rk4_step(f, z, 0.02 / 3)
+        got = hyd.integrate(x, u, 0.02, 3, p)
+        assert got.tolist() == z

@@ -139,29 +139,19 @@ def jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> Jacob
     """
     g, q, q_hr = float(x[G]), float(x[Q]), float(x[Q_HR])
     omega = float(u[OMEGA])
-    ww, tb = p.waterway, p.turbine
-    throttle = 2.0 * ww.f_0 * abs(q_hr - q)  # d(f_0 dq|dq|)/d(dq)
-    dh = np.zeros(N_STATES)
-    dh[Q], dh[Q_HR], dh[H_ST] = -throttle - 2.0 * ww.f_p1 * abs(q), throttle, 1.0
-    kq = 1.0 / (tb.t_w1_s * tb.q_r_over_q_rt)
-    hr = p.h_r_over_h_rt
-    a = np.zeros((N_STATES, N_STATES))
-    a[G, G] = -1.0 / p.servo.t_g_s
-    a[Q] = kq * hr * dh
-    a[Q, G] += kq * 2.0 * q * q / g**3
-    a[Q, Q] -= kq * 2.0 * q / g**2
-    a[Q_HR, Q] = throttle / ww.t_w2_s
-    a[Q_HR, Q_HR] = (-throttle - 2.0 * ww.f_p2 * abs(q_hr)) / ww.t_w2_s
-    a[Q_HR, H_ST] = -1.0 / ww.t_w2_s
-    a[H_ST, Q] = -1.0 / ww.c_s_s
-    a[H_ST, Q_HR] = 1.0 / ww.c_s_s
-    b = np.zeros((N_STATES, len(INPUTS)))
-    b[G, G_REF] = 1.0 / p.servo.t_g_s
-    b[Q, OMEGA] = -kq * 2.0 * tb.sigma * omega
+    c = _constants(p)
+    throttle = c.two_f_0 * abs(q_hr - q)  # d(f_0 dq|dq|)/d(dq)
+    dh_q = -throttle - c.two_f_p1 * abs(q)
+    khr = c.kq * c.hr  # the row dq/dt = kq (hr h - ...) is kq hr dh/dx, plus the q/g terms
+    a = np.array([
+        [c.minus_inv_t_g, 0.0, 0.0, 0.0],
+        [khr * 0.0 + c.kq * 2.0 * q * q / g**3, khr * dh_q - c.kq * 2.0 * q / g**2, khr * throttle, khr * 1.0],
+        [0.0, throttle / c.t_w2, (-throttle - c.two_f_p2 * abs(q_hr)) / c.t_w2, c.minus_inv_t_w2],
+        [0.0, c.minus_inv_c_s, c.inv_c_s, 0.0]])
+    b = np.array([[c.inv_t_g, 0.0], [0.0, -c.kq * 2.0 * c.sigma * omega], [0.0, 0.0], [0.0, 0.0]])
     dpm_dq, dpm_dg, dpm_domega = power_slopes(q, g, omega, p)
-    dpm = np.zeros(N_STATES)
-    dpm[G], dpm[Q] = dpm_dg, dpm_dq
-    return Jacobians(a=a, b=b, dh_dx=dh, dpm_dx=dpm, dpm_domega=dpm_domega)
+    return Jacobians(a=a, b=b, dh_dx=np.array([0.0, dh_q, throttle, 1.0]), dpm_dx=np.array([dpm_dg, dpm_dq, 0.0, 0.0]),
+                     dpm_domega=dpm_domega)
 
 
 def rk4_step(f: Callable[[list[float], float], Sequence[float]], x: Sequence[float], h: float) -> list[float]:
@@ -198,12 +188,74 @@ def integrate(x: Sequence[float], u: Sequence[float], period_s: float, substeps:
         The state at the end of the period.
     """
     g_ref, omega = float(u[G_REF]), float(u[OMEGA])
+    c = _constants(p)
+    t_g, f_0, f_p1, f_p2, hr, kq_den, t_w2, c_s = c.t_g, c.f_0, c.f_p1, c.f_p2, c.hr, c.kq_den, c.t_w2, c.c_s
+    speed_term = c.sigma * (omega * omega - 1.0)  # omega is held over the period
 
-    def f(z: list[float], _c: float) -> tuple[float, float, float, float]:
-        return derivatives(z[G], z[Q], z[Q_HR], z[H_ST], g_ref, omega, p)
+    def f(g: float, q: float, q_hr: float, h_st: float) -> tuple[float, float, float, float]:
+        """`derivatives` (eqs. (1)-(3)) written out with the constants hoisted."""
+        dq = q_hr - q
+        h_j = h_st + f_0 * dq * abs(dq)
+        h = h_j - f_p1 * q * abs(q)
+        return ((g_ref - g) / t_g, (h * hr - speed_term - (q / g) ** 2) / kq_den,
+                (1.0 - h_j - f_p2 * q_hr * abs(q_hr)) / t_w2, dq / c_s)
 
     h = period_s / substeps
-    z = [float(v) for v in x]
-    for _ in range(substeps):
-        z = rk4_step(f, z, h)
-    return np.array(z)
+    hh, h6 = 0.5 * h, h / 6.0
+    g, q, q_hr, h_st = (float(v) for v in x)
+    for _ in range(substeps):  # rk4_step on the four states, unrolled
+        a1, b1, c1, d1 = f(g, q, q_hr, h_st)
+        a2, b2, c2, d2 = f(g + hh * a1, q + hh * b1, q_hr + hh * c1, h_st + hh * d1)
+        a3, b3, c3, d3 = f(g + hh * a2, q + hh * b2, q_hr + hh * c2, h_st + hh * d2)
+        a4, b4, c4, d4 = f(g + h * a3, q + h * b3, q_hr + h * c3, h_st + h * d3)
+        g, q, q_hr, h_st = (g + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4), q + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4),
+                            q_hr + h6 * (c1 + 2.0 * c2 + 2.0 * c3 + c4),
+                            h_st + h6 * (d1 + 2.0 * d2 + 2.0 * d3 + d4))
+    return np.array([g, q, q_hr, h_st])
+
+
+@dataclass(frozen=True)
+class _Constants:
+    """The parameters of eqs. (1)-(3) as the fast paths (`integrate`, `jacobians`) use them,
+    each computed exactly as the component functions compute it."""
+
+    t_g: float
+    inv_t_g: float
+    minus_inv_t_g: float
+    f_0: float
+    two_f_0: float
+    f_p1: float
+    two_f_p1: float
+    f_p2: float
+    two_f_p2: float
+    t_w2: float
+    minus_inv_t_w2: float
+    c_s: float
+    inv_c_s: float
+    minus_inv_c_s: float
+    hr: float
+    sigma: float
+    kq_den: float
+    kq: float
+
+
+_CONSTANTS: dict[int, tuple[PlantSettings, _Constants]] = {}
+
+
+def _constants(p: PlantSettings) -> _Constants:
+    """The constants of `p`, computed once per settings object (the entry keeps `p` alive, so
+    its id is not reused while it is cached)."""
+    entry = _CONSTANTS.get(id(p))
+    if entry is not None and entry[0] is p:
+        return entry[1]
+    ww, tb = p.waterway, p.turbine
+    kq_den = tb.t_w1_s * tb.q_r_over_q_rt
+    c = _Constants(t_g=p.servo.t_g_s, inv_t_g=1.0 / p.servo.t_g_s, minus_inv_t_g=-1.0 / p.servo.t_g_s,
+                   f_0=ww.f_0, two_f_0=2.0 * ww.f_0, f_p1=ww.f_p1, two_f_p1=2.0 * ww.f_p1, f_p2=ww.f_p2,
+                   two_f_p2=2.0 * ww.f_p2, t_w2=ww.t_w2_s, minus_inv_t_w2=-1.0 / ww.t_w2_s, c_s=ww.c_s_s,
+                   inv_c_s=1.0 / ww.c_s_s, minus_inv_c_s=-1.0 / ww.c_s_s, hr=p.h_r_over_h_rt, sigma=tb.sigma,
+                   kq_den=kq_den, kq=1.0 / kq_den)
+    if len(_CONSTANTS) >= 64:  # a long sweep makes a settings object per run
+        _CONSTANTS.clear()
+    _CONSTANTS[id(p)] = (p, c)
+    return c
