@@ -7,6 +7,8 @@ writer. Nodes create messages with `make()` and read fields as attributes.
 
 from __future__ import annotations
 
+import keyword
+from collections.abc import Callable
 from functools import cache, lru_cache
 from typing import Any
 
@@ -55,14 +57,21 @@ def msg_class(typename: str) -> type:
     return typestore().types[typename]
 
 
+@cache
+def _stamp_classes() -> tuple[type, type]:
+    return msg_class("builtin_interfaces/msg/Time"), msg_class("std_msgs/msg/Header")
+
+
 def stamp(t: float) -> Any:
     """builtin_interfaces/Time for a simulation time in seconds (rounded to the nanosecond)."""
     ns = round(t * 1e9)
-    return msg_class("builtin_interfaces/msg/Time")(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return _stamp_classes()[0](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def header(t: float, frame_id: str = "") -> Any:
-    return msg_class("std_msgs/msg/Header")(stamp=stamp(t), frame_id=frame_id)
+    time_cls, header_cls = _stamp_classes()
+    ns = round(t * 1e9)
+    return header_cls(stamp=time_cls(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
 
 
 def stamp_ns(msg: Any) -> int:
@@ -100,20 +109,62 @@ def coerce_scalar(base: str, value: Any) -> Any:
     return int(value)
 
 
+def _array_field(size: int) -> Callable[[Any], np.ndarray]:
+    def convert(value: Any) -> np.ndarray:
+        return np.zeros(size, dtype=np.float64) if value is None else np.asarray(value, dtype=np.float64)
+
+    return convert
+
+
+# make()'s rule per ROS base type, as an expression of the given value `v` (None when not
+# given): coerce_scalar(base, value or 0), a string field not given is the empty string.
+_SCALAR_RULES = {"float": "float({v}) if {v} else 0.0", "int": "int({v}) if {v} else 0",
+                 "bool": "bool({v}) if {v} else False", "string": '"" if {v} is None else str({v} or 0)'}
+
+
+def _scalar_rule(base: str) -> str:
+    if base in ("string", "wstring"):
+        return _SCALAR_RULES["string"]
+    if base == "bool":
+        return _SCALAR_RULES["bool"]
+    return _SCALAR_RULES["float" if base.startswith("float") else "int"]
+
+
+@cache
+def _maker(typename: str) -> Callable[..., Any]:
+    """make() for one type, generated once: a function whose keyword parameters are the type's
+    fields (default None), each converted by make()'s rule, so a message costs one call (the
+    lockstep runtime builds some 700 a simulated second)."""
+    specs = _field_specs(typename)
+    names = [name for name, _, _ in specs]
+    env: dict[str, Any] = {"_cls": msg_class(typename), "_header": header}
+    args, lines = [], []
+    for name, base, size in specs:
+        if size is None:
+            lines.append(f"{name}=" + _scalar_rule(base).format(v=name))
+        else:
+            env[f"_conv_{name}"] = _array_field(size)
+            lines.append(f"{name}=_conv_{name}({name})")
+        args.append(f"{name}=None")
+    params = ", ".join(["_t", "*", *args]) if args else "_t"
+    body = ", ".join(["header=_header(_t)", *lines])
+    src = f"def make_msg({params}):\n    return _cls({body})\n"
+    if len(set(names)) != len(names) or any(keyword.iskeyword(n) or not n.isidentifier() or n.startswith("_")
+                                            for n in names):
+        raise TypeError(f"{typename}: field names make() cannot take as keywords: {names}")
+    exec(compile(src, f"<make {typename}>", "exec"), env)  # the source holds only the type's own field names
+    return env["make_msg"]
+
+
 def make(typename: str, t: float, **fields: Any) -> Any:
     """A message of `typename` stamped at sim time `t`; fields not given are zero."""
-    values: dict[str, Any] = {}
-    for name, base, size in _field_specs(typename):
-        given = fields.pop(name, None)
-        if size is None:
-            values[name] = coerce_scalar(base, "" if given is None and base in ("string", "wstring") else given or 0)
-        elif given is None:
-            values[name] = np.zeros(size, dtype=np.float64)
-        else:
-            values[name] = np.asarray(given, dtype=np.float64)
-    if fields:
-        raise TypeError(f"{typename} has no field(s) {sorted(fields)}")
-    return msg_class(typename)(header=header(t), **values)
+    try:
+        return _maker(typename)(t, **fields)
+    except TypeError:
+        unknown = set(fields) - {name for name, _, _ in _field_specs(typename)}
+        if unknown:
+            raise TypeError(f"{typename} has no field(s) {sorted(unknown)}") from None
+        raise
 
 
 def clock(t: float) -> Any:
