@@ -41,7 +41,7 @@ def same(a, b) -> bool:
                 return False
         elif type(x) is not type(y) or not (x == y or (isinstance(x, float) and math.isnan(x) and math.isnan(y))):
             return False
-        elif isinstance(x, float) and math.copysign(1.0, x) != math.copysign(1.0, y):
+        if isinstance(x, float) and math.copysign(1.0, x) != math.copysign(1.0, y):
             return False
     return True
 
