@@ -117,16 +117,30 @@ def _numeric_fields(msg: Any) -> list[tuple[str, Any]]:
 
 def check_message(msg: Any, limits: Mapping[str, tuple[float, float]]) -> str | None:
     """Why `msg` is unusable (a NaN or Inf field, or one outside `limits`), or None."""
-    for name, value in _numeric_fields(msg):
-        values = value.tolist() if hasattr(value, "tolist") else [value]
-        values = values if isinstance(values, list) else [values]
-        for v in values:
-            if isinstance(v, float) and not math.isfinite(v):
-                return f"{name} = {v}"
+    for name, value in vars(msg).items():
+        if type(value) is float:  # the common case, without the general path's lists
+            if not math.isfinite(value):
+                return f"{name} = {value}"
+        elif name == "header" or isinstance(value, str | bool):
+            continue
+        else:
+            problem = _non_finite(name, value)
+            if problem is not None:
+                return problem
         if name in limits:
             lo, hi = limits[name]
             if not lo <= value <= hi:
                 return f"{name} = {value} outside [{lo}, {hi}]"
+    return None
+
+
+def _non_finite(name: str, value: Any) -> str | None:
+    """check_message's NaN/Inf test of a field that is not a plain float (arrays, ints)."""
+    values = value.tolist() if hasattr(value, "tolist") else [value]
+    values = values if isinstance(values, list) else [values]
+    for v in values:
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"{name} = {v}"
     return None
 
 
