@@ -36,6 +36,8 @@ REQUIRES = [
     "cyclonedds>=0.10.5,<12",  # private APIs used: transport/dds/participant.py
 ]
 
+CLUSTER = ["dask[distributed]>=2024.1", "threadpoolctl>=3"]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -54,7 +56,11 @@ setup(
     ],
     install_requires=REQUIRES,
     extras_require={
-        "test": ["pytest", "import-linter>=2.0", "ruff", "qpsolvers", "quadprog", "piqp"],
+        # `vshp study ... --scheduler ADDRESS`: the designs on a Dask distributed cluster (here and on
+        # its workers); threadpoolctl pins the workers' BLAS to one thread
+        "cluster": CLUSTER,
+        # the cluster extra too: test_studies.py runs a study on a two-worker LocalCluster
+        "test": ["pytest", "import-linter>=2.0", "ruff", "qpsolvers", "quadprog", "piqp", *CLUSTER],
     },
     tests_require=["pytest"],
     zip_safe=True,

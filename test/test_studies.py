@@ -4,19 +4,23 @@ and scenarios): the conventional governor's trade-off and the baseline rule."""
 from __future__ import annotations
 
 import csv
+import dataclasses
+import functools
 
 import pytest
 
+from vshp_ros import parallel
 from vshp_ros.cli import main
 from vshp_ros.config import resolve
+from vshp_ros.parallel import BLAS_THREAD_VARIABLES, blas_threads, run_tasks
 from vshp_ros.settings.controllers import PidGovernorSettings
-from vshp_ros.studies import COLUMNS, designs, load_settings, pick_baseline
+from vshp_ros.studies import COLUMNS, designs, governor_tradeoff, load_settings, mpc_variants, pick_baseline
 
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    assert main(["study", "governor-tradeoff", "--coarse", "--out", str(out), "-q"]) == 0
+    assert main(["study", "governor-tradeoff", "--coarse", "--out", str(out), "-q", "--jobs", "2"]) == 0
     with open(out / "governor_tradeoff.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     return out, rows
@@ -92,3 +96,84 @@ def test_mpc_variants_are_checked_before_anything_runs(tmp_path):
     bad.write_text("variants: [1, 2]\n")
     with pytest.raises(SettingsError, match="variants"):
         load_variants(bad)
+
+
+# -- in parallel: local processes and a Dask cluster give the serial results exactly ------------
+def short_settings(window_s=4.0):
+    """The coarse grid on short windows: the same code paths, a few seconds per case."""
+    return dataclasses.replace(load_settings(), load_window_s=window_s, trip_window_s=window_s,
+                               p_m_window_s=0.5 * window_s, first_dip_window_s=0.75 * window_s)
+
+
+def run_short(out, **how):
+    calls = []
+    governor_tradeoff(out, coarse=True, progress=lambda k, n: calls.append((k, n)), settings=short_settings(), **how)
+    return {name: (out / name).read_bytes() for name in ("governor_tradeoff.csv", "governor_tradeoff.json")}, calls
+
+
+@pytest.fixture(scope="module")
+def serial_short(tmp_path_factory):
+    return run_short(tmp_path_factory.mktemp("serial"), jobs=1)
+
+
+def test_jobs_2_gives_the_serial_results_exactly(serial_short, tmp_path):
+    files, calls = serial_short
+    n = len(designs(load_settings().grid(coarse=True))) + 1  # and the MPC point
+    assert calls == [(k, n) for k in range(1, n + 1)]
+    parallel, calls = run_short(tmp_path, jobs=2)
+    assert parallel == files  # byte for byte: every float written with repr
+    assert calls == [(k, n) for k in range(1, n + 1)]  # one tick per finished design, in any order
+
+
+def test_a_dask_cluster_gives_the_serial_results_exactly(serial_short, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    files, _ = serial_short
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        on_cluster, calls = run_short(tmp_path, scheduler=cluster.scheduler_address)
+        pinned = run_tasks([functools.partial(blas_threads)] * 2, scheduler=cluster.scheduler_address)
+    assert on_cluster == files
+    assert calls[-1] == (len(calls), len(calls))
+    for info in pinned:  # every task ran with one BLAS thread
+        assert info["OPENBLAS_NUM_THREADS"] == "1" and info["OMP_NUM_THREADS"] == "1"
+        assert info["pools"] is None or set(info["pools"]) <= {1}
+
+
+def test_local_workers_run_with_one_blas_thread():
+    infos = run_tasks([functools.partial(blas_threads)] * 2, jobs=2)
+    for info in infos:
+        assert all(info[name] == "1" for name in BLAS_THREAD_VARIABLES)
+        assert info["pools"] is None or set(info["pools"]) <= {1}
+
+
+def test_a_failing_design_stops_the_sweep_with_its_error():
+    with pytest.raises(ValueError, match="invalid literal"):
+        run_tasks([functools.partial(int, "12"), functools.partial(int, "x")], jobs=2)
+
+
+def test_mpc_variants_run_in_parallel_in_the_order_given(tmp_path):
+    variants = {"b": {"mpc_controller.cost.omega": 1000.0}, "a": {}}
+    rows = mpc_variants(tmp_path / "p", settings=short_settings(2.0), variants=variants, jobs=2)
+    assert [r["controller"] for r in rows] == ["mpc:b", "mpc:a"]
+    serial = mpc_variants(tmp_path / "s", settings=short_settings(2.0), variants=variants, jobs=1)
+    assert rows == serial
+    assert (tmp_path / "p" / "mpc_variants.csv").read_bytes() == (tmp_path / "s" / "mpc_variants.csv").read_bytes()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--jobs", "0"], "at least 1"),
+    (["--jobs", "two"], "at least 1"),
+])
+def test_study_refuses_a_bad_jobs_count(argv, says, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["study", "governor-tradeoff", "--coarse", *argv])
+    assert exit_.value.code == 2 and says in capsys.readouterr().err
+
+
+def test_study_refuses_jobs_with_a_scheduler_and_an_unreachable_scheduler(capsys, monkeypatch, tmp_path):
+    assert main(["study", "governor-tradeoff", "--coarse", "--jobs", "2", "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert "give one" in capsys.readouterr().err
+    pytest.importorskip("distributed")
+    monkeypatch.setattr(parallel, "CONNECT_TIMEOUT_S", 1)
+    assert main(["study", "governor-tradeoff", "--coarse", "-q", "--out", str(tmp_path),
+                 "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    assert "no Dask scheduler answered" in capsys.readouterr().err

@@ -11,7 +11,9 @@ picked from the sweep by a rule that does not need h_st (`pick_baseline`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import functools
 import itertools
 import json
 from collections.abc import Callable, Mapping
@@ -22,7 +24,9 @@ from typing import Any
 import numpy as np
 
 from .config import read_yaml, resolve
+from .errors import InputError
 from .nodes.registry import create_nodes
+from .parallel import default_jobs, run_tasks
 from .paths import config_dir
 from .results import Recorder, Timeseries
 from .settings.base import SettingsError, build, param
@@ -175,16 +179,20 @@ def mpc_point(st: TradeoffSettings, limits: tuple[float, float], overrides: Mapp
     return with_margin(row, limits)
 
 
-def sweep(st: TradeoffSettings, coarse: bool = False, progress: Progress | None = None,
-          extra: Mapping[str, Any] | None = None) -> list[dict[str, Any]]:
-    todo = designs(st.grid(coarse))
+def design_tasks(st: TradeoffSettings, coarse: bool = False,
+                 extra: Mapping[str, Any] | None = None) -> list[Callable[[], dict[str, Any]]]:
+    """One task per governor design: `evaluate` bound to the design and the settings (plain,
+    picklable data), so it runs the same here, in a worker process or on a cluster."""
     limits = h_st_limits(extra)
-    rows = []
-    for i, d in enumerate(todo):
-        rows.append(evaluate(d, st, limits, extra))
-        if progress is not None:
-            progress(i + 1, len(todo))
-    return rows
+    extra = dict(extra or {})
+    return [functools.partial(evaluate, d, st, limits, extra) for d in designs(st.grid(coarse))]
+
+
+def sweep(st: TradeoffSettings, coarse: bool = False, progress: Progress | None = None,
+          extra: Mapping[str, Any] | None = None, jobs: int = 1, scheduler: str | None = None) -> list[dict[str, Any]]:
+    """Every design of the grid (`evaluate`), in the grid's order, run as `parallel.run_tasks`
+    runs them (`jobs` local processes, or the Dask cluster at `scheduler`)."""
+    return run_tasks(design_tasks(st, coarse, extra), jobs, scheduler, progress)
 
 
 def pick_baseline(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
@@ -255,12 +263,16 @@ def plot_frontier(rows: list[dict[str, Any]], mpc: dict[str, Any], baseline: dic
 
 
 def governor_tradeoff(out: Path, coarse: bool = False, progress: Progress | None = None,
-                      settings: TradeoffSettings | None = None) -> dict[str, Any]:
-    """Sweep, MPC point, baseline; write out/governor_tradeoff.csv, .json and .png."""
+                      settings: TradeoffSettings | None = None, jobs: int = 1,
+                      scheduler: str | None = None) -> dict[str, Any]:
+    """Sweep, MPC point, baseline; write out/governor_tradeoff.csv, .json and .png. The designs
+    and the MPC point run as `parallel.run_tasks` runs them (`jobs`, `scheduler`); the files
+    are the same whichever way."""
     st = settings or load_settings()
     out.mkdir(parents=True, exist_ok=True)
-    rows = sweep(st, coarse, progress)
-    mpc = mpc_point(st, h_st_limits())
+    # the MPC point is one more task, the first: the longest, it should not start last
+    mpc, *rows = run_tasks([functools.partial(mpc_point, st, h_st_limits()), *design_tasks(st, coarse)],
+                           jobs, scheduler, progress)
     base = pick_baseline(rows)
     for r in rows:
         r["baseline"] = r is base
@@ -291,17 +303,15 @@ def load_variants(path: Path | None = None) -> dict[str, dict[str, Any]]:
 
 
 def mpc_variants(out: Path, progress: Progress | None = None, settings: TradeoffSettings | None = None,
-                 variants: Mapping[str, Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
+                 variants: Mapping[str, Mapping[str, Any]] | None = None, jobs: int = 1,
+                 scheduler: str | None = None) -> list[dict[str, Any]]:
     """Each MPC variant on the study's two cases; out/mpc_variants.csv."""
     st = settings or load_settings()
     variants = variants if variants is not None else load_variants()
     out.mkdir(parents=True, exist_ok=True)
     limits = h_st_limits()
-    rows = []
-    for i, (name, over) in enumerate(variants.items()):
-        rows.append({**mpc_point(st, limits, over, f"mpc:{name}"), "baseline": False})
-        if progress is not None:
-            progress(i + 1, len(variants))
+    tasks = [functools.partial(mpc_point, st, limits, dict(over), f"mpc:{name}") for name, over in variants.items()]
+    rows = [{**row, "baseline": False} for row in run_tasks(tasks, jobs, scheduler, progress)]
     write_csv(rows, out / "mpc_variants.csv", VARIANT_COLUMNS)
     return rows
 
@@ -314,18 +324,40 @@ def add_study_parser(sub: Any) -> None:
                         "the MPC formulations of config/studies/mpc-variants.yaml on the same cases")
     s.add_argument("--out", default="runs/study", help="output folder (CSV, JSON, PNG)")
     s.add_argument("--coarse", action="store_true", help="the coarse grid (a few designs, as the tests use)")
+    s.add_argument("--jobs", type=_jobs, default=None, metavar="N",
+                   help=f"run the designs in N local processes (default: the number of cores, here {default_jobs()}); "
+                        "the results equal --jobs 1 exactly")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the designs on the Dask distributed cluster whose scheduler is at ADDRESS "
+                        "(e.g. tcp://10.0.0.5:8786; needs the 'cluster' extra here and on the workers)")
     s.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=cmd_study)
+
+
+def _jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number of processes of at least 1")
+    return n
 
 
 def cmd_study(args: argparse.Namespace) -> int:
     from .progress import ProgressBar
 
+    if args.scheduler is not None and args.jobs is not None:
+        raise InputError("--jobs and --scheduler: give one (the cluster's workers set the parallelism)")
+    jobs = args.jobs if args.jobs is not None else default_jobs()
+    where = f"on {args.scheduler}" if args.scheduler else f"{jobs} process{'es' if jobs > 1 else ''}"
     st = load_settings()
     if args.name == "mpc-variants":
         variants = load_variants()
-        bar = None if args.quiet else ProgressBar(f"mpc-variants: {len(variants)} variants x 2 cases")
-        for r in mpc_variants(Path(args.out), bar, st, variants):
+        bar = None if args.quiet else ProgressBar(f"mpc-variants: {len(variants)} variants x 2 cases, {where}")
+        with bar if bar is not None else contextlib.nullcontext():
+            rows = mpc_variants(Path(args.out), bar, st, variants, jobs, args.scheduler)
+        for r in rows:
             print(f"{r['controller']:28s} ω first dip {r['trip_omega_first_dip']:.4f}, min {r['trip_omega_min']:.4f} "
                   f"at {r['trip_t_omega_min_s']:.1f} s; g half-way {r['trip_g_half_rise_s']:.2f} s, "
                   f"g(2 s) {r['trip_g_at_2s']:.3f}, mean P_m {r['trip_p_m_mean_first']:.3f}; "
@@ -333,8 +365,9 @@ def cmd_study(args: argparse.Namespace) -> int:
         print(f"written to {args.out}/mpc_variants.csv")
         return 0
     n = len(designs(st.grid(args.coarse)))
-    progress = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs x 2 cases")
-    res = governor_tradeoff(Path(args.out), args.coarse, progress, st)
+    bar = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs and the MPC x 2 cases, {where}")
+    with bar if bar is not None else contextlib.nullcontext():
+        res = governor_tradeoff(Path(args.out), args.coarse, bar, st, jobs, args.scheduler)
     m, b = res["mpc"], res["baseline"]
     print(f"{res['designs']} designs, {res['within_limits']} keep h_st within its limits in both cases")
     if b is not None:
