@@ -1,0 +1,122 @@
+"""Benchmark: how fast a study runs, in-process and in parallel.
+
+    python bench/study.py [--repeat R] [--profile SECONDS] [--speed-only] [--no-cluster]
+
+1. In-process speed of load-step-1pct (120 s simulated): the study's path (`studies.simulate`,
+   kept in memory) and `vshp run --no-plots` (timeseries.csv and metrics.json written), as wall
+   time and as this process's CPU time, each the median of R runs. On a shared machine the CPU
+   time is the steadier figure (it leaves out the time other processes hold the cores), the
+   wall time is what a user waits; both are printed with the load average.
+2. `--profile SECONDS`: the top functions of a cProfile of one lockstep run that long.
+3. The coarse sweep of `vshp study governor-tradeoff` (its designs and the MPC point) at
+   --jobs 1, --jobs 2 and on a two-worker Dask LocalCluster (`--no-cluster` leaves it out),
+   wall time each, with a check that all three wrote the same files.
+
+Part 1 only (`--speed-only`) runs on any version of vshp_ros with `studies.simulate`, so the
+same script measures a checkout before and after a change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import os
+import pstats
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from vshp_ros.cli import main as vshp
+from vshp_ros.studies import simulate
+
+SCENARIO = "load-step-1pct"
+DURATION_S = 120.0
+
+
+def load() -> str:
+    return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
+
+
+def timed(fn) -> tuple[float, float]:
+    c0, w0 = time.process_time(), time.perf_counter()
+    fn()
+    return time.perf_counter() - w0, time.process_time() - c0
+
+
+def speed(repeat: int) -> None:
+    simulate(SCENARIO, {}, 1.0)  # imports and caches, outside the timing
+    print(f"in-process speed, {SCENARIO}, {DURATION_S:.0f} s simulated, median of {repeat} ({load()})")
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = {
+            "studies.simulate (in memory)": lambda: simulate(SCENARIO, {}, DURATION_S),
+            "vshp run --no-plots (CSV)": lambda: vshp(["run", SCENARIO, "--out", str(Path(tmp) / "run"),
+                                                       "--overwrite", "--no-plots", "-q"]),
+        }
+        for name, fn in cases.items():
+            walls, cpus = zip(*(timed(fn) for _ in range(repeat)), strict=True)
+            wall, cpu = statistics.median(walls), statistics.median(cpus)
+            print(f"  {name:30s} wall {wall:6.2f} s = {DURATION_S / wall:5.1f}x real time   "
+                  f"cpu {cpu:6.2f} s = {DURATION_S / cpu:5.1f}x   (walls {', '.join(f'{w:.2f}' for w in walls)})")
+    print(f"  ({load()})")
+
+
+def profile(seconds: float, top: int = 15) -> None:
+    simulate(SCENARIO, {}, 1.0)
+    prof = cProfile.Profile()
+    prof.enable()
+    simulate(SCENARIO, {}, seconds)
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    print(f"cProfile of a {seconds:g} s lockstep run of {SCENARIO} (top {top} by own time, {load()}):")
+    print("\n".join(line for line in out.getvalue().splitlines() if line.strip()))
+
+
+def sweep(cluster: bool) -> None:
+    from vshp_ros.studies import designs, governor_tradeoff, load_settings
+
+    st = load_settings()
+    n = len(designs(st.grid(coarse=True)))
+    ways: dict[str, dict] = {"--jobs 1": {"jobs": 1}, "--jobs 2": {"jobs": 2}}
+    print(f"coarse sweep of governor-tradeoff: {n} designs and the MPC point, 2 cases each")
+    files = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = list(ways.items())
+        local = None
+        if cluster:
+            from distributed import LocalCluster
+
+            local = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+            runs.append(("LocalCluster, 2 workers", {"scheduler": local.scheduler_address}))
+        try:
+            for name, how in runs:
+                out = Path(tmp) / name.replace(" ", "_")
+                before = load()
+                wall, _ = timed(lambda out=out, how=how: governor_tradeoff(out, coarse=True, settings=st, **how))
+                files[name] = [(out / f).read_bytes() for f in ("governor_tradeoff.csv", "governor_tradeoff.json")]
+                print(f"  {name:24s} wall {wall:6.1f} s   ({before} before, {load()} after)")
+        finally:
+            if local is not None:
+                local.close()
+    same = all(v == next(iter(files.values())) for v in files.values())
+    print(f"  files identical across the {len(files)} ways: {same} ({os.cpu_count()} cores)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--profile", type=float, metavar="SECONDS", help="cProfile a lockstep run this long")
+    ap.add_argument("--speed-only", action="store_true", help="part 1 only (in-process speed)")
+    ap.add_argument("--no-cluster", action="store_true", help="leave out the Dask LocalCluster")
+    args = ap.parse_args()
+    if args.profile:
+        profile(args.profile)
+    speed(args.repeat)
+    if not args.speed_only:
+        sweep(not args.no_cluster)
+
+
+if __name__ == "__main__":
+    main()
