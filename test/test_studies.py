@@ -177,3 +177,16 @@ def test_study_refuses_jobs_with_a_scheduler_and_an_unreachable_scheduler(capsys
     assert main(["study", "governor-tradeoff", "--coarse", "-q", "--out", str(tmp_path),
                  "--scheduler", "tcp://127.0.0.1:9"]) == 2
     assert "no Dask scheduler answered" in capsys.readouterr().err
+
+
+def test_the_study_progress_bar_counts_designs_done():
+    import io
+
+    from vshp_ros.progress import ProgressBar
+
+    log = io.StringIO()
+    bar = ProgressBar("governor-tradeoff", stream=log, count=True)
+    run_tasks([functools.partial(int, str(i)) for i in range(5)], jobs=2, progress=bar)
+    lines = log.getvalue().splitlines()
+    assert lines[-1].startswith("governor-tradeoff 100% (5/5)")
+    assert [line.split("(")[1].split("/")[0] for line in lines] == [str(k) for k in range(1, 6)]

@@ -354,7 +354,8 @@ def cmd_study(args: argparse.Namespace) -> int:
     st = load_settings()
     if args.name == "mpc-variants":
         variants = load_variants()
-        bar = None if args.quiet else ProgressBar(f"mpc-variants: {len(variants)} variants x 2 cases, {where}")
+        bar = None if args.quiet else ProgressBar(f"mpc-variants: {len(variants)} variants x 2 cases, {where}",
+                                                 count=True)
         with bar if bar is not None else contextlib.nullcontext():
             rows = mpc_variants(Path(args.out), bar, st, variants, jobs, args.scheduler)
         for r in rows:
@@ -365,7 +366,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         print(f"written to {args.out}/mpc_variants.csv")
         return 0
     n = len(designs(st.grid(args.coarse)))
-    bar = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs and the MPC x 2 cases, {where}")
+    bar = None if args.quiet else ProgressBar(f"governor-tradeoff: {n} designs and the MPC x 2 cases, {where}",
+                                              count=True)
     with bar if bar is not None else contextlib.nullcontext():
         res = governor_tradeoff(Path(args.out), args.coarse, bar, st, jobs, args.scheduler)
     m, b = res["mpc"], res["baseline"]
