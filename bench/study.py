@@ -19,6 +19,7 @@ same script measures a checkout before and after a change.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import io
 import os
@@ -39,6 +40,11 @@ def load() -> str:
     return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
 
 
+def quiet(fn, *args):
+    with contextlib.redirect_stdout(io.StringIO()):
+        return fn(*args)
+
+
 def timed(fn) -> tuple[float, float]:
     c0, w0 = time.process_time(), time.perf_counter()
     fn()
@@ -51,8 +57,8 @@ def speed(repeat: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cases = {
             "studies.simulate (in memory)": lambda: simulate(SCENARIO, {}, DURATION_S),
-            "vshp run --no-plots (CSV)": lambda: vshp(["run", SCENARIO, "--out", str(Path(tmp) / "run"),
-                                                       "--overwrite", "--no-plots", "-q"]),
+            "vshp run --no-plots (CSV)": lambda: quiet(vshp, ["run", SCENARIO, "--out", str(Path(tmp) / "run"),
+                                                              "--overwrite", "--no-plots", "-q"]),
         }
         for name, fn in cases.items():
             walls, cpus = zip(*(timed(fn) for _ in range(repeat)), strict=True)

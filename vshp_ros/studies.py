@@ -16,7 +16,7 @@ import csv
 import functools
 import itertools
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +25,7 @@ import numpy as np
 
 from .config import read_yaml, resolve
 from .errors import InputError
+from .nodes import base as topics
 from .nodes.registry import create_nodes
 from .parallel import default_jobs, run_tasks
 from .paths import config_dir
@@ -102,12 +103,26 @@ def designs(grid: SweepGrid) -> list[Design]:
     return [Design(k, tr, r) for k, tr, r in itertools.product(grid.k_p, grid.reset_time_s, grid.rate_max_per_s)]
 
 
-def simulate(scenario: str, overrides: Mapping[str, Any], duration_s: float) -> Timeseries:
-    """One in-process lockstep run, kept in memory (no files)."""
+#: what the study's figures read: the plant's state (h_st, omega, g, P_m and the time)
+STUDY_TOPICS = (topics.STATE,)
+
+
+def simulate(scenario: str, overrides: Mapping[str, Any], duration_s: float,
+             record: Collection[str] | None = None) -> Timeseries:
+    """One in-process lockstep run, kept in memory (no files). `record`: the topics to keep
+    (default: all); the table then has only their columns (the plant state always)."""
     sc, cfg = resolve(scenario, dict(overrides))
     nodes = create_nodes(cfg, sc)
     rec = Recorder()
-    LockstepRuntime(nodes, nodes[0].tick_s, rec).run(int(round(duration_s / nodes[0].tick_s)))
+    recorder: Callable[[str, Any], None] = rec
+    if record is not None:
+        wanted = frozenset(record) | {topics.STATE}
+
+        def recorder(topic: str, msg: Any) -> None:
+            if topic in wanted:
+                rec(topic, msg)
+
+    LockstepRuntime(nodes, nodes[0].tick_s, recorder).run(int(round(duration_s / nodes[0].tick_s)))
     return Timeseries.from_recorder(rec)
 
 
@@ -164,8 +179,8 @@ def evaluate(design: Design, st: TradeoffSettings, limits: tuple[float, float],
     """Both cases for one governor design."""
     over = {**dict(extra or {}), **design.overrides()}
     row: dict[str, Any] = {"controller": "pid", **asdict(design), "k_i_per_s": design.k_i_per_s}
-    row.update(load_figures(simulate(st.load_scenario, over, st.load_window_s)))
-    row.update(trip_figures(simulate(st.trip_scenario, over, st.trip_window_s), st))
+    row.update(load_figures(simulate(st.load_scenario, over, st.load_window_s, STUDY_TOPICS)))
+    row.update(trip_figures(simulate(st.trip_scenario, over, st.trip_window_s, STUDY_TOPICS), st))
     return with_margin(row, limits)
 
 
@@ -174,8 +189,8 @@ def mpc_point(st: TradeoffSettings, limits: tuple[float, float], overrides: Mapp
     """The MPC on the same two cases (its own scenarios, optional overrides for variants)."""
     over = dict(overrides or {})
     row: dict[str, Any] = {"controller": label}
-    row.update(load_figures(simulate(st.mpc_load_scenario, over, st.load_window_s)))
-    row.update(trip_figures(simulate(st.mpc_trip_scenario, over, st.trip_window_s), st))
+    row.update(load_figures(simulate(st.mpc_load_scenario, over, st.load_window_s, STUDY_TOPICS)))
+    row.update(trip_figures(simulate(st.mpc_trip_scenario, over, st.trip_window_s, STUDY_TOPICS), st))
     return with_margin(row, limits)
 
 
