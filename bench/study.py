@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import cProfile
 import io
+import logging
 import os
 import pstats
 import statistics
@@ -80,6 +81,16 @@ def profile(seconds: float, top: int = 15) -> None:
     print("\n".join(line for line in out.getvalue().splitlines() if line.strip()))
 
 
+@contextlib.contextmanager
+def local_cluster():
+    """A two-worker Dask LocalCluster (one thread each) started for one run: its address."""
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                      silence_logs=logging.WARNING) as cluster:
+        yield cluster.scheduler_address
+
+
 def sweep(cluster: bool) -> None:
     from vshp_ros.studies import designs, governor_tradeoff, load_settings
 
@@ -89,23 +100,17 @@ def sweep(cluster: bool) -> None:
     print(f"coarse sweep of governor-tradeoff: {n} designs and the MPC point, 2 cases each")
     files = {}
     with tempfile.TemporaryDirectory() as tmp:
-        runs = list(ways.items())
-        local = None
-        if cluster:
-            from distributed import LocalCluster
-
-            local = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-            runs.append(("LocalCluster, 2 workers", {"scheduler": local.scheduler_address}))
-        try:
-            for name, how in runs:
-                out = Path(tmp) / name.replace(" ", "_")
+        runs = list(ways.items()) + ([("LocalCluster, 2 workers", {"scheduler": None})] if cluster else [])
+        for name, how in runs:
+            out = Path(tmp) / name.replace(" ", "_").replace(",", "")
+            with local_cluster() if "scheduler" in how else contextlib.nullcontext() as address:
+                if address is not None:
+                    how = {"scheduler": address}
                 before = load()
                 wall, _ = timed(lambda out=out, how=how: governor_tradeoff(out, coarse=True, settings=st, **how))
-                files[name] = [(out / f).read_bytes() for f in ("governor_tradeoff.csv", "governor_tradeoff.json")]
-                print(f"  {name:24s} wall {wall:6.1f} s   ({before} before, {load()} after)")
-        finally:
-            if local is not None:
-                local.close()
+            files[name] = [(out / f).read_bytes() for f in ("governor_tradeoff.csv", "governor_tradeoff.json")]
+            note = ", start-up not counted" if "scheduler" in how else ""
+            print(f"  {name:24s} wall {wall:6.1f} s   ({before} before, {load()} after{note})")
     same = all(v == next(iter(files.values())) for v in files.values())
     print(f"  files identical across the {len(files)} ways: {same} ({os.cpu_count()} cores)")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import functools
+import logging
 
 import pytest
 
@@ -128,7 +129,8 @@ def test_jobs_2_gives_the_serial_results_exactly(serial_short, tmp_path):
 def test_a_dask_cluster_gives_the_serial_results_exactly(serial_short, tmp_path):
     distributed = pytest.importorskip("distributed")
     files, _ = serial_short
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=logging.WARNING) as cluster:
         on_cluster, calls = run_short(tmp_path, scheduler=cluster.scheduler_address)
         pinned = run_tasks([functools.partial(blas_threads)] * 2, scheduler=cluster.scheduler_address)
     assert on_cluster == files
