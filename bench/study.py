@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import cProfile
+import inspect
 import io
 import logging
 import os
@@ -58,9 +59,15 @@ def speed(repeat: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         cases = {
             "studies.simulate (in memory)": lambda: simulate(SCENARIO, {}, DURATION_S),
+        }
+        if "record" in inspect.signature(simulate).parameters:  # since the study records the plant state only
+            from vshp_ros.studies import STUDY_TOPICS
+
+            cases["as a study records it"] = lambda: simulate(SCENARIO, {}, DURATION_S, STUDY_TOPICS)
+        cases.update({
             "vshp run --no-plots (CSV)": lambda: quiet(vshp, ["run", SCENARIO, "--out", str(Path(tmp) / "run"),
                                                               "--overwrite", "--no-plots", "-q"]),
-        }
+        })
         for name, fn in cases.items():
             walls, cpus = zip(*(timed(fn) for _ in range(repeat)), strict=True)
             wall, cpu = statistics.median(walls), statistics.median(cpus)
