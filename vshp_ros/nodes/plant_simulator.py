@@ -123,9 +123,13 @@ class PlantSimulator(Node):
         self.rng = np.random.default_rng(own.noise.seed)
 
     def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
-        if self.stale:  # hold the last commands: a stale setpoint is not trusted as new
-            return
+        """Apply every fresh command; hold only the stale ones (a stale setpoint is not trusted
+        as new, but the VSG's fresh converter command still is, and the reverse)."""
         sp, cmd = inputs.get(SETPOINTS), inputs.get(VSG_COMMAND)
+        if SETPOINTS in self.stale:
+            sp = None
+        if VSG_COMMAND in self.stale:
+            cmd = None
         c = self.shared.plant.converter
         if sp is not None:
             self.g_ref_wanted = sp.g_ref

@@ -54,6 +54,8 @@ class PllEstimator(Node):
         self.skipped_samples = 0  # nominal periods between consecutive samples used, minus one
         self.longest_gap_s = 0.0
         self.h_grid_updates = 0
+        self._p_g_used: float | None = None  # the P_g the power balance used last
+        self.held_p_g_steps = 0  # steps with a fresh angle but a stale measurement: P_g held
 
     def _take_event(self, event: Any) -> None:
         if event is None or not self.own.power_balance.h_grid_from_events:
@@ -71,9 +73,10 @@ class PllEstimator(Node):
         self._take_event(inputs[EVENTS])
         ns = m.stamp_ns(voltage)
         last = self._last_voltage_ns
-        if self.stale or (last is not None and ns <= last):
-            # no newer angle sample (or stale inputs): hold the last estimates rather than read a
-            # frozen angle as a frequency drop
+        if VOLTAGE in self.stale or (last is not None and ns <= last):
+            # no newer angle sample (or a stale one): hold the last estimates rather than read a
+            # frozen angle as a frequency drop. A stale measurement alone holds only its P_g
+            # (below): the fresh angle still gives the frequency.
             self.held_steps += 1
             self.old_samples += last is not None and ns < last
             if self._last is None:
@@ -86,7 +89,11 @@ class PllEstimator(Node):
             self.longest_gap_s = max(self.longest_gap_s, dt)
         self._last_voltage_ns = ns
         f = self.pll.step(voltage.angle, dt)
-        b = self.balance.step(meas.p_g, f.delta_f, f.rocof, dt)
+        if MEASUREMENT not in self.stale or self._p_g_used is None:
+            self._p_g_used = meas.p_g
+        else:
+            self.held_p_g_steps += 1  # stale measurement: P_g held, the frequency still fresh
+        b = self.balance.step(self._p_g_used, f.delta_f, f.rocof, dt)
         self._last = (f, b)
         return self._messages(t, f, b)
 
@@ -100,7 +107,8 @@ class PllEstimator(Node):
         out = super().diagnostics()
         out.update(held_steps=self.held_steps, old_samples=self.old_samples,
                    skipped_samples=self.skipped_samples, relocks=self.pll.relocks,
-                   longest_gap_s=self.longest_gap_s, h_grid_updates=self.h_grid_updates, h_grid=self.balance.h_grid,
+                   longest_gap_s=self.longest_gap_s, held_p_g_steps=self.held_p_g_steps,
+                   h_grid_updates=self.h_grid_updates, h_grid=self.balance.h_grid,
                    pll_gains={"k_p": self.pll.gains.k_p, "k_i": self.pll.gains.k_i})
         return out
 
