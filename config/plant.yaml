@@ -75,3 +75,23 @@ plant_simulator:
       omega: 0.0
       p_g: 0.0
     stale_after_periods: 50   # commands older than this many ticks: hold and report
+    # The unit's protection relays (models/protection.py; issue 14). A relay trips on the true
+    # state, instantaneously; a trip closes the guide vane and trips the converter (P_g -> 0) and
+    # fails the run (exit 1) naming the relay, the time and the state. The paper gives only the
+    # operating band (Table II: h_st in [0.5, 1.1], omega in [0.7, 2.0] as soft MPC limits), not
+    # the relays; the values below are proposed, each outside every transient of normal operation
+    # (README, Results: omega 0.856-1.166, h_st 0.81-1.1006 over the paper's cases and the baseline).
+    protection:
+      enabled: true
+      overspeed_trip: 1.3     # the highest operating speed is omega*(P_g = 1) = 1.09 (eq. (8)); the unit
+                              # loss reaches 1.166 transiently; 1.3 = 1.09 x 1.2 leaves the usual ~20 %
+                              # margin of an electrical overspeed relay above the highest operating speed
+      underspeed_trip: 0.7    # paper, Table II: the lowest speed the MPC may plan (omega_min 0.7); the
+                              # load increase of case 1 dips to 0.856
+      h_st_max_trip: 1.2      # the tank's top: 0.1 above the 1.1 operating limit (Table II), the margin a
+                              # surge tank's design keeps between the highest upsurge and overflow
+      h_st_min_trip: 0.3      # the tank's bottom: 0.2 below the 0.5 operating limit (Table II); below it
+                              # air would be drawn into the pressure tunnel
+      emergency_closing_rate_per_s: 0.2  # paper: the servo's speed, 0.04 per 0.2 s; closing faster would
+                              # raise the water hammer the waterway is designed for
+      record_after_trip_s: 6.0  # (g_ref_max 1.3 - g_ref_min 0.1) / 0.2 pu/s: the longest closure, kept in the data

@@ -13,7 +13,7 @@ NAMES = sorted(m.msg_definitions())
 
 def test_every_design_message_exists():
     expected = {"PlantMeasurement", "VoltagePhasor", "PlantState", "GridEvent", "FrequencyEstimate",
-                "PowerBalance", "HydraulicEstimate", "Setpoints", "MpcDiagnostics", "ConverterCommand"}
+                "PowerBalance", "HydraulicEstimate", "Setpoints", "MpcDiagnostics", "ConverterCommand", "ControlEvent"}
     assert {n.rsplit("/", 1)[1] for n in NAMES} == expected
 
 

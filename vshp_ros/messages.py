@@ -29,6 +29,7 @@ HYDRAULIC_ESTIMATE = "vshp_msgs/msg/HydraulicEstimate"
 SETPOINTS = "vshp_msgs/msg/Setpoints"
 MPC_DIAGNOSTICS = "vshp_msgs/msg/MpcDiagnostics"
 CONVERTER_COMMAND = "vshp_msgs/msg/ConverterCommand"
+CONTROL_EVENT = "vshp_msgs/msg/ControlEvent"
 CLOCK = "rosgraph_msgs/msg/Clock"
 
 

@@ -50,6 +50,11 @@ KALMAN = f"{NS}/kalman/estimate"
 SETPOINTS = f"{NS}/setpoints"
 MPC_DIAGNOSTICS = f"{NS}/mpc/diagnostics"
 VSG_COMMAND = f"{NS}/vsg/command"
+# defense in depth (issue 14): the MPC's request (the governor applies it on SETPOINTS), the
+# governor's transfers and the protection's trips (ControlEvent)
+MPC_SETPOINTS = f"{NS}/mpc/setpoints"
+GOVERNOR_EVENTS = f"{NS}/governor/events"
+PROTECTION = f"{NS}/plant/protection"
 
 #: why an input message was not used (counted per topic and reason in metrics.json)
 REJECT_REASONS = ("invalid", "foreign", "future", "stale", "out_of_order")

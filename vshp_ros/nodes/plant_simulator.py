@@ -28,6 +28,7 @@ from ..errors import InputError, NumericalInstability
 from ..models.converter import clip_command
 from ..models.optimal_speed import optimal_speed
 from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, Q_HR, STATE_NAMES, G, PlantModel, Q
+from ..models.protection import ProtectionTrip, Trip, check_physical, check_trip, closing_reference
 from ..models.servo import ServoReferenceGuard
 from ..models.timebase import TIME_TOL_S
 from ..settings.nodes import PlantSimulatorSettings
@@ -37,6 +38,7 @@ from .base import (
     CLOCK,
     EVENTS,
     MEASUREMENT,
+    PROTECTION,
     SETPOINTS,
     STATE,
     VOLTAGE,
@@ -91,6 +93,7 @@ class PlantSimulator(Node):
         Port(VOLTAGE, m.VOLTAGE_PHASOR),
         Port(STATE, m.PLANT_STATE),
         Port(EVENTS, m.GRID_EVENT, qos="latched"),
+        Port(PROTECTION, m.CONTROL_EVENT, qos="latched"),
     )
 
     def __init__(self, shared: SharedSettings, own: PlantSimulatorSettings,
@@ -121,11 +124,18 @@ class PlantSimulator(Node):
                 self.model.network.unit(e.target)  # unknown unit: fail before the run
         self.t_last: float | None = None
         self.rng = np.random.default_rng(own.noise.seed)
+        self.protection = own.protection
+        self.trip: Trip | None = None  # latched once a relay picks up
+        self._g_at_trip = 0.0
+        self._trip_msgs: list[Any] = []
 
     def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
         """Apply every fresh command; hold only the stale ones (a stale setpoint is not trusted
         as new, but the VSG's fresh converter command still is, and the reverse)."""
         sp, cmd = inputs.get(SETPOINTS), inputs.get(VSG_COMMAND)
+        if self.trip is not None:  # tripped: the converter is open, the vane closes; commands are ignored
+            self.p_g_cmd = self.p_g_ref = 0.0
+            return
         if SETPOINTS in self.stale:
             sp = None
         if VSG_COMMAND in self.stale:
@@ -163,7 +173,47 @@ class PlantSimulator(Node):
                 return self._step(t, inputs)
         except (OverflowError, ZeroDivisionError, FloatingPointError) as err:  # the step before was finite
             worst = max(range(len(self.x)), key=lambda i: abs(self.x[i]))
+            self._raise_tripped(t, err)
             raise NumericalInstability(state_name(self.model, worst), t, float("inf")) from err
+        except NumericalInstability as err:  # after a trip the trip is what the run failed of
+            self._raise_tripped(t, err)
+            raise
+
+    def _raise_tripped(self, t: float, err: BaseException) -> None:
+        if self.trip is not None:
+            raise ProtectionTrip(self.trip, t, f" (then: {err})") from err
+
+    def _servo(self, t: float) -> float:
+        """The g* applied from t on: the servo's guard on the newest request, or after a trip the
+        emergency closure down to the closed end stop."""
+        if self.trip is None:
+            return self.servo.apply(t, self.g_ref_wanted)
+        return closing_reference(self._g_at_trip, t - self.trip.t, self.protection.emergency_closing_rate_per_s,
+                                 self.shared.plant.servo.g_ref_min)
+
+    def _protect(self, t: float) -> None:
+        """Protection at the state just reached at t: a non-physical state stops the run; a relay
+        picking up latches the trip (converter tripped, the vane closing) and publishes it; the
+        run stops record_after_trip_s later naming the trip."""
+        x = self.x
+        check_physical(t, x[OMEGA], x[G], x[H_ST])
+        prot = self.protection
+        if self.trip is None and prot.enabled:
+            hit = check_trip(t, x[OMEGA], x[H_ST], prot)
+            if hit is not None:
+                relay, value, limit = hit
+                state = dict(omega=x[OMEGA], h_st=x[H_ST], g=x[G], q=x[Q], p_g=self.p_g, g_ref=self.g_ref,
+                             p_g_cmd=self.p_g_cmd, delta_f=x[DELTA_F])
+                self.trip = Trip(relay, t, value, limit, state)
+                self._g_at_trip = self.g_ref
+                self.p_g_cmd = self.p_g_ref = 0.0
+                log.error("%s: %s; closing the guide vane at %.3g pu/s, converter tripped", self.name,
+                          self.trip.describe(), prot.emergency_closing_rate_per_s)
+                self._trip_msgs.append(m.make(m.CONTROL_EVENT, t, kind="trip", reason=relay,
+                                              detail=self.trip.describe(), value=value, limit=limit,
+                                              g_ref=self.g_ref, p_g_ref=0.0))
+        if self.trip is not None and t >= self.trip.t + prot.record_after_trip_s - TIME_TOL_S:
+            raise ProtectionTrip(self.trip, t)
 
     def _step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         fired: list[Any] = []
@@ -177,15 +227,21 @@ class PlantSimulator(Node):
                 x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd, h, self.own.substeps)
                 check_finite(self.model, self.t_last + j * h, x, p_g)
                 self.x, self.p_g = x, p_g
+                t_j = self.t_last + j * h
+                self._protect(t_j)
                 if j < n:  # inside the gap: events when due, the servo on its held request
-                    t_j = self.t_last + j * h
                     fired += self._apply_events(t_j)
-                    self.g_ref = self.servo.apply(t_j, self.g_ref_wanted)
+                    self.g_ref = self._servo(t_j)
+        else:
+            self._protect(t)
         self.t_last = t
         fired += self._apply_events(t)
         self._apply_commands(inputs)
-        self.g_ref = self.servo.apply(t, self.g_ref_wanted)
-        return self.publish(t, fired)
+        self.g_ref = self._servo(t)
+        out = self.publish(t, fired)
+        if self._trip_msgs:
+            out[PROTECTION], self._trip_msgs = self._trip_msgs, []
+        return out
 
     def _log_catch_up(self, t: float, gap: float, n: int) -> None:
         self.catch_ups += 1
@@ -206,7 +262,10 @@ class PlantSimulator(Node):
         out.update(catch_ups=self.catch_ups, caught_up_ticks=self.caught_up_ticks,
                    longest_catch_up_s=self.longest_catch_up_s, held_command_steps=self.held_command_steps,
                    servo_range_limited=self.servo.range_limited, servo_rate_limited=self.servo.rate_limited,
-                   converter_clipped=self.p_g_clipped)
+                   converter_clipped=self.p_g_clipped,
+                   protection_trip=None if self.trip is None else {
+                       "relay": self.trip.relay, "t": self.trip.t, "value": self.trip.value,
+                       "limit": self.trip.limit, "state": self.trip.state})
         return out
 
     def publish(self, t: float, fired: list[Any]) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .base import param
+from .protection import ProtectionSettings
 
 
 @dataclass(frozen=True)
@@ -25,3 +26,4 @@ class PlantSimulatorSettings:
     substeps: int = param("RK4 substeps per tick", unit="-", lo=1, hi=1000)
     noise: NoiseSettings
     stale_after_periods: int = param("ticks after which commands count as stale", unit="ticks", lo=1)
+    protection: ProtectionSettings  # the unit's protection relays (models/protection.py)
