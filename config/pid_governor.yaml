@@ -24,3 +24,14 @@ pid_governor:
     g_ref_min: 0.1              # paper, Table I
     g_ref_max: 1.3              # paper, Table I
     rate_max_per_s: 0.2         # paper: 0.04 per 0.2 s, the servo's speed, the same opening and closing
+    # Beside the MPC (`controller: mpc`) this governor is the unit's local governor: it owns the
+    # applied setpoint and takes control when the MPC fails (control/fallback.py; issue 14).
+    fallback:
+      enabled: true                    # false: the MPC passed through only; it stopping freezes g* (hold-last)
+      setpoints_timeout_periods: 2.5   # x the MPC period (0.2 s) = 0.5 s: two missed MPC steps and half
+                                       # a period of jitter; the MPC's own stale limit is 2 periods
+      max_failed_solves: 3             # 3 steps (0.6 s) on the shifted plan: the plan's first moves are
+                                       # the ones it was built for; beyond, it is an open-loop guess
+      healthy_before_return_s: 5.0     # 25 MPC steps solved in a row, and longer than the governor's
+                                       # closed-loop rise (g half-way in 1.6 s, README): no hand-back
+                                       # in the middle of a transient the governor is handling

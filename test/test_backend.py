@@ -47,7 +47,7 @@ def test_the_inproc_metrics_have_the_schema_of_every_backend(tmp_path):
     t = metrics["transport"]
     assert set(TRANSPORT_KEYS) <= set(t)
     assert t["backend"] == "inproc" and t["clock"] == metrics["clock"] == "lockstep" and t["ticks"] == 100
-    names = {"plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "vsg_controller"}
+    names = {"plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "pid_governor", "vsg_controller"}
     assert set(metrics["nodes"]) == names
     for name, node in metrics["nodes"].items():
         assert set(NODE_KEYS) <= set(node), name

@@ -174,17 +174,18 @@ def test_owed_messages_follow_the_dataflow_order():
     nodes = create_nodes(cfg, scenario)
     s = Schedule.from_nodes(nodes, nodes[0].tick_s)
     assert [n.name for n in s.nodes] == ["plant_simulator", "pll_estimator", "kalman_filter",
-                                         "mpc_controller", "vsg_controller"]
+                                         "mpc_controller", "pid_governor", "vsg_controller"]
     ns = lambda k: stamp_ns_at(k, 0.01)  # noqa: E731
     # upstream producers: their last due tick <= k
     assert s.owed_ns("pll_estimator", "/vshp/plant/measurement", 7) == ns(7)
     assert s.owed_ns("mpc_controller", "/vshp/kalman/estimate", 40) == ns(40)
-    assert s.owed_ns("vsg_controller", "/vshp/setpoints", 39) == ns(20)
+    assert s.owed_ns("vsg_controller", "/vshp/setpoints", 39) == ns(38)  # the local governor, every 20 ms
+    assert s.owed_ns("pid_governor", "/vshp/mpc/setpoints", 39) == ns(20)
     # feedback (producer later in the order): last due tick <= k - 1
     assert s.owed_ns("plant_simulator", "/vshp/vsg/command", 5) == ns(4)
-    assert s.owed_ns("plant_simulator", "/vshp/setpoints", 20) == ns(0)
+    assert s.owed_ns("plant_simulator", "/vshp/setpoints", 20) == ns(18)
     assert s.owed_ns("plant_simulator", "/vshp/setpoints", 21) == ns(20)
-    assert s.owed_ns("kalman_filter", "/vshp/setpoints", 20) == ns(0)
+    assert s.owed_ns("kalman_filter", "/vshp/setpoints", 20) == ns(18)
     assert s.owed_ns("plant_simulator", "/vshp/vsg/command", 0) is None  # nothing before tick 0
     assert s.is_upstream("plant_simulator", "/vshp/setpoints") is False
     assert s.is_upstream("vsg_controller", "/vshp/setpoints") is True

@@ -7,7 +7,15 @@ import pytest
 
 from vshp_ros import messages as m
 from vshp_ros.config import resolve
-from vshp_ros.nodes.base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, POWER_BALANCE, SETPOINTS
+from vshp_ros.nodes.base import (
+    FREQUENCY,
+    KALMAN,
+    MEASUREMENT,
+    MPC_DIAGNOSTICS,
+    MPC_SETPOINTS,
+    POWER_BALANCE,
+    SETPOINTS,
+)
 from vshp_ros.nodes.registry import create_node, create_nodes
 from vshp_ros.transport.inproc import LockstepRuntime
 
@@ -33,7 +41,7 @@ def feed(node, t, shared, p_pb=-0.8, delta_f=0.0):
 def test_node_contract(node):
     assert node.name == "mpc_controller" and node.period_ticks == 20
     assert node.period_s == pytest.approx(0.2)
-    assert {p.topic for p in node.outputs} == {SETPOINTS, MPC_DIAGNOSTICS}
+    assert {p.topic for p in node.outputs} == {MPC_SETPOINTS, MPC_DIAGNOSTICS}
     lim = node.hard_limits()
     assert lim["g_ref_rate_max_per_s"] == pytest.approx(0.2) and lim["g_ref_min"] == 0.1
 
@@ -42,7 +50,7 @@ def test_waits_for_inputs_then_publishes(node, shared):
     assert node.tick(0.0) == {}
     feed(node, 0.2, shared, p_pb=-0.7, delta_f=0.001)
     out = node.tick(0.2)
-    sp, diag = out[SETPOINTS], out[MPC_DIAGNOSTICS]
+    sp, diag = out[MPC_SETPOINTS], out[MPC_DIAGNOSTICS]
     assert sp.source == "mpc" and diag.status == "solved" and diag.solver == "daqp"
     assert 0.1 <= sp.g_ref <= 1.3 and abs(sp.g_ref - G0) <= 0.04 + 1e-12
     assert len(diag.predicted_omega) == 41 and len(diag.predicted_g_ref) == 41
@@ -60,10 +68,10 @@ def test_stale_inputs_keep_the_shifted_plan(node, shared):
     plan = node.controller.plan.copy()
     out = node.tick(1.0)  # no new inputs for 1 s > 2 periods
     assert node.stale
-    assert out[MPC_DIAGNOSTICS].status == "fallback_stale" and out[SETPOINTS].source == "fallback"
-    assert out[SETPOINTS].g_ref == pytest.approx(plan[1, 1])
+    assert out[MPC_DIAGNOSTICS].status == "fallback_stale" and out[MPC_SETPOINTS].source == "fallback"
+    assert out[MPC_SETPOINTS].g_ref == pytest.approx(plan[1, 1])
     assert out[MPC_DIAGNOSTICS].stale_inputs == 1
-    assert node.diagnostics()["stale"] == 1 and first[SETPOINTS].source == "mpc"
+    assert node.diagnostics()["stale"] == 1 and first[MPC_SETPOINTS].source == "mpc"
 
 
 def test_scenario_overrides_reach_the_settings():
@@ -79,14 +87,18 @@ def test_short_closed_loop_load_drop():
     at its rate limit from the first step and never leaves its hard limits."""
     scenario, cfg = resolve("load-step-1pct")
     nodes = create_nodes(cfg, scenario)
-    got = {SETPOINTS: [], MPC_DIAGNOSTICS: []}
+    got = {MPC_SETPOINTS: [], SETPOINTS: [], MPC_DIAGNOSTICS: []}
     LockstepRuntime(nodes, 0.01, lambda topic, msg: got[topic].append(msg) if topic in got else None).run(300)
-    g = np.array([s.g_ref for s in got[SETPOINTS]])
+    g = np.array([s.g_ref for s in got[MPC_SETPOINTS]])
+    # the local governor applies each request as it is, re-sent every 20 ms until the next
+    applied = {m.stamp_ns(s): s for s in got[SETPOINTS]}
+    assert all(applied[m.stamp_ns(s)].g_ref == s.g_ref and applied[m.stamp_ns(s)].source == "mpc"
+               for s in got[MPC_SETPOINTS])
     assert len(g) == 16 and all(d.status == "solved" for d in got[MPC_DIAGNOSTICS])
     steps = np.diff(g)
     assert np.all(np.abs(steps) <= 0.04 + 1e-12) and np.all((g >= 0.1) & (g <= 1.3))
     assert np.allclose(steps[1:8], -0.04, atol=1e-9)  # rate limit in the first steps
-    assert all(0.0 <= s.p_g_ref <= 1.0 for s in got[SETPOINTS])
+    assert all(0.0 <= s.p_g_ref <= 1.0 for s in got[MPC_SETPOINTS])
     mpc = next(n for n in nodes if n.name == "mpc_controller")
     assert mpc.diagnostics()["solves"] == 16 and mpc.diagnostics()["failures"] == 0
 

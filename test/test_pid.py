@@ -107,7 +107,7 @@ def test_node_is_bumpless_holds_p_g0_and_declares_its_limits():
 
 
 def test_node_holds_g_ref_when_the_measurement_is_stale():
-    scenario, cfg = resolve("steady")
+    scenario, cfg = resolve("gen-trip-pid")  # the baseline (beside the MPC: test_defense.py)
     node = pid_governor.create(cfg, scenario)
     node.receive(MEASUREMENT, m.make(m.PLANT_MEASUREMENT, 0.0, omega=0.95, p_g=0.8))
     g1 = node.tick(0.0)[SETPOINTS].g_ref

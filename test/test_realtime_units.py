@@ -217,7 +217,7 @@ def test_mpc_node_shifts_its_plan_by_the_steps_elapsed_while_stale():
     """Stale inputs 0.6 s after its last step (the node late or stalled): the plan it applies
     from is the one made then, advanced by the three MPC steps elapsed, not by one."""
     from vshp_ros.nodes import mpc_controller
-    from vshp_ros.nodes.base import FREQUENCY, KALMAN, POWER_BALANCE
+    from vshp_ros.nodes.base import FREQUENCY, KALMAN, MPC_SETPOINTS, POWER_BALANCE
 
     scenario, cfg = resolve("load-step-1pct")
     node = mpc_controller.create(cfg, scenario)
@@ -232,7 +232,7 @@ def test_mpc_node_shifts_its_plan_by_the_steps_elapsed_while_stale():
         node.receive(topic, msg)
     node.tick(0.0)
     plan = node.controller.plan.copy()
-    late = node.tick(0.6)[SETPOINTS]  # inputs now 0.6 s old: stale
+    late = node.tick(0.6)[MPC_SETPOINTS]  # inputs now 0.6 s old: stale (the MPC's request)
     assert node.stale and late.source == "fallback"
     assert node.controller.plan[0] == pytest.approx(plan[3])
     assert np.abs(plan[3] - plan[1]).max() > 1e-6  # the plan moves: a shift by one would differ

@@ -32,6 +32,33 @@ def save_figure(fig, path, title: str) -> None:
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
+def fallback_spans(ts: Timeseries) -> list[tuple[float, float]]:
+    """(start, end) of each stretch in which the local governor, not the MPC, was in control
+    (setpoint_source "fallback" in timeseries.csv; issue 14)."""
+    if "setpoint_source" not in ts:
+        return []
+    spans: list[tuple[float, float]] = []
+    start = None
+    for t, src in zip(ts.t, ts["setpoint_source"], strict=True):
+        if src == "fallback" and start is None:
+            start = float(t)
+        elif src != "fallback" and start is not None:
+            spans.append((start, float(t)))
+            start = None
+    if start is not None:
+        spans.append((start, float(ts.t[-1])))
+    return spans
+
+
+def mark_fallback(axes, ts: Timeseries, colour: str) -> None:
+    """Shade, on every panel, the time the governor was in control; a line at each transfer."""
+    for a, b in fallback_spans(ts):
+        for ax in axes:
+            ax.axvspan(a, b, color=colour, alpha=0.08, lw=0)
+            ax.axvline(a, color=colour, ls=":", lw=0.8)
+            ax.axvline(b, color=colour, ls=":", lw=0.8)
+
+
 def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "", note: str = "") -> Path:
     """Six stacked panels (P_g with P_g*, Δf, ω with ω*, g* with g, P_m, h_st), one colour
     per run; a second column in a panel (the reference) is dashed. `note` (measured figures)
@@ -46,6 +73,8 @@ def plot_panels(runs: Mapping[str, Timeseries], path: Path, title: str = "", not
                 ax.plot(ts.t, ts[col], style, color=colour, lw=width if style == "-" else 0.9, label=lab)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
+    for i, ts in enumerate(runs.values()):
+        mark_fallback(axes.flat, ts, f"C{i}")
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     if len(runs) > 1 or title:

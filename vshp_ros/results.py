@@ -406,6 +406,8 @@ class _Violations:
         self.n_sp += 1
         self.sp_g = [min(self.sp_g[0], g), max(self.sp_g[1], g)]
         self.sp_p = [min(self.sp_p[0], p), max(self.sp_p[1], p)]
+        if self.sp_prev is not None and g == self.sp_prev[1]:
+            return  # the same g* re-sent (the local governor re-sends the applied setpoint each period): no new command
         if self.sp_prev is None:
             t_prev = t - self.limits["setpoint_period_s"]
             g_prev = self.g0 if self.g0 is not None else g

@@ -39,6 +39,18 @@ class PidGovernor:
         self.integral = 0.0
         self.g_ref = g_0
 
+    def track(self, g_applied: float, omega: float, omega_ref: float) -> None:
+        """Bumpless transfer: while another controller (the MPC) is in control, follow the
+        applied g*. The integral is set so that the PI law gives exactly g_applied at this
+        error, g* = g_0 - (K_p e + K_i integral) = g_applied, and the rate limit starts from it;
+        the next step() then moves from the applied g* as if this governor had been in control."""
+        e = omega - omega_ref
+        self.g_ref = min(self.g_max, max(self.g_min, g_applied))
+        if self.k_i > 0:
+            self.integral = (self.g_0 - self.g_ref - self.k_p * e) / self.k_i
+        else:  # no integral action: the offset has nowhere to live but g_0
+            self.g_0 = self.g_ref + self.k_p * e
+
     def step(self, omega: float, omega_ref: float, dt_s: float | None = None) -> PidOutput:
         """One step with measured speed `omega` and optimal speed omega*(P_g) `omega_ref`, `dt_s`
         after the previous step's measurement (default: the period)."""

@@ -64,7 +64,7 @@ class KalmanFilterNode(Node):
         """(g* averaged over the period just ended, g* in force at t): the newest setpoint
         takes effect `setpoint_delay_s` after its stamp, possibly inside the period."""
         g_start = self._g_in_force
-        if sp is None:
+        if sp is None or sp.g_ref == g_start:  # nothing new (the governor re-sends the applied g* each period)
             return g_start, g_start
         t_apply = m.stamp_ns(sp) * 1e-9 + self.setpoint_delay_s
         g_new = sp.g_ref

@@ -1,6 +1,9 @@
 """mpc_controller: the MPC of docs/architecture.md §9 every 200 ms. Reads the KF's hydraulic estimate, the
 PLL's Δf, the power balance P_pb (with H_g,v, so a unit trip updates the model) and the
-measured ω and P_g; publishes the setpoints (P_g*, g*) and its diagnostics."""
+measured ω and P_g; publishes its setpoint request (P_g*, g*) on /vshp/mpc/setpoints and its
+diagnostics. The local governor (pid_governor) applies the request on /vshp/setpoints while the
+MPC is healthy; the MPC reads the applied setpoint back, so that each step starts from the g*
+and P_g* actually applied (bumpless after the governor had control)."""
 
 from __future__ import annotations
 
@@ -8,12 +11,14 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from .. import messages as m
 from ..control.mpc.controller import MpcController, MpcInputs, MpcOutput
 from ..settings.mpc import MpcSettings
 from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
-from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, POWER_BALANCE, SETPOINTS, Node, Port
+from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, MPC_SETPOINTS, POWER_BALANCE, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
 from .plausibility import plausible
 
@@ -33,8 +38,10 @@ class MpcControllerNode(Node):
         Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits=plausible("delta_f", "rocof")),
         Port(POWER_BALANCE, m.POWER_BALANCE, limits=plausible("p_pb", "h_grid")),
         Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),
+        Port(SETPOINTS, m.SETPOINTS, limits=plausible("g_ref", "p_g_ref")),  # the applied setpoint
     )
-    outputs = (Port(SETPOINTS, m.SETPOINTS), Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
+    outputs = (Port(MPC_SETPOINTS, m.SETPOINTS), Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
+    required_inputs = (KALMAN, FREQUENCY, POWER_BALANCE, MEASUREMENT)
 
     def __init__(self, shared: SharedSettings, own: MpcSettings, tick_s: float, solver: str | None = None):
         super().__init__()
@@ -45,6 +52,7 @@ class MpcControllerNode(Node):
         self.controller = MpcController(shared, own, solver)
         self.controller.deadlines = False  # until set_clock says realtime
         self.waiting_steps = 0
+        self.resynced_steps = 0  # steps whose applied setpoint was not this MPC's last request
         self._t_last: float | None = None
 
     def set_clock(self, clock: str) -> None:
@@ -52,11 +60,16 @@ class MpcControllerNode(Node):
         self.controller.deadlines = clock == "realtime"
 
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
-        kf, fr, pb, meas = (inputs[p.topic] for p in self.inputs)
+        kf, fr, pb, meas = (inputs[topic] for topic in self.required_inputs)
         ctl = self.controller
         if kf is None or fr is None or pb is None or meas is None:
             self.waiting_steps += 1  # nothing to act on yet: the plant holds its initial commands
             return {}
+        applied = inputs[SETPOINTS]
+        if applied is not None and ctl.u_applied is not None:  # start from what is applied (bumpless)
+            if applied.p_g_ref != ctl.u_applied[0] or applied.g_ref != ctl.u_applied[1]:
+                self.resynced_steps += 1
+            ctl.u_applied = np.array([applied.p_g_ref, applied.g_ref])
         if self.stale and ctl.u_applied is not None:
             # the shifted plan advances by the MPC steps elapsed since the last step (more than
             # one when this node was late or stalled), not by one assumed period
@@ -66,7 +79,7 @@ class MpcControllerNode(Node):
             out = ctl.step(MpcInputs(delta_f=fr.delta_f, rocof=fr.rocof, g=kf.g, q=kf.q, q_hr=kf.q_hr, h_st=kf.h_st,
                                      omega=meas.omega, p_g=meas.p_g, p_pb=pb.p_pb, h_grid=pb.h_grid))
         self._t_last = t
-        return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
+        return {MPC_SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
                 MPC_DIAGNOSTICS: self._diagnostics_msg(t, out)}
 
     def _diagnostics_msg(self, t: float, out: MpcOutput) -> Any:
@@ -90,7 +103,7 @@ class MpcControllerNode(Node):
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
-        out.update(self.controller.diagnostics(), waiting_steps=self.waiting_steps)
+        out.update(self.controller.diagnostics(), waiting_steps=self.waiting_steps, resynced_steps=self.resynced_steps)
         return out
 
 

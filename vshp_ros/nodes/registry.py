@@ -38,6 +38,8 @@ NODES = {
 
 #: the scenario's `controller:` value that runs the plant alone, with fixed setpoints
 NO_CONTROLLER = "none"
+#: the unit's local governor: runs beside the MPC too, owning the applied setpoint (issue 14)
+LOCAL_GOVERNOR = "pid_governor"
 
 
 @dataclass(frozen=True)
@@ -80,12 +82,14 @@ def entry(name: str) -> NodeEntry:
 
 def node_names(scenario: Any) -> list[str]:
     """The nodes of a run, in dataflow order: plant, estimators, the scenario's turbine
-    controller, VSG; with controller "none" the plant alone."""
+    controller (with the MPC also the local governor after it), VSG; with controller "none"
+    the plant alone."""
     if scenario.controller == NO_CONTROLLER:
         return [n for n, e in ENTRIES.items() if e.role == "plant"]
     if scenario.controller not in CONTROLLERS:
         raise InputError(f"unknown controller '{scenario.controller}'; known: {', '.join(controller_choices())}")
-    return [n for n, e in ENTRIES.items() if e.role != "controller" or e.controller == scenario.controller]
+    return [n for n, e in ENTRIES.items() if e.role != "controller" or e.controller == scenario.controller
+            or (scenario.controller == "mpc" and n == LOCAL_GOVERNOR)]
 
 
 def create_node(name: str, cfg: Config, scenario: ScenarioSettings) -> Node:

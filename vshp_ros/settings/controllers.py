@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .base import SettingsError, param
+from .protection import FallbackSettings
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,7 @@ class PidGovernorSettings:
     g_ref_max: float = param("highest guide vane reference g*", source="paper, Table I", lo=0, lo_open=True)
     rate_max_per_s: float = param("guide vane reference rate limit, opening and closing alike", unit="pu/s",
                                   source="paper (0.04 per 0.2 s)", lo=0, lo_open=True)
+    fallback: FallbackSettings  # beside the MPC: when this governor takes control (control/fallback.py)
 
     def __post_init__(self) -> None:
         if self.g_ref_min >= self.g_ref_max:

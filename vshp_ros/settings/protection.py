@@ -34,6 +34,8 @@ class ProtectionSettings:
 
 @dataclass(frozen=True)
 class FallbackSettings:
+    enabled: bool = param("beside the MPC, take control when the MPC fails (off: pass the MPC through only, "
+                          "and hold the last setpoint when it stops, as before issue 14)")
     setpoints_timeout_periods: float = param(
         "MPC setpoints (or diagnostics) older than this many MPC periods: the governor takes control",
         unit="MPC periods", lo=1)
