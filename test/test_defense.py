@@ -351,3 +351,37 @@ def test_the_pid_baseline_is_the_governor_alone():
     sc, _ = resolve("gen-trip-mpc")
     names = node_names(sc)
     assert names.index("mpc_controller") < names.index("pid_governor") < names.index("vsg_controller")
+
+
+# -- item 5: stale inputs and a governor left in control are errors, and exit 4 ----------------
+def test_a_run_with_an_input_stale_past_its_limit_completes_and_exits_4_naming_it(tmp_path):
+    import json
+
+    from test_bad_input import vshp
+
+    out = tmp_path / "run"
+    # the plant's staleness window shorter than the governor's 20 ms period: its setpoints go stale
+    res = vshp("run", "load-step-1pct", "--out", str(out), "--duration", "2", "-q", "--no-plots",
+               "--set", "plant_simulator.stale_after_periods=1")
+    assert res.returncode == 4, res.stderr
+    assert "vshp: error: plant_simulator: input /vshp/setpoints was stale past its limit (0.01 s)" in res.stderr
+    metrics = json.loads((out / "metrics.json").read_text())  # the outputs are complete
+    deg = metrics["degraded"]
+    assert deg["degraded"] and deg["stale_inputs"][0]["node"] == "plant_simulator"
+    res = vshp("run", "load-step-1pct", "--out", str(tmp_path / "ok"), "--duration", "2", "-q", "--no-plots")
+    assert res.returncode == 0 and "vshp: error" not in res.stderr, res.stderr
+    assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["degraded"]["degraded"] is False
+
+
+def test_a_run_ending_with_the_governor_in_control_is_degraded_and_one_handed_back_is_not():
+    from vshp_ros.health import degraded
+    from vshp_ros.stats import node_metrics
+
+    for stop, expect in (((2.0, None), True), ((2.0, 4.0), False)):
+        nodes, _, _ = _closed_loop("load-step-1pct", 12.0, stop=stop)
+        metrics = {"nodes": {n: node_metrics(node.diagnostics(), node.step_times_ms) for n, node in nodes.items()}}
+        deg = degraded(metrics, nodes.values())
+        fallback_reason = any("in control at the end" in r for r in deg["reasons"])
+        assert fallback_reason is expect, deg["reasons"]
+        if expect:
+            assert deg["degraded"] and deg["fallback"]["in_control_at_end"] == "fallback"

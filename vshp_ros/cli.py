@@ -11,7 +11,7 @@ from typing import Any
 
 from .config import list_scenarios, load_scenario, parse_value
 from .errors import InputError, RunError
-from .exitcodes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
+from .exitcodes import EXIT_DEGRADED, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE
 from .progress import ProgressBar
 from .settings.base import SettingsError
 from .settings.scenario import MAX_DURATION_S
@@ -69,6 +69,21 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"peak |Δf| {p['peak_abs_delta_f_pct']:.3f} %, ΔP_g(2 s) {p['p_g_change_at_2s']:+.3f} pu, "
           f"h_st max {p['h_st_max']:.4f}, ω [{p['omega_min']:.4f}, {p['omega_max']:.4f}]")
     print(f"outputs in {out}/ (timeseries.csv, metrics.json, plots/)")
+    return _health(result.metrics)
+
+
+def _health(metrics: dict[str, Any]) -> int:
+    """Transfers and degradation on stderr; EXIT_DEGRADED for a degraded run (health.py)."""
+    from .health import transfer_notes
+
+    for line in transfer_notes(metrics):
+        print(f"vshp: warning: {line}", file=sys.stderr)
+    deg = metrics.get("degraded") or {}
+    for line in deg.get("reasons", []):
+        print(f"vshp: error: {line}", file=sys.stderr)
+    if deg.get("degraded"):
+        print("vshp: the run was degraded (exit 4); see metrics.json \"degraded\"", file=sys.stderr)
+        return EXIT_DEGRADED
     return EXIT_OK
 
 

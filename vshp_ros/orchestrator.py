@@ -26,6 +26,7 @@ from typing import Any
 
 from .config import Config, resolve
 from .errors import InputError, RunError
+from .health import degraded
 from .nodes.base import Node, normalize_namespace
 from .nodes.registry import create_nodes
 from .results import ResultStream, Timeseries, dump_json, write_metrics
@@ -270,6 +271,7 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
         metrics = stream.metrics()
         metrics.update(scenario=request.scenario, backend=request.backend, wall_time_s=wall,
                        real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
+        metrics["degraded"] = degraded(metrics, p.nodes)  # issue 14: the exit-code policy (health.py)
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:
             from .plots import plot_kalman, plot_panels
