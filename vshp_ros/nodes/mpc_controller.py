@@ -69,7 +69,9 @@ class MpcControllerNode(Node):
         if applied is not None and ctl.u_applied is not None:  # start from what is applied (bumpless)
             if applied.p_g_ref != ctl.u_applied[0] or applied.g_ref != ctl.u_applied[1]:
                 self.resynced_steps += 1
-            ctl.u_applied = np.array([applied.p_g_ref, applied.g_ref])
+            lay = ctl.layout  # within the hard ranges: nothing outside them can be applied (servo, converter)
+            ctl.u_applied = np.array([min(lay.p_ref_hi, max(lay.p_ref_lo, applied.p_g_ref)),
+                                      min(lay.g_hi, max(lay.g_lo, applied.g_ref))])
         if self.stale and ctl.u_applied is not None:
             # the shifted plan advances by the MPC steps elapsed since the last step (more than
             # one when this node was late or stalled), not by one assumed period

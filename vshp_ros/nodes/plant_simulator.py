@@ -128,6 +128,7 @@ class PlantSimulator(Node):
         self.trip: Trip | None = None  # latched once a relay picks up
         self._g_at_trip = 0.0
         self._trip_msgs: list[Any] = []
+        self.extremes = {k: [math.inf, -math.inf] for k in ("omega", "h_st", "p_g")}  # over the run, for reports
 
     def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
         """Apply every fresh command; hold only the stale ones (a stale setpoint is not trusted
@@ -197,6 +198,9 @@ class PlantSimulator(Node):
         run stops record_after_trip_s later naming the trip."""
         x = self.x
         check_physical(t, x[OMEGA], x[G], x[H_ST])
+        for key, v in (("omega", x[OMEGA]), ("h_st", x[H_ST]), ("p_g", self.p_g)):
+            ex = self.extremes[key]
+            ex[0], ex[1] = min(ex[0], v), max(ex[1], v)
         prot = self.protection
         if self.trip is None and prot.enabled:
             hit = check_trip(t, x[OMEGA], x[H_ST], prot)
@@ -263,6 +267,7 @@ class PlantSimulator(Node):
                    longest_catch_up_s=self.longest_catch_up_s, held_command_steps=self.held_command_steps,
                    servo_range_limited=self.servo.range_limited, servo_rate_limited=self.servo.rate_limited,
                    converter_clipped=self.p_g_clipped,
+                   extremes={k: {"min": v[0], "max": v[1]} for k, v in self.extremes.items()},
                    protection_trip=None if self.trip is None else {
                        "relay": self.trip.relay, "t": self.trip.t, "value": self.trip.value,
                        "limit": self.trip.limit, "state": self.trip.state})
