@@ -13,6 +13,7 @@ moves at most rate x (time since the g* in force was set) from it, whoever reque
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -119,19 +120,21 @@ class AppliedRateGuard:
         self.limited = 0
 
     def apply(self, t: float, g_wanted: float) -> float:
+        t = round(t * 1e9) * 1e-9  # the header stamp's time: what a rate check of the messages sees
         g = g_wanted
-        slack = 1 + REL_TOL
         if self.set_at is not None:
             t_set, g_set = self.set_at
-            step = self.rate * max(t - t_set, 0.0) * slack
-            g = min(g_set + step, max(g_set - step, g))
+            step = self.rate * max(t - t_set, 0.0)
+            if abs(g - g_set) > step * (1 + REL_TOL):  # beyond the limit: to just inside it
+                g = g_set + math.copysign(step * (1 - REL_TOL), g - g_set)
         hist = self.history
         while hist and t - hist[0][0] >= self.window_s - TIME_TOL_S:
             hist.popleft()
         if hist:
-            values = [v for _, v in hist]
-            dg = self.rate * self.window_s * slack
-            g = min(min(values) + dg, max(max(values) - dg, g))
+            lo_v, hi_v = min(v for _, v in hist), max(v for _, v in hist)
+            dg = self.rate * self.window_s
+            if max(hi_v, g) - min(lo_v, g) > dg * (1 + REL_TOL):
+                g = min(lo_v + dg * (1 - REL_TOL), max(hi_v - dg * (1 - REL_TOL), g))
         self.limited += g != g_wanted
         hist.append((t, g))
         if self.set_at is None or g != self.set_at[1]:

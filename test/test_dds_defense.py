@@ -1,0 +1,202 @@
+"""Defense in depth on real DDS processes, the faults injected by the test (issue 14 item 8):
+the MPC stopped (SIGSTOP) for 5 s and killed (SIGKILL) in realtime, the local governor taking
+over; a spoofer that claims the run id tripping the unit's protection."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_dds_support import REPO, Background, NodeProcess, dds_env, dds_environment, wait_for, wait_until
+
+from vshp_ros import messages as m
+from vshp_ros.nodes import base as topics
+from vshp_ros.nodes.registry import node_names
+from vshp_ros.orchestrator import RunRequest, run
+
+TIMEOUT_S = 0.5  # pid_governor.fallback: 2.5 MPC periods
+HEALTHY_S = 5.0
+#: the governor notices a stale MPC at its first step past the timeout: one 20 ms period,
+#: plus what realtime scheduling adds on a loaded machine (measured: up to 0.04 s at load 10)
+TAKEOVER_SLACK_S = 0.15
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _env():
+    with dds_environment() as env:
+        yield env
+
+
+def _start(request: RunRequest) -> tuple[threading.Thread, dict]:
+    result: dict = {}
+
+    def orchestrate() -> None:
+        try:
+            result["run"] = run(request)
+        except BaseException as err:
+            result["error"] = err
+
+    thread = threading.Thread(target=orchestrate)
+    thread.start()
+    return thread, result
+
+
+def _events(fallback: dict) -> list[tuple[str, str]]:
+    return [(e["to"], e["reason"]) for e in fallback["events"]]
+
+
+def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(tmp_path):
+    out = tmp_path / "stop"
+    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=24.0,
+                                       plots=False))
+    logs = out.with_name(out.name + ".partial") / "logs"
+    pids = wait_for(logs / "pids.json")
+    wait_until(lambda: (logs / "running").exists(), what="run started")
+    t0 = float((logs / "running").read_text())
+    time.sleep(3.0)
+    os.kill(pids["mpc_controller"], signal.SIGSTOP)
+    t_stop = time.time() - t0
+    try:
+        time.sleep(5.0)
+    finally:
+        os.kill(pids["mpc_controller"], signal.SIGCONT)
+    t_cont = time.time() - t0
+    thread.join(240.0)
+    assert not thread.is_alive() and "error" not in result, result.get("error")
+    res = result["run"]
+    fb = res.metrics["nodes"]["pid_governor"]["fallback"]
+    assert _events(fb)[0][0] == "fallback" and _events(fb)[0][1] in ("setpoints_stale", "diagnostics_stale"), fb
+    first = fb["events"][0]
+    # within the configured time of the MPC's last setpoint (its age at the transfer)
+    assert TIMEOUT_S < first["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, first
+    assert t_stop - 0.3 <= first["t"] <= t_stop + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3, (t_stop, first)
+    # back to the MPC only once it has been healthy for 5 s after SIGCONT
+    assert _events(fb)[-1] == ("mpc", "healthy"), fb
+    assert fb["events"][-1]["t"] >= t_cont + HEALTHY_S - 0.3, (t_cont, fb)
+    assert fb["in_control_at_end"] == "mpc"
+    ts = res.timeseries
+    in_fallback = np.array([s == "fallback" for s in ts["setpoint_source"]])
+    assert in_fallback.any() and not in_fallback[-1]
+    # omega stays within [0.9, 1.1]; P_g keeps following the VSG (its command stays fresh and moves)
+    assert np.min(ts["omega"]) >= 0.9 and np.max(ts["omega"]) <= 1.1
+    plant = res.metrics["nodes"]["plant_simulator"]
+    assert plant["inputs"][topics.VSG_COMMAND]["stale_steps"] == 0
+    assert plant["inputs"][topics.SETPOINTS]["stale_steps"] == 0  # the governor kept the setpoint alive
+    assert np.ptp(ts["p_g_cmd"][in_fallback]) > 1e-3
+    assert np.max(np.abs(ts["p_g"] - ts["p_g_cmd"])[in_fallback]) < 0.05
+    # the g* rate limit held across both switches, commanded and applied (the commanded check's
+    # 1e-9 pu/s of slack: in realtime the MPC's first step is 0.04 from the Kalman filter's g,
+    # which differs from the plant's by ~1e-10, as before the governor existed)
+    v = res.metrics["violations"]
+    assert v["applied"]["g_ref_rate_per_s"] == 0.0 and v["commanded"]["g_ref_rate_per_s"] < 1e-6, v
+
+
+def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
+    """The issue's setup: every node started by hand (`vshp node`, realtime), the MPC killed.
+    (A launched run fails when a node dies: restarting it is the launchers' part.)"""
+    from vshp_ros.config import resolve
+
+    duration = 18.0
+    sc, _ = resolve("load-step-1pct")
+    names = node_names(sc)
+    procs = {n: NodeProcess(n, tmp_path, "--scenario", "load-step-1pct", "--clock", "realtime",
+                            "--duration", str(duration), "--discovery-timeout", "60") for n in names}
+    try:
+        for p in procs.values():
+            p.wait_ready(120.0)
+        time.sleep(4.0)
+        os.kill(procs["mpc_controller"].proc.pid, signal.SIGKILL)
+        killed = time.monotonic()
+        for n, p in procs.items():
+            if n != "mpc_controller":
+                assert p.wait(120.0) == 0, p.log.read_text()[-2000:]
+        reports = {n: p.read_report() for n, p in procs.items() if n != "mpc_controller"}
+    finally:
+        for p in procs.values():
+            p.stop()
+    assert time.monotonic() - killed > duration - 4.0 - 5.0  # the others ran on
+    fb = reports["pid_governor"]["diagnostics"]["fallback"]
+    assert _events(fb)[0][0] == "fallback" and fb["in_control_at_end"] == "fallback", fb
+    assert TIMEOUT_S < fb["events"][0]["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, fb
+    plant = reports["plant_simulator"]["diagnostics"]
+    assert plant["extremes"]["omega"]["min"] >= 0.9 and plant["extremes"]["omega"]["max"] <= 1.1, plant["extremes"]
+    assert plant["inputs"][topics.VSG_COMMAND]["stale_steps"] == 0
+    assert plant["inputs"][topics.SETPOINTS]["stale_steps"] == 0
+    assert plant["protection_trip"] is None
+
+
+def spoof(run_id: str, seconds: float) -> int:
+    """In a child process: the issue's spoofer. It claims the run id and stamps one tick ahead
+    of the plant's newest measurement: g* = 1.3 and P_g* = 1 on /vshp/setpoints, a converter
+    command of 0 on /vshp/vsg/command, every 10 ms; how many pairs it sent."""
+    from vshp_ros.transport.dds.participant import RosParticipant
+
+    p = RosParticipant("vshp_spoofer", run_id=run_id)
+    try:
+        w_sp = p.writer(topics.SETPOINTS, m.SETPOINTS)
+        w_cmd = p.writer(topics.VSG_COMMAND, m.CONVERTER_COMMAND)
+        src = p.reader(topics.MEASUREMENT, m.PLANT_MEASUREMENT)
+        p.announce()
+        p.wait_matched({w_sp: 1, w_cmd: 1}, 30.0)
+        sent, t, heard = 0, None, time.monotonic()
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and time.monotonic() - heard < 2.0:
+            got = src.take()
+            if got:
+                t, heard = m.stamp_ns(got[-1]) * 1e-9, time.monotonic()
+            if t is not None:
+                w_sp.publish(m.make(m.SETPOINTS, t + 0.01, g_ref=1.3, p_g_ref=1.0, source="mpc"))
+                w_cmd.publish(m.make(m.CONVERTER_COMMAND, t + 0.01, p_g_cmd=0.0))
+                sent += 1
+            time.sleep(0.01)
+        return sent
+    finally:
+        p.close()
+
+
+def test_the_spoofer_s_runaway_trips_the_overspeed_protection_and_fails_the_run(tmp_path):
+    out = tmp_path / "spoof"
+    env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
+                             "--clock", "realtime", "--duration", "30", "--out", str(out), "-q", "--no-plots"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        partial = out.with_name("spoof.partial")
+        wait_until(lambda: (partial / "logs" / "running").exists(), 120.0, "run started")
+        run_id = json.loads((partial / "schedule.json").read_text())["run_id"]
+        sent = Background(f"{__name__}.spoof", run_id, 25.0).result(timeout_s=120.0)
+        _, err = proc.communicate(timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    err = err.decode(errors="replace")
+    assert sent > 100
+    assert proc.returncode == 1, err
+    assert "protection trip: overspeed (omega = 1.3" in err and "plant_simulator" in err, err
+    failure = json.loads((partial / "failure.json").read_text())
+    assert "ProtectionTrip" in failure["message"] or "protection trip" in failure["message"]
+    ts_path = partial / "timeseries.csv"  # the data up to the stop is kept
+    assert ts_path.exists() and ts_path.stat().st_size > 0
+    # the plant's own report: the trip, its time and state
+    rep = json.loads((partial / "logs" / "plant_simulator.json").read_text())
+    trip = rep["diagnostics"]["protection_trip"]
+    assert trip["relay"] == "overspeed" and trip["value"] > 1.3 and trip["state"]["omega"] > 1.3
+
+
+def test_the_dds_run_with_a_healthy_mpc_has_no_transfer(tmp_path):
+    res = run(RunRequest("load-step-1pct", tmp_path / "sync", backend="dds", clock="sync", duration_s=3.0,
+                         plots=False))
+    fb = res.metrics["nodes"]["pid_governor"]["fallback"]
+    assert fb["transfers"] == 0 and fb["in_control_at_end"] == "mpc"
+    assert set(res.timeseries["setpoint_source"]) == {"mpc"}
+    assert not res.metrics["degraded"]["degraded"], res.metrics["degraded"]
+    assert Path(res.out / "metrics.json").exists()
