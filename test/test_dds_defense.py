@@ -99,22 +99,47 @@ def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(
     assert v["applied"]["g_ref_rate_per_s"] == 0.0 and v["commanded"]["g_ref_rate_per_s"] < 1e-6, v
 
 
+class HandNode(NodeProcess):
+    """`vshp node NAME` started by the test with `--control stdin`: the test gives every node
+    one start time (GO), as a launcher does, but no launcher watches them."""
+
+    def __init__(self, name: str, tmp: Path, *args: str):
+        env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
+        self.name = name
+        self.report = tmp / f"{name}.json"
+        self.log = tmp / f"{name}.log"
+        self._log = open(self.log, "wb")  # noqa: SIM115 - open for the child's lifetime
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "vshp_ros.cli", "node", name, "--backend", "dds", "--report", str(self.report),
+             "--control", "stdin", *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log,
+            env=env, start_new_session=True)
+
+    def go(self, t0: float) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(f"GO {t0!r}\n".encode())
+        self.proc.stdin.flush()
+
+
 def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
-    """The issue's setup: every node started by hand (`vshp node`, realtime), the MPC killed.
-    (A launched run fails when a node dies: restarting it is the launchers' part.)"""
+    """Every node started by hand (`vshp node`, realtime, one start time), the MPC killed: the
+    others run on and the governor holds the unit. (A launched run fails when a node dies:
+    restarting it is the launchers' part, not in this test.)"""
     from vshp_ros.config import resolve
 
     duration = 18.0
     sc, _ = resolve("load-step-1pct")
     names = node_names(sc)
-    procs = {n: NodeProcess(n, tmp_path, "--scenario", "load-step-1pct", "--clock", "realtime",
-                            "--duration", str(duration), "--discovery-timeout", "60") for n in names}
+    procs = {n: HandNode(n, tmp_path, "--scenario", "load-step-1pct", "--clock", "realtime",
+                         "--duration", str(duration), "--discovery-timeout", "60") for n in names}
     try:
         for p in procs.values():
             p.wait_ready(120.0)
-        time.sleep(4.0)
+        t0 = time.time() + 0.5
+        for p in procs.values():
+            p.go(t0)
+        time.sleep(0.5 + 4.0)
         os.kill(procs["mpc_controller"].proc.pid, signal.SIGKILL)
-        killed = time.monotonic()
+        t_kill = time.time() - t0
         for n, p in procs.items():
             if n != "mpc_controller":
                 assert p.wait(120.0) == 0, p.log.read_text()[-2000:]
@@ -122,12 +147,16 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
     finally:
         for p in procs.values():
             p.stop()
-    assert time.monotonic() - killed > duration - 4.0 - 5.0  # the others ran on
     fb = reports["pid_governor"]["diagnostics"]["fallback"]
     assert _events(fb)[0][0] == "fallback" and fb["in_control_at_end"] == "fallback", fb
-    assert TIMEOUT_S < fb["events"][0]["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, fb
+    first = fb["events"][0]
+    assert TIMEOUT_S < first["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, fb
+    assert t_kill - 0.3 <= first["t"] <= t_kill + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3, (t_kill, fb)
+    assert fb["time_in_fallback_s"] >= duration - t_kill - 1.0
     plant = reports["plant_simulator"]["diagnostics"]
-    assert plant["extremes"]["omega"]["min"] >= 0.9 and plant["extremes"]["omega"]["max"] <= 1.1, plant["extremes"]
+    ex = plant["extremes"]
+    assert ex["p_g"]["min"] < 0.5  # the load step happened: P_g fell, following the VSG
+    assert ex["omega"]["min"] >= 0.9 and ex["omega"]["max"] <= 1.1, ex
     assert plant["inputs"][topics.VSG_COMMAND]["stale_steps"] == 0
     assert plant["inputs"][topics.SETPOINTS]["stale_steps"] == 0
     assert plant["protection_trip"] is None
