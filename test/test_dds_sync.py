@@ -69,11 +69,12 @@ def test_bag_holds_every_topic_with_the_expected_counts(runs):
             if port.qos != "latched":
                 expected[port.topic] = n // node.period_ticks + 1
     expected["/vshp/plant/events"] = 1  # the load step at t = 0 (the second is at 60 s)
+    expected["/vshp/governor/events"] = expected["/vshp/plant/protection"] = 0  # no transfer, no trip
     assert counts == expected
     decoded: dict[str, int] = {}
     for topic, msg in bag.read_messages(path):  # with the definitions the bag embeds
         decoded[topic] = decoded.get(topic, 0) + 1
         assert hasattr(msg, "header") or topic == "/clock"
-    assert decoded == expected
+    assert decoded == {t: n for t, n in expected.items() if n}  # (a topic without messages decodes to none)
     text = bag.info(path)
     assert "mcap" in text.lower()
