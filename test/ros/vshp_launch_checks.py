@@ -34,7 +34,7 @@ from vshp_ros.transport.rclpy_adapter.convert import ros_class
 from vshp_ros.transport.rclpy_adapter.node import qos_profile
 
 WAIT_S = 180.0
-NODES = ["plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "vsg_controller"]
+NODES = ["plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "pid_governor", "vsg_controller"]
 WATCHED = {
     topics.MEASUREMENT: m.PLANT_MEASUREMENT,
     topics.FREQUENCY: m.FREQUENCY_ESTIMATE,
@@ -44,7 +44,7 @@ WATCHED = {
 }
 #: every topic of an MPC run: the bag must hold each (events: the load step at t = 0)
 ALL_TOPICS = [topics.CLOCK, topics.STATE, topics.VOLTAGE, topics.EVENTS, topics.POWER_BALANCE,
-              topics.MPC_DIAGNOSTICS, *WATCHED]
+              topics.MPC_DIAGNOSTICS, topics.MPC_SETPOINTS, *WATCHED]
 
 
 def description(clock: str, duration: str, bag: Path) -> launch.LaunchDescription:
