@@ -109,27 +109,32 @@ def test_sync_stepping_equals_lockstep_in_any_arrival_order(scenario, seed):
 def test_owed_and_visible_ticks_follow_the_dataflow_order():
     scenario, cfg = resolve("load-step-1pct")
     graph = Schedule.from_nodes(create_nodes(cfg, scenario), TICK)
-    # the Kalman filter (20 ms) before the MPC (200 ms): setpoints come from the previous MPC step
+    # the Kalman filter (20 ms) before the local governor (20 ms, after the MPC), which applies
+    # the setpoints: they come from the governor's previous step
     assert owed(graph, "kalman_filter", topics.SETPOINTS, 0) is None
-    assert owed(graph, "kalman_filter", topics.SETPOINTS, 20) == 0
+    assert owed(graph, "kalman_filter", topics.SETPOINTS, 20) == 18
     assert owed(graph, "kalman_filter", topics.SETPOINTS, 22) == 20
+    # the governor after the MPC (200 ms): this tick's request, or the last one
+    assert owed(graph, "pid_governor", topics.MPC_SETPOINTS, 20) == 20
+    assert owed(graph, "pid_governor", topics.MPC_SETPOINTS, 38) == 20
     assert limit(graph, "kalman_filter", topics.SETPOINTS, 20) == 19
     # the MPC after the Kalman filter: this tick's estimate
     assert owed(graph, "mpc_controller", topics.KALMAN, 20) == 20
     assert limit(graph, "mpc_controller", topics.KALMAN, 20) == 20
     # the plant is owed last tick's commands
     assert owed(graph, "plant_simulator", topics.VSG_COMMAND, 7) == 6
-    assert owed(graph, "plant_simulator", topics.SETPOINTS, 7) == 0
+    assert owed(graph, "plant_simulator", topics.SETPOINTS, 7) == 6
     assert owed(graph, "plant_simulator", topics.SETPOINTS, 0) is None
     # sporadic topics are never owed, but are visible up to this tick
     assert owed(graph, "pll_estimator", topics.EVENTS, 5) is None
     assert limit(graph, "pll_estimator", topics.EVENTS, 5) == 5
-    assert final_ticks(graph, 130)[topics.SETPOINTS] == 120
+    assert final_ticks(graph, 130)[topics.SETPOINTS] == 130
+    assert final_ticks(graph, 130)[topics.MPC_SETPOINTS] == 120
     assert final_ticks(graph, 130)[topics.CLOCK] == 130
     assert topics.EVENTS not in final_ticks(graph, 130)
     assert (topics.EVENTS, m.GRID_EVENT, "latched") in graph.topics()
     assert [s.name for s in graph.consumers(topics.SETPOINTS)] == ["plant_simulator", "kalman_filter",
-                                                                   "vsg_controller"]
+                                                                   "mpc_controller", "vsg_controller"]
 
 
 def test_a_missing_input_times_out_and_is_counted():
@@ -162,9 +167,10 @@ def test_messages_of_later_ticks_wait_for_their_tick():
     ((k, _),) = vsg.poll()[:1]
     assert k == 0
     # tick 1 stepped too (its frequency is there, setpoints owed are tick 0's); tick 2 waits
+    # (for its frequency, and for the governor's setpoints of tick 2)
     assert vsg.next_tick == 2
     assert vsg.node.newest(topics.FREQUENCY).delta_f == 0.002
-    assert vsg.missing(2) == [topics.FREQUENCY]
+    assert vsg.missing(2) == [topics.FREQUENCY, topics.SETPOINTS]
 
 
 def test_realtime_stepper_uses_the_newest_messages():
