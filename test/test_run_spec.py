@@ -67,7 +67,7 @@ def test_planning_a_distributed_run_builds_no_node(tmp_path, monkeypatch):
     p = plan(RunRequest("load-step-1pct", tmp_path / "out", backend="dds", duration_s=1.0))
     assert p.nodes is None and p.spec.n_ticks == 100 and len(p.spec.run_id) == 12
     assert p.spec.node_names == ["plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller",
-                                 "vsg_controller"]
+                                 "pid_governor", "vsg_controller"]  # the local governor beside the MPC
     with pytest.raises(AssertionError, match="outside the process"):  # inproc builds them, here
         plan(RunRequest("load-step-1pct", tmp_path / "out2", duration_s=1.0))
 

@@ -353,7 +353,14 @@ class Config:
         return " and ".join(inside) or self.source
 
     def shared(self) -> SharedSettings:
-        return build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
+        from .models.steady_state import check_operating_point
+
+        shared = build(SharedSettings, self.sections.get(SHARED, {}), "", self.origin)
+        try:
+            check_operating_point(shared)
+        except SettingsError as err:
+            raise SettingsError(err.key, err.problem, self.origin(err.key)) from None
+        return shared
 
     def node(self, name: str, cls: type) -> Any:
         if name not in self.sections:

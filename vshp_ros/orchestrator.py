@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 from .config import Config, resolve
@@ -36,6 +37,7 @@ from .diskspace import (
     is_enospc,
 )
 from .errors import InputError, RunError
+from .health import degraded
 from .nodes.base import Node
 from .nodes.registry import entry
 from .results import ResultStream, Timeseries, dump_json, write_metrics
@@ -113,12 +115,25 @@ def hard_limits(cfg: Config, nodes: Iterable[Node | str]) -> dict[str, float]:
     limits = {"p_g_min": conv.p_min, "p_g_max": conv.p_max, "g_ref_min": float("-inf"),
               "g_ref_max": float("inf"), "g_ref_rate_max_per_s": float("inf"), "setpoint_period_s": tick_s(cfg)}
     shared = cfg.shared()
-    for node in nodes:
-        e = entry(node if isinstance(node, str) else node.name)
+    names = tuple(node if isinstance(node, str) else node.name for node in nodes)
+    for name in names:
+        e = entry(name)
         of = getattr(e.node_class(), "hard_limits_of", None)
         if of is not None:
-            limits.update(of(shared, cfg.node(e.name, e.settings_class())))
+            limits.update(of(shared, cfg.node(e.name, e.settings_class()), names))
     return limits
+
+
+def node_timing(spec: RunSpec) -> list[SimpleNamespace]:
+    """Each node's period and staleness limit (stale_after_periods x period_s, as every node
+    sets it), from the settings alone: what health.degraded needs, no node built."""
+    cfg = spec.config()
+    out = []
+    for name in spec.node_names:
+        own = cfg.node(name, entry(name).settings_class())
+        out.append(SimpleNamespace(name=name, period_s=own.period_s,
+                                   stale_after_s=own.stale_after_periods * own.period_s))
+    return out
 
 
 # -- the output folder -------------------------------------------------------------------------
@@ -372,6 +387,7 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
         metrics = stream.metrics()
         metrics.update(scenario=request.scenario, backend=request.backend, wall_time_s=wall,
                        real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
+        metrics["degraded"] = degraded(metrics, node_timing(spec))  # issue 14: the exit-code policy (health.py)
         write_metrics(metrics, partial / "metrics.json")
         if request.plots:
             from .plots import plot_run

@@ -10,9 +10,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from ..settings.plant import PlantSettings
+from ..settings.base import SettingsError
+from ..settings.plant import PlantSettings, SharedSettings
 from . import hydraulics as hyd
 from .hydraulics import power_slopes
+from .optimal_speed import optimal_speed
 from .turbine import mechanical_power
 
 #: the bracketing search for q covers the flows at which friction, (f_p1 + f_p2) q^2, leaves at
@@ -130,3 +132,24 @@ def hydraulic_steady_state(p_m: float, omega: float, p: PlantSettings,
         raise ValueError(f"no stationary hydraulic point for P_m = {p_m:.4g} at omega = {omega:.4g}")
     q = brentq(residual, lo, lo + step, xtol=BRENTQ_TOL, rtol=BRENTQ_TOL)
     return _point(q, omega, p_m, p)
+
+
+def check_operating_point(shared: SharedSettings) -> None:
+    """The run starts at P_g0 and omega*(P_g0), eq. (8): that point must be stationary
+    (eqs. (1)-(3)) with a guide vane opening inside the servo's end stops. SettingsError
+    naming the key (relative to the shared section)."""
+    p = shared.plant
+    omega = optimal_speed(p.rating.p_g0, p.optimal_speed)
+    if not 0.7 <= omega <= 1.3:
+        raise SettingsError("plant.optimal_speed", f"omega*(P_g0 = {p.rating.p_g0}) = {omega:.4g}: outside "
+                            "a variable speed unit's span 0.7-1.3 pu (knots and slopes of eq. (8))")
+    try:
+        g = hydraulic_steady_state(p.rating.p_g0, omega, p).g
+    except ValueError:
+        raise SettingsError("plant.optimal_speed", f"no stationary hydraulic point at P_g0 = {p.rating.p_g0} "
+                            f"and omega*(P_g0) = {omega:.4g}: the turbine cannot give that power at that "
+                            "speed (eq. (3), eq. (8))") from None
+    if not p.servo.g_ref_min <= g <= p.servo.g_ref_max:
+        raise SettingsError("plant.optimal_speed", f"the initial point P_g0 = {p.rating.p_g0} at omega* = "
+                            f"{omega:.4g} needs g = {g:.4g}, outside the servo's end stops "
+                            f"[{p.servo.g_ref_min}, {p.servo.g_ref_max}]")

@@ -50,6 +50,11 @@ KALMAN = f"{NS}/kalman/estimate"
 SETPOINTS = f"{NS}/setpoints"
 MPC_DIAGNOSTICS = f"{NS}/mpc/diagnostics"
 VSG_COMMAND = f"{NS}/vsg/command"
+# defense in depth (issue 14): the MPC's request (the governor applies it on SETPOINTS), the
+# governor's transfers and the protection's trips (ControlEvent)
+MPC_SETPOINTS = f"{NS}/mpc/setpoints"
+GOVERNOR_EVENTS = f"{NS}/governor/events"
+PROTECTION = f"{NS}/plant/protection"
 
 #: why an input message was not used (counted per topic and reason in metrics.json)
 REJECT_REASONS = ("invalid", "foreign", "future", "stale", "out_of_order")
@@ -177,11 +182,11 @@ class Node:
         self.clock = "lockstep"
 
     @classmethod
-    def declared_ports(cls, settings: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
-        """(inputs, outputs) a node of this class with its own `settings` has, known without
-        building it: what the run's schedule is made of (transport/spec.py). The class
-        attributes by default; a node whose ports depend on its settings overrides this (and
-        then sets the same ports on the instance)."""
+    def declared_ports(cls, settings: Any = None, scenario: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
+        """(inputs, outputs) a node of this class with its own `settings`, in a run of
+        `scenario`, has, known without building it: what the run's schedule is made of
+        (transport/spec.py). The class attributes by default; a node whose ports depend on its
+        settings or the scenario overrides this (and then sets the same ports on the instance)."""
         return cls.inputs, cls.outputs
 
     @property

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from .base import SettingsError, param
+from .protection import FallbackSettings
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,7 @@ class PidGovernorSettings:
     rate_max_per_s: float = param("guide vane reference rate limit, opening and closing alike", unit="pu/s",
                                   source="paper (0.04 per 0.2 s); bounds: at most full stroke in 0.1 s",
                                   lo=0, lo_open=True, hi=10)
+    fallback: FallbackSettings  # beside the MPC: when this governor takes control (control/fallback.py)
 
     def __post_init__(self) -> None:
         if self.g_ref_min >= self.g_ref_max:

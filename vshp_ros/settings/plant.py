@@ -239,29 +239,8 @@ class SharedSettings:
             raise SettingsError("tso.h_g_s", f"gives a grid inertia of {h:.4g} s on the VSHP base "
                                 f"(tso.h_g_s x tso.h_g_base_mva / plant.rating.s_v_mva); a grid has "
                                 f"{H_GRID_MIN_S}-{H_GRID_MAX_S:.0f} s")
-        self._check_operating_point()
-
-    def _check_operating_point(self) -> None:
-        """The run starts at P_g0 and omega*(P_g0), eq. (8): that point must be stationary
-        (eqs. (1)-(3)) with a guide vane opening inside the servo's end stops."""
-        from ..models.optimal_speed import optimal_speed  # models import settings: import late
-        from ..models.steady_state import hydraulic_steady_state
-
-        p = self.plant
-        omega = optimal_speed(p.rating.p_g0, p.optimal_speed)
-        if not 0.7 <= omega <= 1.3:
-            raise SettingsError("plant.optimal_speed", f"omega*(P_g0 = {p.rating.p_g0}) = {omega:.4g}: outside "
-                                "a variable speed unit's span 0.7-1.3 pu (knots and slopes of eq. (8))")
-        try:
-            g = hydraulic_steady_state(p.rating.p_g0, omega, p).g
-        except ValueError:
-            raise SettingsError("plant.optimal_speed", f"no stationary hydraulic point at P_g0 = {p.rating.p_g0} "
-                                f"and omega*(P_g0) = {omega:.4g}: the turbine cannot give that power at that "
-                                "speed (eq. (3), eq. (8))") from None
-        if not p.servo.g_ref_min <= g <= p.servo.g_ref_max:
-            raise SettingsError("plant.optimal_speed", f"the initial point P_g0 = {p.rating.p_g0} at omega* = "
-                                f"{omega:.4g} needs g = {g:.4g}, outside the servo's end stops "
-                                f"[{p.servo.g_ref_min}, {p.servo.g_ref_max}]")
+        # the initial operating point (eq. (8), eqs. (1)-(3)) needs the models, which import these
+        # settings: models/steady_state.check_operating_point, called by config.Config.shared
 
     @property
     def h_grid_v(self) -> float:

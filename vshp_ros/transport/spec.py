@@ -53,7 +53,7 @@ def schedule_of(cfg: Any, scenario: Any, tick_s: float, run_id: str = "", namesp
     for i, name in enumerate(node_names(scenario)):
         e = entry(name)
         own = cfg.node(name, e.settings_class())
-        inputs, outputs = e.node_class().declared_ports(own)
+        inputs, outputs = e.node_class().declared_ports(own, scenario)
         specs.append(NodeSpec(name, i, period_ticks(own.period_s, tick_s),
                               tuple((p.topic, p.msg_type, p.qos) for p in inputs),
                               tuple((p.topic, p.msg_type, p.qos) for p in outputs)))
