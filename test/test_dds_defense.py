@@ -9,13 +9,12 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from test_dds_support import REPO, Background, NodeProcess, dds_env, dds_environment, wait_for, wait_until
+from test_dds_support import REPO, Background, NodeProcess, dds_env, dds_environment, start_run, wait_for, wait_until
 
 from vshp_ros import messages as m
 from vshp_ros.nodes import base as topics
@@ -35,27 +34,13 @@ def _env():
         yield env
 
 
-def _start(request: RunRequest) -> tuple[threading.Thread, dict]:
-    result: dict = {}
-
-    def orchestrate() -> None:
-        try:
-            result["run"] = run(request)
-        except BaseException as err:
-            result["error"] = err
-
-    thread = threading.Thread(target=orchestrate)
-    thread.start()
-    return thread, result
-
-
 def _events(fallback: dict) -> list[tuple[str, str]]:
     return [(e["to"], e["reason"]) for e in fallback["events"]]
 
 
 def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(tmp_path):
     out = tmp_path / "stop"
-    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=24.0,
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=24.0,
                                        plots=False))
     logs = out.with_name(out.name + ".partial") / "logs"
     pids = wait_for(logs / "pids.json")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_dds_support import Background, dds_environment
+from test_dds_support import Background, dds_environment, start_run
 
 from vshp_ros.nodes import base as topics
 from vshp_ros.orchestrator import RunRequest, run
@@ -28,20 +28,6 @@ PROBE = "vshp_ros.transport.dds.probe"
 def _env():
     with dds_environment() as env:
         yield env
-
-
-def _start(request: RunRequest) -> tuple[threading.Thread, dict]:
-    result: dict = {}
-
-    def orchestrate() -> None:
-        try:
-            result["run"] = run(request)
-        except BaseException as err:
-            result["error"] = err
-
-    thread = threading.Thread(target=orchestrate)
-    thread.start()
-    return thread, result
 
 
 def _wait_running(out: Path, timeout_s: float = 120.0) -> dict[str, int]:
@@ -80,7 +66,7 @@ def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):
     an OverflowError in turbine.flow_rate): the plant catches up the gap in bounded steps,
     says so, and the run completes with finite values and the plant's limits kept."""
     out = tmp_path / "stall"
-    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
                                        plots=False))
     plant_pid = _wait_running(out)["plant_simulator"]
     time.sleep(3.0)
@@ -119,7 +105,7 @@ def foreign_setpoints(count: int, run_id: str) -> int:
 
 def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tmp_path):
     out = tmp_path / "foreign"
-    thread, result = _start(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=10.0,
                                        plots=False))
     try:
         _wait_running(out)

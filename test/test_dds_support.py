@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -198,3 +199,21 @@ def wait_until(cond, timeout_s: float = 90.0, what: str = "condition") -> None:
         if time.monotonic() > deadline:
             raise AssertionError(f"{what} not reached within {timeout_s} s")
         time.sleep(0.05)
+
+
+def start_run(request: Any) -> tuple[threading.Thread, dict]:
+    """orchestrator.run(request) in a thread (for a test that injects a fault meanwhile): the
+    thread and a dict that gets "run" (the RunResult) or "error" (what it raised)."""
+    from vshp_ros.orchestrator import run
+
+    result: dict = {}
+
+    def orchestrate() -> None:
+        try:
+            result["run"] = run(request)
+        except BaseException as err:
+            result["error"] = err
+
+    thread = threading.Thread(target=orchestrate)
+    thread.start()
+    return thread, result
