@@ -146,6 +146,17 @@ def test_metadata_that_is_garbage_is_one_line(good, tmp_path):
     assert len(err.strip().splitlines()) == 1 and "metadata.yaml" in err, err
 
 
+def test_metadata_that_is_an_alias_bomb_is_refused_at_once(good, tmp_path):
+    """A 1 KB metadata.yaml whose aliases would expand to billions of nodes (issue 17's bomb)."""
+    path = damaged_copy(good[0], tmp_path / "bag", lambda d: d)
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 9)}]" for i in range(1, 10)]
+    (path / "metadata.yaml").write_text("\n".join(lines) + "\nrosbag2_bagfile_information: *a9\n")
+    rc, out, err, wall = cli("bag-info", str(path))
+    assert rc == 2 and not out and wall < 10
+    assert len(err.strip().splitlines()) == 1 and "metadata.yaml" in err and "alias" in err, err
+
+
 @pytest.mark.parametrize("closed", [True, False], ids=["closed", "unclosed"])
 def test_random_damage_always_ends_with_a_result_or_a_bag_error(tmp_path, closed):
     """90 damaged copies each (bit flips, truncations, spliced noise): info, recover and

@@ -34,6 +34,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 from . import messages as m
+from .config import load_yaml
 from .diskspace import device_of
 
 VERSION = 9
@@ -373,7 +374,7 @@ def _metadata(path: Path) -> dict[str, Any]:
     try:
         if file.stat().st_size > MAX_METADATA_BYTES:
             raise BagError(f"{file}: {file.stat().st_size} bytes, larger than a bag's metadata can be")
-        data = yaml.safe_load(file.read_text(errors="replace"))
+        data = load_yaml(file.read_text(errors="replace"))  # the package's YAML limits: no aliases, depth
         meta = data["rosbag2_bagfile_information"]
         files = meta["relative_file_paths"]
         if not isinstance(meta, dict) or not isinstance(files, list) or not all(isinstance(f, str) for f in files):
@@ -785,7 +786,7 @@ class _Scanner:
 def _qos_name(offered: str) -> QosLike:
     """The project profile of an offered_qos_profiles YAML (data if it cannot tell)."""
     try:
-        q = (yaml.safe_load(offered) or [{}])[0]
+        q = (load_yaml(offered) or [{}])[0]
     except yaml.YAMLError:
         return "data"
     rel, dur = str(q.get("reliability", "")), str(q.get("durability", ""))
