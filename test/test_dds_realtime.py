@@ -12,6 +12,7 @@ import signal
 import threading
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from test_dds_support import Background, dds_environment, start_run
 
 from vshp_ros.nodes import base as topics
 from vshp_ros.orchestrator import RunRequest, run
+from vshp_ros.results import Timeseries
 from vshp_ros.tracking import compare
 
 PROBE = "vshp_ros.transport.dds.probe"
@@ -112,8 +114,16 @@ def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tm
         run_id = json.loads((out.with_name(out.name + ".partial") / "schedule.json").read_text())["run_id"]
         sent = Background(f"{__name__}.foreign_setpoints", 250, run_id).result(timeout_s=120.0)
     finally:
-        res = _finish(thread, result)
+        thread.join(240.0)
+    assert not thread.is_alive(), "the run did not end"
     assert sent == 250
+    # g* = 1.3 with P_g* = 1 speeds the rotor up past the overspeed relay (issue 14): the unit trips
+    # and the run fails, with the whole run's metrics kept
+    err = result.get("error")
+    assert err is not None and "protection trip: overspeed" in str(err), err
+    partial = out.with_name(out.name + ".partial")
+    metrics = json.loads((partial / "metrics.json").read_text())
+    res = SimpleNamespace(metrics=metrics, timeseries=Timeseries.read_csv(partial / "timeseries.csv"))
     v = res.metrics["violations"]
     # what was commanded on /vshp/setpoints broke the limits (and only the plant's guard stands
     # between that and the actuators) ...
@@ -125,7 +135,7 @@ def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tm
     ts = res.timeseries
     assert np.max(ts["g_ref"]) <= 1.3 and np.max(ts["p_g_ref"]) <= 1.0
     # (the guard keeps the actuators in their limits, not the physics: g* = 1.3 with P_g* = 1
-    # from a rogue writer still speeds the rotor up; stopping that writer is the nodes' job)
+    # from a rogue writer still speeds the rotor up, until the overspeed relay trips the unit)
     assert all(math.isfinite(x) for x in ts["omega"])
     plant = res.metrics["nodes"]["plant_simulator"]
     assert plant["servo_range_limited"] > 0 and plant["servo_rate_limited"] > 0

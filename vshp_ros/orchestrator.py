@@ -38,6 +38,7 @@ from .diskspace import (
 )
 from .errors import InputError, RunError
 from .health import degraded
+from .models.protection import ProtectionTrip, Trip
 from .nodes.base import Node
 from .nodes.registry import entry
 from .results import ResultStream, Timeseries, dump_json, write_metrics
@@ -324,11 +325,14 @@ def _write_failure(partial: Path, err: BaseException, stream: ResultStream,
         atomic_write_text(kept, dump_json(note))
     if not isinstance(err, RunError | KeyboardInterrupt) and not disk_full:
         note["traceback"] = traceback.format_exception(err)
-    try:
-        write_metrics(stream.metrics(), partial / "metrics.json")
-        note["metrics"] = "metrics.json (up to the failure)"
-    except Exception:  # nothing recorded yet, or no room: failure.json alone
-        note["metrics"] = None
+    if isinstance(err, ProtectionTrip) and (partial / "metrics.json").exists():
+        note["metrics"] = "metrics.json (the whole run: the unit tripped in its last seconds)"
+    else:
+        try:
+            write_metrics(stream.metrics(), partial / "metrics.json")
+            note["metrics"] = "metrics.json (up to the failure)"
+        except Exception:  # nothing recorded yet, or no room: failure.json alone
+            note["metrics"] = None
     note.update(getattr(err, "failure", None) or {})  # the launcher's account (bag closed?) wins
     if disk_full:
         note["message"] = message
@@ -389,6 +393,9 @@ def _execute_locked(p: RunPlan, progress: Progress | None) -> RunResult:
                        real_time_factor=p.duration_s / wall if wall > 0 else None, **extra)
         metrics["degraded"] = degraded(metrics, node_timing(spec))  # issue 14: the exit-code policy (health.py)
         write_metrics(metrics, partial / "metrics.json")
+        tripped = (metrics.get("nodes", {}).get("plant_simulator") or {}).get("protection_trip")
+        if tripped:  # the run ended before record_after_trip_s: a trip is a trip all the same
+            raise ProtectionTrip(Trip(**tripped), spec.duration_s, " (the end of the run)")
         if request.plots:
             from .plots import plot_run
 

@@ -189,8 +189,10 @@ class PlantSimulator(Node):
         emergency closure down to the closed end stop."""
         if self.trip is None:
             return self.servo.apply(t, self.g_ref_wanted)
-        return closing_reference(self._g_at_trip, t - self.trip.t, self.protection.emergency_closing_rate_per_s,
-                                 self.shared.plant.servo.g_ref_min)
+        # the closure is the same servomotor: its guard (end stops, rate window) holds across the trip
+        return self.servo.apply(t, closing_reference(self._g_at_trip, t - self.trip.t,
+                                                     self.protection.emergency_closing_rate_per_s,
+                                                     self.shared.plant.servo.g_ref_min))
 
     def _protect(self, t: float) -> None:
         """Protection at the state just reached at t: a non-physical state stops the run; a relay
