@@ -73,9 +73,11 @@ def test_an_rclpy_node_rejects_what_the_dds_nodes_reject(vsg):
     # undecodable bytes: rejected as invalid, never a crash
     send(topics.FREQUENCY, 0.0, raw=b"\x00\x01\x00\x00not a message")
     assert _spin_until(executor, lambda: stats.by_reason.get("future") == 1 and stats.by_reason.get("invalid") == 1)
-    # step the node to tick 99: setpoints of the MPC's due ticks, the frequency of every tick
+    # step the node to tick 99: setpoints of their producer's due ticks (the local governor's,
+    # every 20 ms, beside the MPC), the frequency of every tick
+    period = max(p.period_ticks for p in node.schedule.producers(topics.SETPOINTS))
     for k in range(100):
-        if k % 20 == 0:
+        if k % period == 0:
             send(topics.SETPOINTS, k * TICK, p_g_ref=0.8, g_ref=0.8)
         send(topics.FREQUENCY, k * TICK)
         assert _spin_until(executor, lambda k=k: node.stepper.next_tick is not None and node.stepper.next_tick > k)
