@@ -229,9 +229,11 @@ def test_ros2_tools_in_the_recorders_and_operators_enclaves(tmp_path, keystore):
 
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
-    produced = {t for n in _schedule().nodes for t, _, _ in n.outputs}
+    outputs = {(t, qos) for n in _schedule().nodes for t, _, qos in n.outputs}
+    produced = {t for t, _ in outputs}
     assert produced <= set(counts), produced - set(counts)
-    assert all(counts[t] > 0 for t in produced), counts
+    # every regular topic holds messages; event topics (latched: transfers, trips) are in the bag
+    assert all(counts[t] > 0 for t, qos in outputs if qos != "latched"), counts
 
 
 def test_a_keystore_of_another_domain_is_exit_2_before_anything_starts(tmp_path, keystore):
