@@ -430,9 +430,26 @@ def info(path: Path | str) -> str:
             lines.append(f"{label}Topic: {c.topic:{width}s} | Type: {c.msgtype:{twidth}s} | "
                          f"Count: {c.msgcount:6d} | Serialization Format: {c.ext.serialization_format} | "
                          f"QoS: {qos}")
+        lines += _diagnostics_lines(path, conns)
         return "\n".join(lines)
     finally:
         reader.close()
+
+
+def diagnostics_summary(path: Path | str) -> dict[str, dict[str, Any]]:
+    """The bag's /diagnostics, per status (transport/diagnostics.summarize); {} if none."""
+    from .transport.diagnostics import TOPIC, summarize
+
+    return summarize(msg for _, msg in read_messages(path, [TOPIC]))
+
+
+def _diagnostics_lines(path: Path, conns: Sequence[Any]) -> list[str]:
+    from .transport.diagnostics import TOPIC, summary_lines
+
+    if not any(c.topic == TOPIC and c.msgcount for c in conns):
+        return []
+    body = summary_lines(diagnostics_summary(path))
+    return [("Diagnostics:       " if i == 0 else " " * 19) + line for i, line in enumerate(body)]
 
 
 def custom_data(path: Path | str) -> dict[str, str]:

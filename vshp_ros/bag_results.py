@@ -124,6 +124,13 @@ def results_from_bag(bag: Path, out: Path, scenario: str | None = None, override
         metrics = stream.metrics()
         metrics.update(scenario=name, bag=str(bag), namespace=normalize_namespace(ns), parameters_from=origin,
                        messages={t: n for t, n in sorted(counts.items())})
+        if counts.get("/diagnostics"):  # every node's /diagnostics, per status (transport/diagnostics.py)
+            from .bag import diagnostics_summary
+
+            try:
+                metrics["diagnostics"] = diagnostics_summary(bag)
+            except BagError as err:
+                raise InputError(str(err)) from None
         os.replace(tmp_csv, out / "timeseries.csv")
     finally:
         tmp_csv.unlink(missing_ok=True)

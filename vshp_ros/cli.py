@@ -57,7 +57,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
                          plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace,
-                         secure=args.secure, keystore=Path(args.keystore) if args.keystore else None)
+                         secure=args.secure, keystore=Path(args.keystore) if args.keystore else None,
+                         rt_priority=args.rt_priority)
     planned = plan(request)  # every input checked; nothing written yet
     with ProgressBar(f"{args.scenario} ({args.backend})") if not args.quiet else _NoProgress() as progress:
         result = execute(planned, progress if not args.quiet else None)
@@ -120,6 +121,10 @@ def cmd_results(args: argparse.Namespace) -> int:
     late = sum(metrics.get("late_messages", {}).values())
     print(f"{args.bag}: {metrics['duration_s']:.2f} s, {metrics['ticks']} ticks "
           f"(parameters from {metrics['parameters_from']})" + (f"; {late} late messages left out" if late else ""))
+    if metrics.get("diagnostics"):
+        from .transport.diagnostics import summary_lines
+
+        print("/diagnostics:\n" + "\n".join("  " + line for line in summary_lines(metrics["diagnostics"])))
     print(f"outputs in {out}/ (timeseries.csv, metrics.json{'' if args.no_plots else ', plots/'})")
     return EXIT_OK
 
@@ -170,6 +175,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--keystore", metavar="DIR",
                    help="with --secure: the SROS2 keystore, created if missing (default: one per user and "
                         "ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)")
+    r.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="dds/rclpy: every node process at SCHED_FIFO priority N with mlockall "
+                        "(exit 2 if the OS refuses; default 0: off)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

@@ -11,6 +11,7 @@ happened.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import shutil
@@ -273,6 +274,17 @@ def _remove_created(out: Path, existed: Path) -> None:
 
 
 # -- the run -----------------------------------------------------------------------------------
+def _with_rt_priority(spec: Any, n: int, distributed: bool) -> Any:
+    """The spec with every node process at SCHED_FIFO n, once a child process showed the OS
+    allows it (else the one-line refusal, exit 2)."""
+    from .transport.realtime import probe_rt_priority
+
+    if not distributed:
+        raise InputError(f"--rt-priority {n}: for the distributed backends (dds, rclpy), whose nodes are processes")
+    probe_rt_priority(n)
+    return dataclasses.replace(spec, rt_priority=n)
+
+
 def plan(request: RunRequest) -> RunPlan:
     """Every check that needs no output: flags, parameters, scenario, --out, and the backend's
     own (InputError naming the flag, key or file), then the run spec, resolved once
@@ -285,6 +297,8 @@ def plan(request: RunRequest) -> RunPlan:
     spec = build_spec(request.scenario, scenario, cfg, duration_s=request.duration_s, clock=request.clock,
                       rtf=request.realtime_factor, run_id=new_run_id() if backend.distributed else "",
                       namespace=request.namespace, backend=backend.name)
+    if request.rt_priority:
+        spec = _with_rt_priority(spec, request.rt_priority, backend.distributed)
     nodes = None if backend.distributed else spec.create_nodes()  # builds and validates every node
     backend.check(request)
     check_out(request.out, request.overwrite)

@@ -24,6 +24,8 @@ from .plant_simulator import period_ticks
 from .plausibility import plausible
 
 NAME = "mpc_controller"
+#: a slack above this (in its constraint's unit) counts as a relaxed soft constraint (diagnostics)
+SLACK_USED = 1e-6
 
 
 def _finite(x: float) -> float:
@@ -54,6 +56,9 @@ class MpcControllerNode(Node):
         self.controller.deadlines = False  # until set_clock says realtime
         self.waiting_steps = 0
         self.resynced_steps = 0  # steps whose applied setpoint was not this MPC's last request
+        self.slack_steps = 0  # steps whose plan relaxed a soft constraint (a slack above SLACK_USED)
+        self.slack_max = 0.0
+        self.last_status = ""
         self._t_last: float | None = None
 
     def set_clock(self, clock: str) -> None:
@@ -82,6 +87,11 @@ class MpcControllerNode(Node):
             out = ctl.step(MpcInputs(delta_f=fr.delta_f, rocof=fr.rocof, g=kf.g, q=kf.q, q_hr=kf.q_hr, h_st=kf.h_st,
                                      omega=meas.omega, p_g=meas.p_g, p_pb=pb.p_pb, h_grid=pb.h_grid))
         self._t_last = t
+        self.last_status = out.status
+        slack = max(out.slacks.values(), default=0.0)
+        if slack > SLACK_USED:
+            self.slack_steps += 1
+            self.slack_max = max(self.slack_max, slack)
         return {MPC_SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
                 MPC_DIAGNOSTICS: self._diagnostics_msg(t, out)}
 
@@ -110,7 +120,8 @@ class MpcControllerNode(Node):
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
-        out.update(self.controller.diagnostics(), waiting_steps=self.waiting_steps, resynced_steps=self.resynced_steps)
+        out.update(self.controller.diagnostics(), waiting_steps=self.waiting_steps, resynced_steps=self.resynced_steps,
+                   slack_steps=self.slack_steps, slack_max=self.slack_max, last_status=self.last_status)
         return out
 
 

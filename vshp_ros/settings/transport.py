@@ -22,3 +22,6 @@ class DdsTransportSettings:
     recorder_flush_s: float = param("the recorder closes an MCAP chunk and flushes bag.mcap at least this "
                                     "often: at most this much is lost if it is killed", unit="s",
                                     lo=0, lo_open=True, hi=60)
+    realtime_gc: str = param("realtime clock: idle = start-up objects frozen, garbage collected only between "
+                             "steps; auto = Python's own collector (may pause a step)", choices=("idle", "auto"),
+                             default="idle")

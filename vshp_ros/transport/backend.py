@@ -55,6 +55,7 @@ class RunRequest:
     namespace: str | None = None  # distributed runs: topics under /NS/... instead of /vshp/...
     secure: bool = False  # rclpy: SROS2, every process in its enclave, Enforce (rclpy_adapter/security.py)
     keystore: Path | None = None  # with secure: the keystore (default: security.default_keystore)
+    rt_priority: int = 0  # distributed runs: SCHED_FIFO priority and mlockall of every node (0: off)
 
 
 @dataclass

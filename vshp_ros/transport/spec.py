@@ -81,6 +81,7 @@ class RunSpec:
     rtf: float
     schedule: Schedule  # with the run id and namespace
     backend: str = ""
+    rt_priority: int = 0  # SCHED_FIFO priority of every node process (0: off; transport/realtime.py)
 
     @property
     def run_id(self) -> str:
@@ -133,7 +134,8 @@ class RunSpec:
                 "duration_s": self.duration_s, "tick_s": self.tick_s, "n_ticks": self.n_ticks,
                 "clock": self.clock, "rtf": self.rtf, "backend": self.backend,
                 "run_id": self.run_id, "namespace": self.namespace,
-                "schedule": self.schedule.to_dict(), "sections": self.sections, "origins": self.origins}
+                "schedule": self.schedule.to_dict(), "sections": self.sections, "origins": self.origins,
+                "rt_priority": self.rt_priority}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> RunSpec:
@@ -142,7 +144,7 @@ class RunSpec:
         return cls(str(data["scenario_name"]), dict(data["scenario"]), dict(data["sections"]),
                    dict(data["origins"]), float(data["duration_s"]), float(data["tick_s"]), int(data["n_ticks"]),
                    str(data["clock"]), float(data["rtf"]), Schedule.from_dict(data["schedule"]),
-                   str(data.get("backend", "")))
+                   str(data.get("backend", "")), int(data.get("rt_priority", 0)))
 
     def write(self, path: Path) -> Path:
         path = Path(path)

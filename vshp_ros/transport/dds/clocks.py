@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 
+from ..realtime import involuntary_switches, miss_cause
 from .runner import NodeRunner
 
 
@@ -35,11 +36,14 @@ def run_sync(r: NodeRunner, n_ticks: int) -> bool:
             return False
         r.deliver(k)
         r.step(k)
+        r.idle(None)  # /diagnostics once a second of wall time
     return True
 
 
 def _wait_until(r: NodeRunner, when: float) -> None:
-    """Take inputs as they come until monotonic time `when`."""
+    """Take inputs as they come until monotonic time `when` (first, if there is time:
+    garbage collection and /diagnostics, NodeRunner.idle)."""
+    r.idle(when)
     while not r.stopping:
         left = when - time.monotonic()
         if left <= 0:
@@ -90,14 +94,18 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
         if r.stopping:
             return False
         start = time.monotonic()
+        gc_ms, switches = r.gc_ms(), involuntary_switches()
         r.lateness_ms.append((start - due) * 1e3)
         r.deliver(None)
         r.step(k)
         end = time.monotonic()
         if end > due + period * tick_wall:
             r.missed_deadlines += 1
+            cause = miss_cause((start - due) * 1e3, r.gc_ms() - gc_ms, involuntary_switches() > switches,
+                               period * tick_wall * 1e3)
+            r.miss_causes[cause] = r.miss_causes.get(cause, 0) + 1
             if len(r.missed_at) < 50:
-                r.missed_at.append((k, round((end - due) * 1e3, 3)))
+                r.missed_at.append((k, round((end - due) * 1e3, 3), cause))
         nxt = k + period
         now_k = math.floor((end - t0) / tick_wall)
         if now_k > nxt:  # too late for one or more due ticks: skip to the current one

@@ -275,6 +275,9 @@ def _metrics(children: list[ChildProcess], recorder: ChildProcess | None, schedu
             entry["missed_deadlines"] = r["realtime"]["missed_deadlines"]
             entry["skipped_ticks"] = r["realtime"]["skipped_ticks"]
             entry["start_lateness_ms"] = r["realtime"]["start_lateness_ms"]
+            entry["miss_causes"] = r["realtime"].get("miss_causes", {})  # transport/realtime.MISS_CAUSES
+        if "gc" in r:
+            entry["gc"] = r["gc"]
         nodes[name] = entry
     # publish->receive latency per topic and consumer (DDS source timestamp to take)
     latency: dict[str, Any] = {}

@@ -81,6 +81,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run-id", metavar="ID",
                    help="accept inputs only from writers of this run (default: the schedule's run id; "
                         "a schedule built here has '')")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="SCHED_FIFO priority N and mlockall for this process (exit 2 if the OS refuses; "
+                        "default: the run spec's, else 0: off)")
     p.add_argument("--progress", action="store_true", help="print VSHP_PROGRESS lines (the plant always does)")
     p.add_argument("--log-level", default="INFO")
     return p
@@ -212,6 +215,9 @@ def run_dds(args: argparse.Namespace) -> int:
 
         check_writable_file(Path(args.report), "--report")
     node, spec, transport = _build(args)
+    from ..realtime import GcPolicy, apply_rt_priority
+
+    apply_rt_priority(spec.rt_priority if args.rt_priority is None else args.rt_priority)  # before DDS threads
     schedule, n_ticks, clock = spec.schedule, spec.n_ticks, spec.clock
     sync_timeout = args.sync_timeout if args.sync_timeout is not None else transport.sync_timeout_s
     if not sync_timeout > 0:
@@ -221,6 +227,8 @@ def run_dds(args: argparse.Namespace) -> int:
                         sync_timeout_s=sync_timeout, max_sync_timeouts=max_timeouts)
     runner.on_warning = lambda text: _status("VSHP_WARN " + text)
     runner.common_start = args.control == "stdin"  # the launcher's GO gives every node one t0
+    if clock == "realtime":
+        runner.gc = GcPolicy(transport.realtime_gc)
     report: dict[str, Any] = {}
     status = EXIT_OK
 
@@ -235,7 +243,10 @@ def run_dds(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     try:
         runner.setup()
-        gc.freeze()  # start-up objects (numpy, scipy, rosbags) out of the collector's way: no long pauses
+        if runner.gc is not None:  # realtime: start-up objects frozen, collections only between steps
+            runner.gc.start()
+        else:
+            gc.freeze()  # start-up objects (numpy, scipy, rosbags) out of the collector's way: no long pauses
         short = runner.wait_discovery(args.discovery_timeout)
         if short:
             log.warning("%s: starting without all peers after %.0f s: %s", node.name,

@@ -33,12 +33,16 @@ from pathlib import Path
 from typing import Any
 
 from ...bag import BagWriter, stamp_from_cdr
+from ..diagnostics import QOS as DIAGNOSTICS_QOS
+from ..diagnostics import TOPIC as DIAGNOSTICS_TOPIC
+from ..diagnostics import TYPE as DIAGNOSTICS_TYPE
 from ..schedule import Schedule, trusted_run
 from .node_main import _status
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
 
 NAME = "vshp_recorder"
+DIAGNOSTICS = (DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE, DIAGNOSTICS_QOS)
 #: a stamp this far (simulated seconds) ahead of the newest one recorded is not the run's
 RECORDER_LEAD_S = 10.0
 log = logging.getLogger("vshp_ros.recorder")
@@ -51,7 +55,7 @@ class BagRecorder:
         self.schedule = schedule
         ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
         self.participant = participant or RosParticipant(NAME, ns, run_id=schedule.run_id)
-        self.topics = schedule.topics()
+        self.topics = [*schedule.topics(), DIAGNOSTICS]  # the run's topics and every node's /diagnostics
         wire = schedule.wire
         # sync: every writer of the run is reliable (/clock too), so the recorder is lossless
         reliable = True if clock == "sync" else None

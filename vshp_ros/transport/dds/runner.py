@@ -23,7 +23,9 @@ from cyclonedds.core import GuardCondition
 from ... import messages as m
 from ...nodes.base import Node, Port
 from ...stats import Samples, summary
+from .. import diagnostics
 from ..binding import STAMP_TOL_NS, Inbox, Inputs, RealtimeClock, make_clock
+from ..realtime import GcPolicy
 from ..schedule import Schedule
 from ..timeouts import SYNC_INPUT_TIMEOUT_S
 from .participant import RawReader, RawWriter, RosParticipant
@@ -32,6 +34,8 @@ log = logging.getLogger("vshp_ros.dds")
 
 #: reader history in sync mode: the barrier must not lose a sample while the node steps
 SYNC_READER_DEPTH = 1000
+#: realtime: /diagnostics goes out in idle time only, when the next step is this far away
+DIAGNOSTICS_MIN_IDLE_S = 0.003
 
 __all__ = ["STAMP_TOL_NS", "NodeRunner", "SyncTimeoutsExceeded"]
 
@@ -109,7 +113,13 @@ class NodeRunner:
         self.wakeups = 0  # sync: waitset wake-ups (or timeouts) inside the barrier
         self.missed_deadlines = 0
         self.skipped_ticks = 0
-        self.missed_at: list[tuple[int, float]] = []  # (tick, ms from due to end of step), the first 50
+        self.missed_at: list[tuple[int, float, str]] = []  # (tick, ms from due to end of step, cause), first 50
+        self.miss_causes: dict[str, int] = {}  # realtime.MISS_CAUSES -> missed deadlines
+        self.gc: GcPolicy | None = None  # the process's collector policy (node_main sets it)
+        self.diagnostics = diagnostics.Reporter(node.name)  # /diagnostics, about 1 Hz (wall clock)
+        self._diag_due = diagnostics.Periodic()
+        self._diag_writer: RawWriter | None = None
+        self.diagnostics_sent = 0
         self.lateness_ms = Samples()
         self.on_step: Callable[[int], None] | None = None
         self._armed: set[int] = set()  # id() of the inputs whose reader is attached to the waitset (sync)
@@ -160,6 +170,7 @@ class NodeRunner:
         by_inbox = {id(ch.inbox): ch for ch in self.inputs}
         self._drain_order = [by_inbox[id(ib)] for ib in self.core.take_order]
         self._set_wake_keys()
+        self._diag_writer = self.participant.writer(diagnostics.TOPIC, diagnostics.TYPE, diagnostics.QOS)
         self.participant.announce()
         self._warm_up()
 
@@ -177,6 +188,7 @@ class NodeRunner:
         for port in (*self.node.inputs, *self.node.outputs):
             msg = m.clock(0.0) if port.msg_type == m.CLOCK else m.make(port.msg_type, 0.0)
             m.stamp_ns(m.deserialize(m.serialize(msg), port.msg_type))
+        m.serialize(self.diagnostics.message(0.0, self._diagnostics_report()))
 
     def expected_matches(self) -> dict[Any, int]:
         """Peers each endpoint must see before tick 0: every consumer (and the recorder) of
@@ -202,6 +214,39 @@ class NodeRunner:
             if not short or time.monotonic() >= deadline or self.stop_event.is_set():
                 return short
             time.sleep(0.01)
+
+    def gc_ms(self) -> float:
+        """Milliseconds spent in garbage collection so far (0 without a GcPolicy)."""
+        return 0.0 if self.gc is None else self.gc.total_ms
+
+    # -- idle time: garbage collection and /diagnostics ---------------------------------------
+    def idle(self, next_step: float | None) -> None:
+        """Between steps, the next one due at monotonic time `next_step` (None: sync, no
+        deadline): collect garbage if due (realtime.GcPolicy), then publish /diagnostics
+        once a second if there is still time."""
+        if self.gc is not None and next_step is not None:
+            self.gc.idle(next_step - time.monotonic())
+        now = time.monotonic()
+        if next_step is not None and next_step - now < DIAGNOSTICS_MIN_IDLE_S:
+            return
+        if self._diag_writer is not None and self._diag_due.due(now):
+            self.publish_diagnostics()
+
+    def publish_diagnostics(self) -> None:
+        """One DiagnosticArray (transport/diagnostics.py) stamped with the node's last tick."""
+        t = (self.last_tick or 0) * self.tick_s
+        self._diag_writer.publish(self.diagnostics.message(t, self._diagnostics_report(), self.node))
+        self.diagnostics_sent += 1
+
+    def _diagnostics_report(self) -> dict[str, Any]:
+        """The cheap part of report() that /diagnostics reads (no percentiles of whole runs)."""
+        rep: dict[str, Any] = {"clock": self.clock, "steps": self.steps, "diagnostics": self.node.diagnostics()}
+        if self.clock == "sync":
+            rep["sync"] = {"timeouts": self.sync_timeouts}
+        else:
+            rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,
+                               "miss_causes": self.miss_causes}
+        return rep
 
     # -- stopping ---------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -362,12 +407,15 @@ class NodeRunner:
             "steps": self.steps, "last_tick": self.last_tick,
             "period_ticks": self.node.period_ticks,
             "step_time_ms": summary(self.node.step_times_ms),
-            "sent": {t: ch.writer.sent for t, ch in self.outputs.items()},
+            "sent": {**{t: ch.writer.sent for t, ch in self.outputs.items()},
+                     diagnostics.TOPIC: self.diagnostics_sent},
             **self.core.report(),
             "diagnostics": self.node.diagnostics(),
             "cpu_s": _cpu_s(),
             "cpu": _cpu_split(),
         }
+        if self.gc is not None:
+            rep["gc"] = self.gc.report()
         if self.clock == "sync":
             rep["sync"] = {"waits": self.waits, "wakeups": self.wakeups, "wait_s": self.wait_s,
                            "timeouts": sum(ch.inbox.timeouts for ch in self.inputs),
@@ -376,6 +424,6 @@ class NodeRunner:
                            "timeout_s": self.sync_timeout_s}
         else:
             rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,
-                               "missed_at": self.missed_at,
+                               "missed_at": self.missed_at, "miss_causes": self.miss_causes,
                                "start_lateness_ms": summary(self.lateness_ms)}
         return rep

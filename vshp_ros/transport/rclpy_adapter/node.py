@@ -51,6 +51,9 @@ from ...nodes.base import CLOCK
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
 from ...stats import summary
+from ..diagnostics import TYPE as DIAGNOSTICS_TYPE
+from ..diagnostics import attach_rclpy
+from ..realtime import apply_rt_priority
 from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
@@ -195,6 +198,7 @@ class VshpNode(DeclaringNode):
         self._deadline = time.monotonic() + self.runtime.discovery_timeout_s
         self._discovery_clock = m.serialize(m.clock(DISCOVERY_CLOCK_NS * 1e-9)) if self.is_plant else b""
         self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
+        attach_rclpy(self, ros_class(DIAGNOSTICS_TYPE), self.stepper, spec.clock, steady_clock())  # /diagnostics
         self._wall_timer = None
         self._k = 0
         self._t0 = 0.0
@@ -397,6 +401,7 @@ def main(name: str, argv: list[str] | None = None) -> int:
     node = None
     try:
         node = VshpNode(name)
+        apply_rt_priority(node.runtime.rt_priority or node.spec.rt_priority, "runtime.rt_priority")
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin_until_future_complete(node.finished)

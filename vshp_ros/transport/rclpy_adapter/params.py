@@ -65,6 +65,9 @@ class RuntimeSettings:
     bag_path: str = param("recorder: the bag folder to write", unit="-", source=ADAPTER, default="")
     progress: bool = param("plant: print 'VSHP_PROGRESS k n' lines on stdout", unit="-", source=ADAPTER,
                            default=False)
+    rt_priority: int = param("SCHED_FIFO priority of this node's executor thread, with mlockall (exit 2 if the "
+                             "OS refuses); 0: off; with runtime.spec, the spec's unless set here", unit="-",
+                             source=ADAPTER, lo=0, hi=99, default=0)
 
 
 @dataclasses.dataclass(frozen=True)
