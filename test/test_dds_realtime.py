@@ -18,10 +18,13 @@ import numpy as np
 import pytest
 from test_dds_support import Background, dds_environment, start_run
 
+from vshp_ros.bag import read_messages
 from vshp_ros.nodes import base as topics
 from vshp_ros.orchestrator import RunRequest, run
 from vshp_ros.results import Timeseries
 from vshp_ros.tracking import compare
+from vshp_ros.transport.diagnostics import TOPIC as DIAGNOSTICS
+from vshp_ros.transport.realtime import MISS_CAUSES
 
 PROBE = "vshp_ros.transport.dds.probe"
 
@@ -61,6 +64,21 @@ def test_realtime_load_step_tracks_lockstep(tmp_path):
     pll = rt.metrics["nodes"]["pll_estimator"]
     assert "held_steps" in pll and pll["relocks"] == 0  # counted, and no gap long enough to relock
     assert rt.metrics["violations"]["applied"]["g_ref_rate_per_s"] == 0.0
+    # issue 19: each missed deadline has its cause; garbage collection ran only in idle time
+    for name, node in rt.metrics["nodes"].items():
+        assert sum(node["miss_causes"].values()) == node["missed_deadlines"], name
+        assert set(node["miss_causes"]) <= set(MISS_CAUSES), name
+        assert node["gc"]["mode"] == "idle" and node["gc"]["collections"] == node["gc"]["idle_collections"], name
+    # issue 16: every node's /diagnostics (about 1 Hz) is in the bag, its counters never ahead of the end
+    arrays = [msg for _, msg in read_messages(rt.out / "bag", [DIAGNOSTICS])]
+    by_node = {}
+    for arr in arrays:
+        timing = next(s for s in arr.status if s.name.endswith(": timing"))
+        by_node.setdefault(timing.name.split(":")[0], []).append(dict((kv.key, kv.value) for kv in timing.values))
+    assert by_node.keys() == rt.metrics["nodes"].keys()
+    for name, seen in by_node.items():
+        assert len(seen) >= duration / 2, name  # about once a second of the run
+        assert int(seen[-1]["missed_deadlines"]) <= rt.metrics["nodes"][name]["missed_deadlines"], name
 
 
 def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):

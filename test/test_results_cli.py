@@ -42,6 +42,20 @@ def test_results_of_a_dds_run_bag_equal_what_the_run_wrote(tmp_path):
     assert got["scenario"] == "load-step-1pct" and got["bag"] == str(run / "bag")
     for png in ("panels.png", "kalman.png"):
         assert (tmp_path / "res" / "plots" / png).stat().st_size > 10_000
+    # every node's /diagnostics is in the bag, summarised by `vshp results` and `vshp bag-info`
+    diag = got["diagnostics"]
+    for node in ("plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "pid_governor",
+                 "vsg_controller"):
+        assert {f"{node}: inputs", f"{node}: timing"} <= diag.keys()
+        assert diag[f"{node}: timing"]["arrays"] >= 1
+    assert {"plant_simulator: plant", "mpc_controller: mpc", "vsg_controller: vsg",
+            "pid_governor: control"} <= diag.keys()
+    assert diag["pid_governor: control"]["last_message"] == "in control: mpc"
+    assert "/diagnostics:" in proc.stdout and "plant_simulator: plant" in proc.stdout
+    recorder = want["transport"]["recorder"]
+    assert recorder["recorded"]["/diagnostics"] == recorder["sent"]["/diagnostics"] > 0
+    info = vshp("bag-info", str(run / "bag"))
+    assert info.returncode == 0 and "Topic: /diagnostics" in info.stdout and "Diagnostics:       " in info.stdout
 
 
 def test_a_bag_in_arrival_order_in_a_namespace_without_its_run_folder(tmp_path):

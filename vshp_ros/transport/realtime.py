@@ -135,7 +135,7 @@ def apply_rt_priority(n: int, flag: str = "--rt-priority") -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(n))
     except OSError as err:
         raise InputError(f"{flag} {n}: the OS refused SCHED_FIFO ({err.strerror}); it needs root or "
-                         "CAP_SYS_NICE, or an rtprio limit (ulimit -r) of at least N") from None
+                         f"CAP_SYS_NICE, or an rtprio limit (ulimit -r) of at least {n}") from None
     libc = ctypes.CDLL(None, use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         why = os.strerror(ctypes.get_errno())
