@@ -134,6 +134,8 @@ def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
         default = fields[name].default
         if isinstance(default, bool):
             ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int)
         elif isinstance(default, float):
             ok = isinstance(value, int | float) and not isinstance(value, bool)
             value = float(value) if ok else value
