@@ -64,13 +64,17 @@ def test_bag_holds_every_topic_with_the_expected_counts(runs):
     scenario, cfg = resolve("load-step-1pct")
     n = int(round(DURATION / 0.01))
     expected = {}
-    for node in create_nodes(cfg, scenario):
+    nodes = create_nodes(cfg, scenario)
+    for node in nodes:
         for port in node.outputs:
             if port.qos != "latched":
                 expected[port.topic] = n // node.period_ticks + 1
     expected["/vshp/plant/events"] = 1  # the load step at t = 0 (the second is at 60 s)
     expected["/vshp/governor/events"] = expected["/vshp/plant/protection"] = 0  # no transfer, no trip
+    diagnostics = counts.pop("/diagnostics")  # about 1 Hz of wall time: each node's first at least
+    assert diagnostics >= len(nodes)
     assert counts == expected
+    expected["/diagnostics"] = diagnostics
     decoded: dict[str, int] = {}
     for topic, msg in bag.read_messages(path):  # with the definitions the bag embeds
         decoded[topic] = decoded.get(topic, 0) + 1
