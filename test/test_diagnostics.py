@@ -129,3 +129,14 @@ def test_summary_keeps_the_worst_and_last_level_per_status():
 def test_arrays_are_due_once_a_period():
     p = d.Periodic(1.0)
     assert [p.due(t) for t in (0.0, 0.5, 0.99, 1.0, 1.5, 2.1)] == [True, False, False, True, False, True]
+
+
+def test_the_step_time_p99_is_of_the_newest_steps_across_the_window_wrap():
+    from vshp_ros.stats import Samples
+
+    s = Samples(capacity=300)
+    for ms in [1000.0] * 250 + [1.0] * 200:  # the slow steps are older than the newest 200
+        s.append(ms)
+    assert s.newest(3).tolist() == [1.0, 1.0, 1.0] and len(s.newest(1000)) == 300
+    timing = d.Reporter("x").statuses({"clock": "realtime"}, s)[1]
+    assert dict(timing.values)["step_time_p99_ms"] == "1"

@@ -39,6 +39,13 @@ class Samples:
         start = self.total % self.capacity
         return np.concatenate((self._buf[start:], self._buf[:start]))
 
+    def newest(self, n: int) -> np.ndarray:
+        """The newest `n` kept values (fewer if fewer are kept), oldest first, without copying the window."""
+        k = min(n, len(self))
+        if self.total <= self.capacity:
+            return self._buf[self.total - k:self.total]
+        return self._buf[(self.total - k + np.arange(k)) % self.capacity]
+
     def __array__(self, dtype=None, copy=None) -> np.ndarray:
         return self.values() if dtype is None else self.values().astype(dtype)
 

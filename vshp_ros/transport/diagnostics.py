@@ -1,6 +1,7 @@
 """/diagnostics (ROS 2's diagnostic_msgs/msg/DiagnosticArray, REP 107) for every node, the same on
-every transport: built from a node's report (dds: runner.NodeRunner.report, rclpy:
-VshpNode.diagnostics; both hold binding.Inputs.report and Node.diagnostics), as rosbags
+every transport: built from a node's report (its Node.diagnostics with the transport's counters:
+dds runner.NodeRunner._diagnostics_report, rclpy `attach_rclpy` below) and the node's step times
+and stale inputs, as rosbags
 messages, which each transport serializes to CDR and publishes on its own (pure Python here).
 
 Each node publishes one array about once a second with these statuses, named `NODE: PART`:
@@ -26,6 +27,7 @@ TOPIC = "/diagnostics"  # global, as every ROS 2 node publishes it
 TYPE = "diagnostic_msgs/msg/DiagnosticArray"
 QOS = "data"  # reliable, volatile, depth 10 (diagnostic_updater: reliable, volatile)
 PERIOD_S = 1.0
+ENDPOINT = (TOPIC, TYPE, QOS)  # as a schedule lists a topic (the recorders add it to the run's)
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
 LEVEL_NAMES = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 #: step times over which the step-time p99 is taken (the newest ones)
@@ -50,8 +52,7 @@ def _p99(values: Any) -> float | None:
     """p99 of the newest STEP_WINDOW step times (Samples or a sequence; nearest rank)."""
     if values is None:
         return None
-    vals = values.values() if hasattr(values, "values") and callable(values.values) else values
-    vals = list(vals[-STEP_WINDOW:])
+    vals = values.newest(STEP_WINDOW).tolist() if hasattr(values, "newest") else list(values)[-STEP_WINDOW:]
     if not vals:
         return None
     vals.sort()

@@ -33,16 +33,13 @@ from pathlib import Path
 from typing import Any
 
 from ...bag import BagWriter, stamp_from_cdr
-from ..diagnostics import QOS as DIAGNOSTICS_QOS
-from ..diagnostics import TOPIC as DIAGNOSTICS_TOPIC
-from ..diagnostics import TYPE as DIAGNOSTICS_TYPE
+from ..diagnostics import ENDPOINT as DIAGNOSTICS
 from ..schedule import Schedule, trusted_run
 from .node_main import _status
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
 
 NAME = "vshp_recorder"
-DIAGNOSTICS = (DIAGNOSTICS_TOPIC, DIAGNOSTICS_TYPE, DIAGNOSTICS_QOS)
 #: a stamp this far (simulated seconds) ahead of the newest one recorded is not the run's
 RECORDER_LEAD_S = 10.0
 log = logging.getLogger("vshp_ros.recorder")

@@ -21,7 +21,7 @@ from rclpy.task import Future
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
 from ...settings.base import SettingsError
-from .. import diagnostics
+from ..diagnostics import ENDPOINT as DIAGNOSTICS
 from ..schedule import tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
@@ -47,7 +47,7 @@ class BagRecorderNode(RosNode):
                                    duration_s=self.runtime.duration_s if self.runtime.duration_s > 0 else None)
         self.schedule = spec.schedule  # from the node classes' ports: no node is built here
         n = spec.n_ticks
-        topics = [*self.schedule.topics(), (diagnostics.TOPIC, diagnostics.TYPE, diagnostics.QOS)]
+        topics = [*self.schedule.topics(), DIAGNOSTICS]  # and every node's /diagnostics
         data = {t for t, _, qos in topics if qos == "data"}
         self.final = {t: k for t, k in final_ticks(self.schedule, n).items() if t in data}
         self.newest: dict[str, int] = {}
