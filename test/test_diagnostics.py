@@ -37,7 +37,7 @@ def test_rejections_warn_by_reason_once_then_ok_again():
     node.reject(FREQUENCY, "future", "a test")
     node.reject(FREQUENCY, "foreign", "a test")
     got = _levels(rep, node)["inputs"]
-    assert got.level == d.WARN and got.message.startswith("2 rejected")
+    assert got.level == d.WARN and got.message.startswith("2 rejected, 0 stale steps")
     values = dict(got.values)
     assert values[f"{FREQUENCY} rejected future"] == "1" and values[f"{FREQUENCY} rejected foreign"] == "1"
     assert _levels(rep, node)["inputs"].level == d.OK  # nothing new since
@@ -49,9 +49,19 @@ def test_a_stale_input_is_stale_level():
     node.receive(SETPOINTS, m.make(m.SETPOINTS, 0.0, p_g_ref=0.8, g_ref=0.76, source="mpc"))
     node.tick(0.0)
     assert _levels(d.Reporter(node.name), node)["inputs"].level == d.OK
+    rep = d.Reporter(node.name)
     node.tick(5.0)  # both inputs 5 s old, beyond stale_after_s
-    got = _levels(d.Reporter(node.name), node)["inputs"]
+    got = _levels(rep, node)["inputs"]
     assert got.level == d.STALE and FREQUENCY in got.message
+    for t in (5.0, 5.7):
+        node.receive(FREQUENCY, m.make(m.FREQUENCY_ESTIMATE, t, delta_f=0.0, rocof=0.0))
+        node.receive(SETPOINTS, m.make(m.SETPOINTS, t, p_g_ref=0.8, g_ref=0.76, source="mpc"))
+        node.tick(t + 0.05)  # fresh again
+        if t == 5.0:
+            assert _levels(rep, node)["inputs"].level == d.OK
+            node.tick(5.7)  # stale for a step between two arrays: counted
+    got = _levels(rep, node)["inputs"]
+    assert got.level == d.WARN and "2 stale steps" in got.message
 
 
 def test_missed_deadlines_warn_with_their_causes_and_the_step_time_p99():

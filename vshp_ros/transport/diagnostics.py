@@ -5,8 +5,8 @@ and stale inputs, as rosbags
 messages, which each transport serializes to CDR and publishes on its own (pure Python here).
 
 Each node publishes one array about once a second with these statuses, named `NODE: PART`:
-- inputs: staleness (STALE while a required input is stale), rejections by reason (WARN when
-  new ones came in since the last array), sync timeouts;
+- inputs: staleness (STALE while a required input is stale, WARN if one was since the last
+  array), rejections by reason (WARN when new ones came in since the last array), sync timeouts;
 - timing: missed deadlines, skipped ticks (WARN when new ones), step-time p99 over the window;
 - the node's own part: mpc (solver status, slack use, solve time; ERROR on failed solves, WARN
   when late or stale), vsg (saturation), plant (servo-guard activity, caught-up ticks,
@@ -86,10 +86,11 @@ class Reporter:
     def _inputs(self, report: Mapping[str, Any], own: Mapping[str, Any], stale_now: list[str]) -> Status:
         inputs = own.get("inputs", {})
         values: list[tuple[str, str]] = []
-        new_rejections = 0
+        new_rejections = new_stale = 0
         for topic, s in inputs.items():
             values.append((f"{topic} received", _fmt(s.get("received", 0))))
             values.append((f"{topic} stale_steps", _fmt(s.get("stale_steps", 0))))
+            new_stale += self._new(f"stale {topic}", s.get("stale_steps", 0))
             for reason, n in sorted(s.get("rejected_by_reason", {}).items()):
                 values.append((f"{topic} rejected {reason}", _fmt(n)))
                 new_rejections += self._new(f"rej {topic} {reason}", n)
@@ -98,9 +99,9 @@ class Reporter:
         values.append(("sync_timeouts", _fmt(timeouts)))
         if stale_now:
             level, msg = STALE, "stale: " + ", ".join(stale_now)
-        elif new_rejections or new_timeouts:
-            level, msg = WARN, (f"{int(new_rejections)} rejected, {int(new_timeouts)} sync timeouts "
-                                "since the last report")
+        elif new_rejections or new_timeouts or new_stale:
+            level, msg = WARN, (f"{int(new_rejections)} rejected, {int(new_stale)} stale steps, "
+                                f"{int(new_timeouts)} sync timeouts since the last report")
         else:
             level, msg = OK, f"{len(inputs)} inputs fresh"
         return Status(level, f"{self.node}: inputs", msg, values)
@@ -147,7 +148,7 @@ class Reporter:
             level, msg = WARN, f"{int(late_stale)} late or stale steps since the last report"
         else:
             relaxed = f"; soft constraints relaxed in {int(slack)} steps since the last report" if slack else ""
-            level, msg = OK, f"solved ({d.get('last_status', '')}){relaxed}"
+            level, msg = OK, f"last step: {d.get('last_status') or 'none yet'}{relaxed}"
         return Status(level, f"{self.node}: mpc", msg, values)
 
     def _vsg(self, d: Mapping[str, Any]) -> Status:
