@@ -34,7 +34,7 @@ IDLE_GC_MIN_S = 0.002
 FULL_GC_MIN_S = 0.005
 GC_MODES = ("idle", "auto")
 MISS_CAUSES = ("gc_pause", "late_wakeup", "preempted", "long_step")
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 
 class GcPolicy:
@@ -137,7 +137,9 @@ def apply_rt_priority(n: int, flag: str = "--rt-priority") -> None:
         raise InputError(f"{flag} {n}: the OS refused SCHED_FIFO ({err.strerror}); it needs root or "
                          f"CAP_SYS_NICE, or an rtprio limit (ulimit -r) of at least {n}") from None
     libc = ctypes.CDLL(None, use_errno=True)
-    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+    # MCL_ONFAULT (Linux 4.4): lock each page once it is touched, not every mapping now (the
+    # libraries' and allocator arenas' untouched address space would be hundreds of MB per node)
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) != 0 and libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         why = os.strerror(ctypes.get_errno())
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         raise InputError(f"{flag} {n}: the OS refused mlockall ({why}); it needs root or CAP_IPC_LOCK, "
