@@ -98,3 +98,37 @@ def test_the_rclpy_steppers_go_through_the_same_core(run):
     rt = RealtimeStepper(plant, run.schedule, source=lambda: 0)
     assert not rt.offer(topics.SETPOINTS, m.serialize(m.make(m.SETPOINTS, 40.0, p_g_ref=0.8, g_ref=0.8)))
     assert reasons(plant, topics.SETPOINTS) == {"future": 1}
+
+
+def test_by_hand_a_late_first_message_does_not_leave_the_input_stale_for_good(run, monkeypatch):
+    """A node started by hand learns each producer's clock offset from its first message; one
+    that came 0.5 s late (a partition, a loaded machine) made every later sample 'future' for
+    the rest of the run (issue 14 item 6). After the staleness window of such samples the
+    offset is learnt again and the input is fresh."""
+    from vshp_ros.transport import binding
+
+    vsg = run.create_node("vsg_controller")
+    clock = RealtimeClock(TICK, common_start=False)
+    mono = [100.0]
+    monkeypatch.setattr(binding.time, "monotonic", lambda: mono[0])
+    clock.start(100.0, 1.0)
+    inputs = Inputs(vsg, run.schedule, clock)
+    warned = []
+    inputs.on_warning = warned.append
+    box = inputs.inboxes[topics.FREQUENCY]
+    mono[0] = 100.5
+    assert inputs.offer(box, freq(0.0), "run001")  # stamped 0, taken 0.5 s late: the offset
+    admitted = []
+    for i in range(1, 101):  # then every 10 ms on time
+        mono[0] = 100.5 + i * TICK
+        admitted.append(inputs.offer(box, freq(0.5 + i * TICK), "run001"))
+    window_s = vsg.stale_after_s + binding.REALTIME_LATENCY_MARGIN_S
+    first = admitted.index(True)
+    assert not any(admitted[:first]) and all(admitted[first:])
+    assert window_s - 2 * TICK <= first * TICK <= window_s + 2 * TICK
+    assert reasons(vsg) == {"future": first}
+    assert inputs.report()["clock_offset_relearnt"] == {topics.FREQUENCY: 1}
+    assert any("offset learnt again" in w for w in warned)
+    # a spoofer's single sample far ahead does not move the offset: refused as future
+    assert not inputs.offer(box, freq(30.0), "run001")
+    assert inputs.offer(box, freq(0.5 + 101 * TICK), "run001")

@@ -58,6 +58,8 @@ PROTECTION = f"{NS}/plant/protection"
 
 #: why an input message was not used (counted per topic and reason in metrics.json)
 REJECT_REASONS = ("invalid", "foreign", "future", "stale", "out_of_order")
+#: stale spells remembered per input (metrics.json "stale_spans"): the first ones
+STALE_SPANS_KEPT = 20
 _NS_RE = re.compile(r"^(/[A-Za-z_][A-Za-z0-9_]*)+$")
 
 
@@ -158,6 +160,9 @@ class InputStats:
     by_reason: dict[str, int] = field(default_factory=dict)
     newest_ns: int | None = None  # stamp of the newest accepted message
     unlogged: int = 0  # rejections not logged yet (rate limit)
+    stale_since: float | None = None  # node time its current stale spell began
+    stale_spans: list = field(default_factory=list)  # [from, to] node times (to None: to the end)
+    longest_stale_s: float = 0.0
 
 
 class Node:
@@ -274,7 +279,24 @@ class Node:
         for topic in now_stale - self.stale:
             log.warning("%s: input %s is stale (older than %.3g s); taking safe behaviour",
                         self.name, topic, self.stale_after_s)
+            stats = self.stats[topic]
+            stats.stale_since = t
+            if len(stats.stale_spans) < STALE_SPANS_KEPT:
+                stats.stale_spans.append([t, None])
+        for topic in self.stale - now_stale:  # fresh again: the spell ends at this step
+            self._end_stale(topic, t)
+        for topic in now_stale:
+            s = self.stats[topic]
+            s.longest_stale_s = max(s.longest_stale_s, t - s.stale_since)
         self.stale = now_stale
+
+    def _end_stale(self, topic: str, t: float) -> None:
+        stats = self.stats[topic]
+        log.info("%s: input %s is fresh again after %.3f s", self.name, topic, t - stats.stale_since)
+        if stats.stale_spans and stats.stale_spans[-1][1] is None:
+            stats.stale_spans[-1][1] = t
+        stats.longest_stale_s = max(stats.longest_stale_s, t - stats.stale_since)
+        stats.stale_since = None
 
     # -- for subclasses --------------------------------------------------------------------
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
@@ -286,7 +308,9 @@ class Node:
         return {
             "inputs": {
                 topic: {"received": s.received, "rejected": s.rejected, "stale_steps": s.stale_steps,
-                        "rejected_by_reason": dict(s.by_reason)}
+                        "rejected_by_reason": dict(s.by_reason),
+                        **({"stale_spans": [list(x) for x in s.stale_spans],
+                            "longest_stale_s": s.longest_stale_s} if s.stale_spans else {})}
                 for topic, s in self.stats.items()
             }
         }

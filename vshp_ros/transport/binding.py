@@ -61,6 +61,8 @@ class Inbox:
     foreign: int = 0  # samples from writers outside the run
     foreign_writers: dict = field(default_factory=dict)  # writer id -> announced run id
     clock_offset_ns: int | None = None  # realtime without a common start: producer's - ours
+    future_since_ns: int | None = None  # by hand: our time since every sample was refused as 'future'
+    offset_relearnt: int = 0
 
     @property
     def topic(self) -> str:
@@ -205,7 +207,31 @@ class Inputs:
         if lead is None:  # realtime by hand: the first message sets the producer's offset
             inbox.clock_offset_ns = stamp - now
             return True
+        if inbox.clock_offset_ns is not None and stamp > now + lead:
+            if self._relearn(inbox, stamp, now - inbox.clock_offset_ns, window):
+                return True
+        else:
+            inbox.future_since_ns = None
         return self.node.admit_stamp(inbox.topic, stamp, now, lead, window, stale_ref)
+
+    def _relearn(self, inbox: Inbox, stamp: int, own_ns: int, window: int | None) -> bool:
+        """By hand, a sample 'from the future': our offset to its producer is wrong (its first
+        message came late, or the clocks drifted apart). Once every sample has been so for
+        the staleness window (a producer cannot really be ahead), the offset is learnt
+        again from this one, as from a first message; otherwise the input would stay stale
+        for the rest of the run (issue 14 item 6). Never for 'stale': a producer that lags is
+        really stale."""
+        if inbox.future_since_ns is None:
+            inbox.future_since_ns = own_ns
+        if window is None or own_ns - inbox.future_since_ns < window:
+            return False
+        inbox.clock_offset_ns = stamp - own_ns
+        inbox.future_since_ns = None
+        inbox.offset_relearnt += 1
+        if self.on_warning is not None:
+            self.on_warning(f"{self.node.name}: {inbox.wire}: every sample ahead of this node's clock for "
+                            f"{window * 1e-9:.2f} s: the producer's clock offset learnt again")
+        return True
 
     def _foreign(self, inbox: Inbox, writer: str, run: str | None) -> None:
         inbox.foreign += 1
@@ -265,6 +291,9 @@ class Inputs:
             "foreign": {t: ib.foreign for t, ib in self.inboxes.items() if ib.foreign},
             "foreign_writers": {t: ib.foreign_writers for t, ib in self.inboxes.items() if ib.foreign_writers},
             "stale_steps": {t: s.stale_steps for t, s in stats.items()},
+            **({"clock_offset_relearnt": {t: ib.offset_relearnt for t, ib in self.inboxes.items()
+                                          if ib.offset_relearnt}}
+               if any(ib.offset_relearnt for ib in self.inboxes.values()) else {}),
             "run_id": self.run_id, "namespace": self.schedule.namespace,
         }
 

@@ -1,0 +1,60 @@
+#!/usr/bin/env python3
+"""Partition recovery (issue 14 item 6; a benchmark, not a test): the nodes of load-step-1pct
+split over two network namespaces joined by a veth pair (test/netns_support.py), realtime, one
+start time for all, the link cut for --cut seconds; prints per run and input how long after the
+link came back each node's inputs were fresh again (target: every one within 1 s).
+
+    sudo python bench/partition.py --repeat 10          # needs root (ip netns)
+
+Host A: plant_simulator and vsg_controller; host B: the estimators and controllers, so every
+node has inputs that cross the link. Stale spells come from each node's report
+(`inputs.TOPIC.stale_spans`, node time = seconds since the common start at rtf 1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "test"))
+
+from partition_support import run_once  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=16.0)
+    ap.add_argument("--cut-at", type=float, default=4.0)
+    ap.add_argument("--cut", type=float, default=5.0)
+    ap.add_argument("--link", default="veth", choices=("veth", "relay"))
+    ap.add_argument("--by-hand", action="store_true",
+                    help="--control none: each node on its own clock (learns the offsets), as started by hand")
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "44")))
+    args = ap.parse_args()
+    out = args.out or Path(tempfile.mkdtemp(prefix="vshp-partition-"))
+    print(f"load: {os.getloadavg()[0]:.2f}; runs in {out}")
+    worst_all = []
+    for i in range(args.repeat):
+        r = run_once(out / f"run{i}", args.duration, args.cut_at, args.cut, args.domain, args.link, args.by_hand)
+        rec = r["inputs"]
+        worst = max((v if v is not None else float("inf")) for v in rec.values()) if rec else 0.0
+        worst_all.append(worst)
+        never = [k for k, v in rec.items() if v is None]
+        print(f"run {i}: link down {r['t_down']:.2f}-{r['t_up']:.2f} s; fresh again after the link "
+              f"came back: worst {worst:.3f} s; never: {never or 'none'}; exits {set(r['exit'].values())}; "
+              f"stale spells later (load): {r['later_spells'] or 'none'}")
+        for k, v in sorted(rec.items()):
+            print(f"    {k}: {'never' if v is None else f'{v:+.3f} s'}")
+    ok = sum(w <= 1.0 for w in worst_all)
+    print(f"{ok} of {len(worst_all)} runs: every input fresh within 1 s; load {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
