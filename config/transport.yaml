@@ -5,3 +5,9 @@ dds_transport:
     max_sync_timeouts: 0       # more sync timeouts than this (all nodes together) fail the run
     foreign_inputs: warn       # warn | fail when messages from outside the run were rejected
     recorder_flush_s: 0.5      # bag.mcap is flushed at least this often (SIGKILL loses at most this)
+    restart:                   # realtime: a node that died is restarted (issue 14 item 3); sync: never
+      enabled: true
+      delay_s: 1.0             # after the death; with the start-up (~3 s) past the governor's 0.5 s
+                               # takeover, so the unit is never without a governor meanwhile
+      max_restarts: 3          # per node and run; a 4th death fails the run
+      nodes: [pll_estimator, kalman_filter, mpc_controller, pid_governor, vsg_controller]

@@ -86,6 +86,15 @@ def _setup(context, *_args, **_kwargs):
         security.prepare_keystore(keystore, schedule, Path(overrides).parent / "security_policy.xml")
         env = security.secure_env(keystore)
 
+    restart = _restart(config) if arg["clock"] == "realtime" else None
+
+    def respawn(name: str) -> dict:
+        """Realtime: launch_ros respawns a node of dds_transport.restart.nodes that died
+        (issue 14 item 3); sync never (a death must stay a failed run)."""
+        if restart is None or not restart.enabled or name not in restart.nodes:
+            return {}
+        return {"respawn": True, "respawn_delay": restart.delay_s, "respawn_max_retries": restart.max_restarts}
+
     def enclave(name: str) -> dict:
         if not secure:
             return {}
@@ -98,7 +107,7 @@ def _setup(context, *_args, **_kwargs):
             params["runtime.expect_recorder"] = record
         node = Node(package="vshp_ros", executable=name, name=name, output="screen",
                     parameters=[*files, str(overrides), params], sigterm_timeout=SIGTERM_TIMEOUT_S,
-                    **enclave(name))
+                    **enclave(name), **respawn(name))
         actions.append(node)
         if name == "plant_simulator":
             actions.append(RegisterEventHandler(OnProcessExit(
@@ -113,6 +122,14 @@ def _setup(context, *_args, **_kwargs):
             additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER)}
             if secure else None))
     return actions
+
+
+def _restart(config: Path):
+    """The restart policy of config/transport.yaml (the same as the dds launcher's)."""
+    from vshp_ros.config import Config
+    from vshp_ros.settings.transport import SECTION, DdsTransportSettings
+
+    return Config.load(config).node(SECTION, DdsTransportSettings).restart
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -84,6 +84,61 @@ def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(
     assert v["applied"]["g_ref_rate_per_s"] == 0.0 and v["commanded"]["g_ref_rate_per_s"] < 1e-6, v
 
 
+def test_a_killed_mpc_is_restarted_rejoins_the_run_and_takes_control_back(tmp_path):
+    """A launched realtime run, the MPC killed (SIGKILL) by the test: the launcher restarts it
+    (dds_transport.restart) with the run's clock and run id; the governor holds the unit
+    meanwhile and hands control back once the new MPC has been healthy for its time."""
+    out = tmp_path / "restart"
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=26.0,
+                                       plots=False))
+    logs = out.with_name(out.name + ".partial") / "logs"
+    pids = wait_for(logs / "pids.json")
+    wait_until(lambda: (logs / "running").exists(), what="run started")
+    t0 = float((logs / "running").read_text())
+    time.sleep(3.0)
+    os.kill(pids["mpc_controller"], signal.SIGKILL)
+    t_kill = time.time() - t0
+    thread.join(240.0)
+    assert not thread.is_alive() and "error" not in result, result.get("error")
+    res = result["run"]
+    restarts = res.metrics["transport"]["restarts"]
+    assert restarts["count"] == {"mpc_controller": 1}, restarts
+    ev = restarts["events"][0]
+    assert ev["node"] == "mpc_controller" and ev["reason"] == "died" and ev["exit_status"] == -signal.SIGKILL
+    assert ev["pid"] != pids["mpc_controller"] and ev["restarted_t"] >= ev["t"] + 1.0 - 0.05, ev  # delay_s
+    # the new MPC joined the running run at the tick then due, on the run's clock and id
+    logs = res.out / "logs"  # the run completed: its folder is final
+    mpc = json.loads((logs / "mpc_controller.json").read_text())
+    assert mpc["completed"] and mpc["run_id"] == res.metrics["transport"]["run_id"]
+    assert mpc["realtime"]["joined_at_tick"] * 0.01 >= ev["restarted_t"] - 0.5, (mpc["realtime"], ev)
+    fb = res.metrics["nodes"]["pid_governor"]["fallback"]
+    assert _events(fb)[0][0] == "fallback" and fb["events"][0]["t"] <= t_kill + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3
+    assert _events(fb)[-1] == ("mpc", "healthy") and fb["in_control_at_end"] == "mpc", fb
+    back = fb["events"][-1]["t"]
+    assert back >= mpc["realtime"]["joined_at_tick"] * 0.01 + HEALTHY_S - 0.1, (back, mpc["realtime"])
+    ts = res.timeseries
+    assert ts["setpoint_source"][-1] == "mpc"
+    assert np.min(ts["omega"]) >= 0.9 and np.max(ts["omega"]) <= 1.1
+    assert res.metrics["violations"]["applied"]["g_ref_rate_per_s"] == 0.0
+    assert (logs / "mpc_controller.restart1.log").exists()
+
+
+def test_a_sync_run_is_not_restarted_a_node_death_fails_it(tmp_path):
+    out = tmp_path / "sync-kill"
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="sync", duration_s=600.0,
+                                       plots=False))
+    logs = out.with_name(out.name + ".partial") / "logs"
+    pids = wait_for(logs / "pids.json")
+    wait_until(lambda: (logs / "running").exists(), what="run started")
+    time.sleep(1.0)
+    os.kill(pids["mpc_controller"], signal.SIGKILL)
+    thread.join(240.0)
+    assert not thread.is_alive()
+    err = result.get("error")
+    assert err is not None and "mpc_controller died" in str(err), err
+    assert not (logs / "mpc_controller.restart1.log").exists()
+
+
 class HandNode(NodeProcess):
     """`vshp node NAME` started by the test with `--control stdin`: the test gives every node
     one start time (GO), as a launcher does, but no launcher watches them."""

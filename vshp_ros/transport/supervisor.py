@@ -194,6 +194,11 @@ class ChildProcess:
         if sigterm_timeout_s < 0 or sigkill_timeout_s < 0:
             raise ValueError(f"{name}: stop timeouts must be >= 0, got {sigterm_timeout_s}, {sigkill_timeout_s}")
         self.name, self.cmd, self.log_path, self.report_path = name, list(cmd), Path(log_path), report_path
+        self.env = env
+        #: what started it, for a restart with the same (Supervisor.restart)
+        self.options = dict(protocol=protocol, stop_request=stop_request, sigterm_timeout_s=sigterm_timeout_s,
+                            sigkill_timeout_s=sigkill_timeout_s, death_signal=death_signal,
+                            expect_exit=expect_exit, report_path=report_path, on_status=on_status)
         self.protocol, self.expect_exit, self.on_status = protocol, expect_exit, on_status
         self.stop_request = stop_request
         self.sigterm_timeout_s, self.sigkill_timeout_s = sigterm_timeout_s, sigkill_timeout_s
@@ -470,6 +475,17 @@ class Supervisor:
         self.children.append(child)
         return child
 
+    def restart(self, name: str, log_path: Path) -> ChildProcess:
+        """Start child `name` (which has exited) again, with the same command, environment and
+        options, logging to `log_path`; it takes the old one's place (transport/restart.py)."""
+        old = self[name]
+        if old.returncode is None:
+            raise ValueError(f"{name} is still running (pid {old.pid})")
+        old._close()
+        new = ChildProcess(name, old.cmd, log_path, old.env, **old.options)
+        self.children[self.children.index(old)] = new
+        return new
+
     def __getitem__(self, name: str) -> ChildProcess:
         for c in self.children:
             if c.name == name:
@@ -511,10 +527,13 @@ class Supervisor:
 
     def follow(self, until: Callable[[], bool], limit_s: float, *,
                progress: Callable[[int, int], None] | None = None, source: ChildProcess | None = None,
-               what: str = "the run did not end") -> None:
+               what: str = "the run did not end",
+               recover: Callable[[ChildProcess, str], bool] | None = None) -> None:
         """Watch the run until `until()` is true: relay `source`'s VSHP_PROGRESS to `progress`
         (in this thread, whenever it changes); raise LaunchError on the first child whose exit
-        fails the run, or after `limit_s`, naming the children still running."""
+        fails the run, or after `limit_s`, naming the children still running. `recover(child,
+        reason)`, asked at every poll while a child's exit would fail the run, returns True
+        while it handles it (a restart, transport/restart.py)."""
         deadline = time.monotonic() + limit_s
         shown = (0, 0)
 
@@ -526,7 +545,13 @@ class Supervisor:
 
         while True:
             relay()
-            self.check()
+            if recover is None:
+                self.check()
+            else:
+                for c in list(self.children):
+                    reason = c.failure_reason()
+                    if reason is not None and not recover(c, reason):
+                        raise LaunchError(c.failure(reason))
             if until():
                 if source is not None:
                     source._drain()

@@ -72,6 +72,12 @@ def phase_s(r: NodeRunner) -> float:
     return frac * r.tick_s
 
 
+#: a node whose start is this much (simulated seconds) past the common start joins the running
+#: run at the tick then due (a restarted node, issue 14 item 3) instead of stepping tick 0 and
+#: skipping; an ordinary start is before t0 (timeouts.REALTIME_START_DELAY_S)
+REJOIN_AFTER_S = 1.0
+
+
 def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
                  phase: float | None = None) -> bool:
     """Step due ticks 0..n_ticks at t0_wall + (t_k + phase) / rtf; False if stopped early."""
@@ -84,6 +90,10 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
     r.time.start(t0_mono, rtf)  # the node's time for the stamp checks (binding.RealtimeClock)
     t0 = t0_mono + (phase_s(r) if phase is None else phase) / rtf
     k = 0
+    late = (time.monotonic() - t0) * rtf  # simulated seconds
+    if late > REJOIN_AFTER_S:  # started after the run began (a restart): join at the tick now due
+        k = min(math.ceil(late / (period * r.tick_s)) * period, n_ticks - n_ticks % period)
+        r.joined_at_tick = k
     while k <= n_ticks:
         due = t0 + k * tick_wall
         _wait_until(r, due)

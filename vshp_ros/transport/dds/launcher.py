@@ -8,8 +8,10 @@ the nodes (logs in logs/NAME.log); wait until every process reports its peers ma
 (VSHP_READY); send "GO <t0>" to every node; follow the plant's progress; wait for every node
 to finish its ticks; stop the recorder (it drains its readers and closes the bag); gather the
 nodes' reports into the metrics. A node that exits early fails the run with its name and the
-tail of its log. The processes run under transport/supervisor.py: SIGINT or SIGTERM to this
-process stops every child (STOP, then SIGTERM, then SIGKILL), closes the bag and leaves no
+tail of its log; in a realtime run an estimator or controller that died is restarted instead
+(transport/restart.py, dds_transport.restart). The processes run under
+transport/supervisor.py: SIGINT or SIGTERM to this process stops every child (STOP, then
+SIGTERM, then SIGKILL), closes the bag and leaves no
 orphan; children also die with this process (PR_SET_PDEATHSIG, and stdin closing).
 
 Nothing is lost: on any failure or interrupt the run folder stays (`DIR.partial/`) with the
@@ -34,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 from ...stats import summary
+from ..restart import Restarter
 from ..schedule import Schedule
 from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env
 from ..timeouts import (
@@ -143,8 +146,9 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
                 c.send(f"GO {t0!r}")
             (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
             state["phase"] = "running"
+            restarter = Restarter(sup, children, transport.restart, clock, t0, logs, warn)
             sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
-                       progress=progress, source=children[0])
+                       progress=progress, source=children[0], recover=restarter)
             for c in children:
                 if not c.report().get("completed", False):
                     raise LaunchError(c.failure("stopped before the end of the run"))
@@ -159,6 +163,7 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
             if recorder.returncode != 0:
                 raise LaunchError(recorder.failure("failed"))
         metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+        metrics["transport"]["restarts"] = restarter.report()
         metrics["transport"]["run_id"] = schedule.run_id
         metrics["transport"]["namespace"] = schedule.namespace
         state["phase"] = "checks after the run"

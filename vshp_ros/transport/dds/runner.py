@@ -109,6 +109,7 @@ class NodeRunner:
         self.wakeups = 0  # sync: waitset wake-ups (or timeouts) inside the barrier
         self.missed_deadlines = 0
         self.skipped_ticks = 0
+        self.joined_at_tick: int | None = None  # realtime: a restarted node's first tick (clocks.py)
         self.missed_at: list[tuple[int, float]] = []  # (tick, ms from due to end of step), the first 50
         self.lateness_ms = Samples()
         self.on_step: Callable[[int], None] | None = None
@@ -378,4 +379,6 @@ class NodeRunner:
             rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,
                                "missed_at": self.missed_at,
                                "start_lateness_ms": summary(self.lateness_ms)}
+            if self.joined_at_tick is not None:
+                rep["realtime"]["joined_at_tick"] = self.joined_at_tick
         return rep
