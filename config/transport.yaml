@@ -10,4 +10,7 @@ dds_transport:
       delay_s: 1.0             # after the death; with the start-up (~3 s) past the governor's 0.5 s
                                # takeover, so the unit is never without a governor meanwhile
       max_restarts: 3          # per node and run; a 4th death fails the run
-      nodes: [pll_estimator, kalman_filter, mpc_controller, pid_governor, vsg_controller]
+      # the estimators and controllers; not the plant (the unit itself) and not pid_governor: the
+      # local governor is what holds the unit while another node is down, and a restarted one
+      # would start from its configured g_0, not the applied g* (a bump): its death fails the run
+      nodes: [pll_estimator, kalman_filter, mpc_controller, vsg_controller]
