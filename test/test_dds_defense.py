@@ -202,19 +202,19 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
     assert plant["protection_trip"] is None
 
 
-def spoof(run_id: str, seconds: float) -> int:
+def spoof(run_id: str, seconds: float, g_ref: float = 1.3, p_g_ref: float = 1.0, command: bool = True) -> int:
     """In a child process: the issue's spoofer. It claims the run id and stamps one tick ahead
     of the plant's newest measurement: g* = 1.3 and P_g* = 1 on /vshp/setpoints, a converter
-    command of 0 on /vshp/vsg/command, every 10 ms; how many pairs it sent."""
+    command of 0 on /vshp/vsg/command (unless not `command`), every 10 ms; how many it sent."""
     from vshp_ros.transport.dds.participant import RosParticipant
 
     p = RosParticipant("vshp_spoofer", run_id=run_id)
     try:
         w_sp = p.writer(topics.SETPOINTS, m.SETPOINTS)
-        w_cmd = p.writer(topics.VSG_COMMAND, m.CONVERTER_COMMAND)
+        w_cmd = p.writer(topics.VSG_COMMAND, m.CONVERTER_COMMAND) if command else None
         src = p.reader(topics.MEASUREMENT, m.PLANT_MEASUREMENT)
         p.announce()
-        p.wait_matched({w_sp: 1, w_cmd: 1}, 30.0)
+        p.wait_matched({w: 1 for w in (w_sp, w_cmd) if w is not None}, 30.0)
         sent, t, heard = 0, None, time.monotonic()
         end = time.monotonic() + seconds
         while time.monotonic() < end and time.monotonic() - heard < 2.0:
@@ -222,8 +222,9 @@ def spoof(run_id: str, seconds: float) -> int:
             if got:
                 t, heard = m.stamp_ns(got[-1]) * 1e-9, time.monotonic()
             if t is not None:
-                w_sp.publish(m.make(m.SETPOINTS, t + 0.01, g_ref=1.3, p_g_ref=1.0, source="mpc"))
-                w_cmd.publish(m.make(m.CONVERTER_COMMAND, t + 0.01, p_g_cmd=0.0))
+                w_sp.publish(m.make(m.SETPOINTS, t + 0.01, g_ref=g_ref, p_g_ref=p_g_ref, source="mpc"))
+                if w_cmd is not None:
+                    w_cmd.publish(m.make(m.CONVERTER_COMMAND, t + 0.01, p_g_cmd=0.0))
                 sent += 1
             time.sleep(0.01)
         return sent
@@ -269,3 +270,46 @@ def test_the_dds_run_with_a_healthy_mpc_has_no_transfer(tmp_path):
     assert set(res.timeseries["setpoint_source"]) == {"mpc"}
     assert not res.metrics["degraded"]["degraded"], res.metrics["degraded"]
     assert Path(res.out / "metrics.json").exists()
+
+
+def test_a_second_writer_claiming_the_run_is_detected_kept_apart_and_fails_the_run_when_asked(tmp_path):
+    """A spoofer with the run id on /vshp/setpoints (one producer: the governor), plausible
+    values this time (no trip): the recorder counts it as a second writer and keeps its
+    messages apart; the run's own setpoints are all in the bag; with
+    dds_transport.foreign_inputs = fail the run fails naming it."""
+    from vshp_ros import bag
+
+    out = tmp_path / "second"
+    env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
+                             "--clock", "realtime", "--duration", "12", "--out", str(out), "-q", "--no-plots",
+                             "--set", "dds_transport.foreign_inputs=fail"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        partial = out.with_name("second.partial")
+        wait_until(lambda: (partial / "logs" / "running").exists(), 120.0, "run started")
+        run_id = json.loads((partial / "schedule.json").read_text())["run_id"]
+        sent = Background(f"{__name__}.spoof", run_id, 3.0, 0.76, 0.8, False).result(timeout_s=120.0)
+        _, err = proc.communicate(timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    err = err.decode(errors="replace")
+    assert sent > 50
+    assert proc.returncode == 1, err
+    assert "a second writer claimed this run" in err and "/vshp/setpoints (1 writer(s)" in err, err
+    assert "foreign_inputs = fail" in err
+    metrics = json.loads((partial / "failure.json").read_text())["metrics"]
+    tr = metrics["transport"]
+    assert tr["second_writers"] == {topics.SETPOINTS: 1}, tr["second_writers"]
+    w = tr["recorder"]["writers"][topics.SETPOINTS]
+    (guid, second), = w["second_writers"].items()
+    assert guid != w["own"] and second["messages"] == sent, w
+    # every message the run's own governor sent is in the bag, on the topic itself
+    assert tr["recorder"]["lost"] == {}, tr["recorder"]
+    counts = bag.message_counts(partial / "bag")
+    assert counts[topics.SETPOINTS] == tr["recorder"]["sent"][topics.SETPOINTS]
+    # the spoofer's, apart (less those it stamped twice: it re-stamps the newest measurement)
+    twice = sum(tr["recorder"]["rejected"].get(topics.SETPOINTS, {}).values())
+    assert counts[topics.SETPOINTS + "/second_writer_1"] == sent - twice and twice < sent / 2

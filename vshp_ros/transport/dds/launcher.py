@@ -219,6 +219,17 @@ def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
             problems.append(text + "; dds_transport.foreign_inputs = fail")
         else:
             warn(text)
+    second = tr.get("second_writers", {})
+    if second:
+        text = ("a second writer claimed this run on a topic with one producer: "
+                + ", ".join(f"{t} ({n} writer(s), "
+                            f"{sum(w['messages'] for w in tr['recorder']['writers'][t]['second_writers'].values())}"
+                            " messages)" for t, n in second.items())
+                + "; kept apart in the bag (TOPIC/second_writer_N), not in timeseries.csv")
+        if transport.foreign_inputs == "fail":
+            problems.append(text + "; dds_transport.foreign_inputs = fail")
+        else:
+            warn(text)
     other = {n: {r: k for r, k in by.items() if r != "foreign"} for n, by in tr.get("rejected_by_reason", {}).items()}
     other = {n: by for n, by in other.items() if by}
     if other:
@@ -312,7 +323,11 @@ def _metrics(children: list[ChildProcess], recorder: ChildProcess | None, schedu
         "recorder": {"recorded": recorded, "sent": sent,
                      "lost": {t: n - recorded.get(t, 0) for t, n in sent.items() if n > recorded.get(t, 0)},
                      "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)},
-                     "rejected_foreign": rec.get("foreign", {}), "rejected": rec.get("rejected", {})},
+                     "rejected_foreign": rec.get("foreign", {}), "rejected": rec.get("rejected", {}),
+                     "writers": rec.get("writers", {})},
+        # writers claiming the run on a topic with one producer, beside its own (dds/writers.py)
+        "second_writers": {t: len(w["second_writers"]) for t, w in rec.get("writers", {}).items()
+                           if w["second_writers"]},
     }
     if clock == "realtime":
         transport["realtime_factor"] = rtf

@@ -7,9 +7,10 @@ samples of the run's own writers are recorded (the trust rule of transport/sched
 foreign ones are counted in the report, and so are samples of the run's writers whose
 stamp breaks the sequence (`_stamp_ok`: older than the newest recorded on that topic, or more
 than RECORDER_LEAD_S ahead of everything recorded), which a spoofer with the run's id could
-send. The bag is flushed (MCAP chunk closed) at least every
-`flush_s`, so a SIGKILL loses at most that much; topics are recorded under their names on the
-wire (the run's namespace). The bag's
+send; on a topic with one producer the order is per writer, and a second writer claiming the
+run is kept apart (writers.py: TOPIC/second_writer_N, reported under "writers"). The bag is
+flushed (MCAP chunk closed) at least every `flush_s`, so a SIGKILL loses at most that much;
+topics are recorded under their names on the wire (the run's namespace). The bag's
 timestamps are the messages' header stamps (simulation time), as `ros2 bag record
 --use-sim-time` would give. The recorder is a ROS node too (`/vshp_recorder` on
 ros_discovery_info).
@@ -37,6 +38,7 @@ from ..schedule import Schedule, trusted_run
 from .node_main import _status
 from .participant import RawReader, RosParticipant
 from .runner import _cpu_s
+from .writers import WriterWatch, second_topic
 
 NAME = "vshp_recorder"
 #: a stamp this far (simulated seconds) ahead of the newest one recorded is not the run's
@@ -70,6 +72,7 @@ class BagRecorder:
         self._newest_any = 0
         self._latched = {topic for topic, _, qos in self.topics if qos == "latched"}
         self._single = {topic for topic, _, _ in self.topics if len(schedule.producers(topic)) == 1}
+        self.watch = WriterWatch()
         self.stop_event = threading.Event()
         self.batch_s, self.flush_s = batch_s, flush_s
         self._flushed = time.monotonic()
@@ -105,28 +108,50 @@ class BagRecorder:
                     self.foreign[topic] += 1
                     continue
                 stamp = stamp_from_cdr(data)
-                problem = self._stamp_problem(topic, stamp)
+                channel = self._channel(r, topic, info)
+                problem = self._stamp_problem(topic, stamp, channel)
                 if problem is not None:
                     by = self.rejected.setdefault(topic, {})
                     if not by:
                         log.warning("not recording %s stamped %.3f s (%s)", r.ros_topic, stamp * 1e-9, problem)
                     by[problem] = by.get(problem, 0) + 1
                     continue
-                self.writer.write(r.ros_topic, stamp, data)
-                self.counts[topic] += 1
+                self.writer.write(channel, stamp, data)
+                if channel == r.ros_topic:
+                    self.counts[topic] += 1
             n += len(samples)
         return n
 
-    def _stamp_problem(self, topic: str, stamp: int) -> str | None:
+    def _channel(self, r: RawReader, topic: str, info: Any) -> str:
+        """Where a trusted sample goes: its topic, or, on a topic with one producer, a second
+        writer's own topic (writers.py: the run's messages are never mixed with, or dropped
+        for, those of another writer claiming the run)."""
+        if topic not in self._single:
+            return r.ros_topic
+        guid = r.writer_guids.get(info.publication_handle, "unknown")
+        index = self.watch.classify(topic, guid, time.monotonic())
+        if index == 0:
+            return r.ros_topic
+        name = second_topic(r.ros_topic, index)
+        if self.watch.first_message(topic, guid):
+            self.writer.add_topic(name, r.ros_type, r.profile)
+            log.warning("a second writer claims this run on %s, which has one producer: writer %s; its "
+                        "messages are recorded on %s", r.ros_topic, guid, name)
+        return name
+
+    def _stamp_problem(self, topic: str, stamp: int, channel: str | None = None) -> str | None:
         """A run's writer publishes a topic in stamp order (ticks), never far ahead of the
-        rest of the run: 'out_of_order' / 'future' otherwise (None: record it)."""
-        newest = self._newest.get(topic)
+        rest of the run: 'out_of_order' / 'future' otherwise (None: record it). The order is
+        per writer on a topic with one producer (`channel`), so another writer's stamps never
+        make the run's own messages out of order."""
+        key = channel or topic
+        newest = self._newest.get(key)
         if stamp > self._newest_any + int(RECORDER_LEAD_S * 1e9):
             return "future"
         if newest is not None and topic in self._single and (
                 stamp < newest or (stamp == newest and topic not in self._latched)):
             return "out_of_order"
-        self._newest[topic] = stamp if newest is None else max(newest, stamp)
+        self._newest[key] = stamp if newest is None else max(newest, stamp)
         self._newest_any = max(self._newest_any, stamp)
         return None
 
@@ -192,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.report).write_text(json.dumps({"node": NAME, "recorded": rec.counts,
                                                       "foreign": {t: n for t, n in rec.foreign.items() if n},
                                                       "rejected": rec.rejected,
+                                                      "writers": rec.watch.report(),
                                                       "cpu_s": _cpu_s()}, indent=1))
     _status("VSHP_DONE " + json.dumps({"node": NAME}))
     return 0
