@@ -181,14 +181,19 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
         os.kill(procs["mpc_controller"].proc.pid, signal.SIGKILL)
         t_kill = time.time() - t0
         for n, p in procs.items():
-            if n != "mpc_controller":
+            if n not in ("mpc_controller", "pid_governor"):
                 assert p.wait(120.0) == 0, p.log.read_text()[-2000:]
+        # the governor ended in control: `vshp node` exits 4 (degraded), as `vshp run` would
+        gov = procs["pid_governor"]
+        assert gov.wait(120.0) == 4, gov.log.read_text()[-2000:]
+        assert "the local governor was in control at the end of the run" in gov.log.read_text()
         reports = {n: p.read_report() for n, p in procs.items() if n != "mpc_controller"}
     finally:
         for p in procs.values():
             p.stop()
     fb = reports["pid_governor"]["diagnostics"]["fallback"]
     assert _events(fb)[0][0] == "fallback" and fb["in_control_at_end"] == "fallback", fb
+    assert reports["pid_governor"]["degraded"]["degraded"] and "degraded" not in reports["plant_simulator"]
     first = fb["events"][0]
     assert TIMEOUT_S < first["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, fb
     assert t_kill - 0.3 <= first["t"] <= t_kill + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3, (t_kill, fb)

@@ -179,6 +179,8 @@ class ChildProcess:
     death_signal: what the child gets when the thread that started it ends (PR_SET_PDEATHSIG).
         Start children from a thread that lives as long as the run, e.g. the main thread.
     expect_exit: how the child is expected to end (`Exit`), for `failure_reason()`.
+    ok_exit: the exit statuses of an expected end (a dds node's 4: done, degraded; the
+        launcher judges the run's health from the reports).
     report_path: where the child writes its JSON report, for `report()`; its "error", if any,
         is quoted by `failure()`.
     on_status: called (in the reader thread) with every status line of the protocol, e.g. to
@@ -190,7 +192,7 @@ class ChildProcess:
                  sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
                  sigkill_timeout_s: float = SIGKILL_TIMEOUT_S, death_signal: int = signal.SIGTERM,
                  expect_exit: Exit = Exit.ZERO, report_path: Path | None = None,
-                 on_status: Callable[[str], None] | None = None):
+                 on_status: Callable[[str], None] | None = None, ok_exit: tuple[int, ...] = (0,)):
         if sigterm_timeout_s < 0 or sigkill_timeout_s < 0:
             raise ValueError(f"{name}: stop timeouts must be >= 0, got {sigterm_timeout_s}, {sigkill_timeout_s}")
         self.name, self.cmd, self.log_path, self.report_path = name, list(cmd), Path(log_path), report_path
@@ -198,7 +200,9 @@ class ChildProcess:
         #: what started it, for a restart with the same (Supervisor.restart)
         self.options = dict(protocol=protocol, stop_request=stop_request, sigterm_timeout_s=sigterm_timeout_s,
                             sigkill_timeout_s=sigkill_timeout_s, death_signal=death_signal,
-                            expect_exit=expect_exit, report_path=report_path, on_status=on_status)
+                            expect_exit=expect_exit, report_path=report_path, on_status=on_status,
+                            ok_exit=ok_exit)
+        self.ok_exit = ok_exit
         self.protocol, self.expect_exit, self.on_status = protocol, expect_exit, on_status
         self.stop_request = stop_request
         self.sigterm_timeout_s, self.sigkill_timeout_s = sigterm_timeout_s, sigkill_timeout_s
@@ -279,7 +283,7 @@ class ChildProcess:
 
     def finished(self) -> bool:
         """It ended as expected (`expect_exit`): status 0, after VSHP_DONE where that is expected."""
-        if self.returncode != 0 or self.expect_exit is Exit.NEVER:
+        if self.returncode not in self.ok_exit or self.expect_exit is Exit.NEVER:
             return False
         if self.expect_exit is Exit.AFTER_DONE:
             if not self.done:
@@ -295,7 +299,7 @@ class ChildProcess:
             return None
         if rc < 0:
             return "died"
-        if rc != 0 or self.expect_exit is Exit.NEVER:
+        if rc not in self.ok_exit or self.expect_exit is Exit.NEVER:
             return "exited early"
         return "stopped before the end of the run"
 

@@ -35,6 +35,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ...exitcodes import EXIT_DEGRADED, EXIT_OK
 from ...stats import summary
 from ..restart import Restarter
 from ..schedule import Schedule
@@ -122,7 +123,8 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
     def start(sup: Supervisor, name: str, cmd: list[str], expect_exit: Exit) -> ChildProcess:
         log_path = logs / f"{name}.log"
         return sup.start(name, cmd, log_path, env, protocol=True, stop_request=STOP_LINE, expect_exit=expect_exit,
-                         report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path))
+                         report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path),
+                         ok_exit=(EXIT_OK, EXIT_DEGRADED))  # degraded: judged from the reports (health.py)
 
     # SIGTERM is a KeyboardInterrupt (supervisor.Terminated) here: the orchestrator installs
     # that handler once for the whole run (supervisor.sigterm_raises)

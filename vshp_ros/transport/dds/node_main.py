@@ -21,7 +21,9 @@ section of the parameter file, else config/) end the node with exit status 1.
 
 stdout carries status lines for the launcher: `VSHP_READY`, `VSHP_PROGRESS k n`, `VSHP_DONE`,
 `VSHP_WARN text` (shown on the launcher's stderr); logs go to stderr. Exit status 0: done
-(or stopped on request), 1: the node failed, 2: bad input.
+(or stopped on request), 1: the node failed, 2: bad input, 4: done but degraded (an input of
+this node stale past its limit, or the governor in control at the end: health.py, the same
+policy as `vshp run`; each reason an error line on stderr and in the report's "degraded").
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import InputError, RunError
-from ...exitcodes import EXIT_FAILED, EXIT_OK, EXIT_USAGE
+from ...exitcodes import EXIT_DEGRADED, EXIT_FAILED, EXIT_OK, EXIT_USAGE
 from ..timeouts import DISCOVERY_TIMEOUT_S
 
 log = logging.getLogger("vshp_ros.node")
@@ -278,6 +280,7 @@ def run_dds(args: argparse.Namespace) -> int:
     finally:
         report.update(runner.report())
         report["n_ticks"] = n_ticks
+        health = _health(node, report) if status == EXIT_OK and runner.completed else EXIT_OK
         runner.close()
         if args.report:
             from ...results import json_safe  # valid JSON: a non-finite number is null
@@ -285,7 +288,23 @@ def run_dds(args: argparse.Namespace) -> int:
             Path(args.report).write_text(json.dumps(json_safe(report), indent=1, default=float, allow_nan=False))
     if status == EXIT_OK:
         _status("VSHP_DONE " + json.dumps({"node": node.name, "completed": runner.completed}))
+        status = health
     return status
+
+
+def _health(node: Any, report: dict[str, Any]) -> int:
+    """The exit-code policy of a launched run (vshp_ros/health.py) for this one node: an input
+    stale past its limit, or the governor in control at the end, is an error on stderr, in
+    the report ("degraded") and exit 4 (EXIT_DEGRADED), as `vshp run` would give."""
+    from ...health import degraded
+
+    deg = degraded({"nodes": {node.name: report.get("diagnostics", {})}}, [node])
+    if not deg["degraded"]:
+        return EXIT_OK
+    for line in deg["reasons"]:
+        log.error("%s", line)
+    report["degraded"] = deg
+    return EXIT_DEGRADED
 
 
 def main(argv: list[str] | None = None) -> int:
