@@ -47,7 +47,8 @@ def main() -> None:
         worst = max((v if v is not None else float("inf")) for v in rec.values()) if rec else 0.0
         worst_all.append(worst)
         never = [k for k, v in rec.items() if v is None]
-        print(f"run {i}: link down {r['t_down']:.2f}-{r['t_up']:.2f} s; fresh again after the link "
+        print(f"run {i}: link down {r['t_down']:.2f}-{r['t_up']:.2f} s (up asked at {r['t_up_asked']:.2f}); "
+              "fresh again after the link "
               f"came back: worst {worst:.3f} s; never: {never or 'none'}; exits {set(r['exit'].values())}; "
               f"stale spells later (load): {r['later_spells'] or 'none'}")
         for k, v in sorted(rec.items()):

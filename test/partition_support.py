@@ -18,6 +18,20 @@ REPO = Path(__file__).resolve().parent.parent
 HOST_A = ("plant_simulator", "vsg_controller")
 
 
+def _wait_operational(hosts, timeout_s: float = 5.0) -> None:
+    """Until the kernel has the link carrying traffic again: `ip link set up` returns at once,
+    but the carrier comes on in the kernel's link watch, rate-limited to once a second for
+    all interfaces of the machine (other namespaces' links too), and until then the device
+    drops what it is given. The link "comes back" when its operstate is up at both ends."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        shown = [subprocess.run(["ip", "-n", hosts.ns[h], "-o", "link", "show", "dev", hosts.dev[h]],
+                                capture_output=True, text=True).stdout for h in "AB"]
+        if all(" state UP " in text for text in shown):
+            return
+        time.sleep(0.005)
+
+
 def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: int, link: str = "veth",
              by_hand: bool = False) -> dict:
     from netns_support import TwoHosts
@@ -61,6 +75,8 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
             t_down = time.time() - t0
             time.sleep(cut_s)
             hosts.partition(down=False)
+            t_up_asked = time.time() - t0
+            _wait_operational(hosts)
             t_up = time.time() - t0
             for p in procs.values():
                 p.wait(duration + 120)
@@ -73,7 +89,7 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
                 f.close()
     # per input: how long after the link came back the stale spell of the partition ended
     # (None: never); later spells (a loaded machine's hiccups) are counted apart
-    result = {"t_down": t_down, "t_up": t_up, "inputs": {}, "later_spells": {},
+    result = {"t_down": t_down, "t_up": t_up, "t_up_asked": t_up_asked, "inputs": {}, "later_spells": {},
               "exit": {n: p.returncode for n, p in procs.items()}}
     for name in names:
         rep = json.loads((out / f"{name}.json").read_text())
