@@ -15,7 +15,9 @@ Arguments:
 
 Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` section and its
 own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
-runtime.* parameters. The plant publishes /clock; when it has run the last tick the launch
+runtime.* parameters. With clock:=realtime the nodes of dds_transport.restart.nodes
+(config/transport.yaml) get launch_ros's respawn with its delay and retry limit (issue 14).
+The plant publishes /clock; when it has run the last tick the launch
 shuts everything down (a recording is closed cleanly).
 """
 
