@@ -206,10 +206,14 @@ def test_foreign_and_badly_stamped_inputs_change_nothing(tmp_path):
     assert pll.get("foreign") == 1, pll
     assert tr["rejected_by_reason"]["vsg_controller"]["foreign"] == 20
     assert tr["recorder"]["rejected_foreign"][topics.SETPOINTS] == 20
-    # the recorder keeps the spoofed stamps out of the bag too (they break the sequence)
-    assert tr["recorder"]["rejected"][topics.SETPOINTS] == {"future": 1, "out_of_order": 1}
+    # the recorder keeps the spoofed stamps out of the run's topic: the far-future one is
+    # refused, and the writer claiming the run id beside the governor (the topic's one
+    # producer) is a second writer, kept apart with its stamp-0 message (issue 14 item 7)
+    assert tr["recorder"]["rejected"][topics.SETPOINTS] == {"future": 1}
+    assert tr["second_writers"] == {topics.SETPOINTS: 1}
     stamps = bag_stamps(res.out / "bag", topics.SETPOINTS)
     assert max(stamps) <= duration + 1e-9 and stamps.count(0.0) == 1 and stamps == sorted(stamps)
+    assert bag_stamps(res.out / "bag", topics.SETPOINTS + "/second_writer_1") == [0.0]
 
 
 # -- 3. nothing lost ---------------------------------------------------------------------------
@@ -369,8 +373,10 @@ def test_a_node_started_by_hand_rejects_a_far_future_stamp(tmp_path):
     try:
         plant.wait_ready()
         assert in_child(f"{__name__}.publish_around_a_future_stamp", timeout_s=120.0) == 11
-        assert plant.wait(90.0) == 0
+        # the probe's setpoints stop: stale past the plant's limit, so `vshp node` exits 4
+        assert plant.wait(90.0) == 4
         rep = plant.read_report()
+        assert any(topics.SETPOINTS in r for r in rep["degraded"]["reasons"]), rep["degraded"]
     finally:
         plant.stop()
     inputs = rep["diagnostics"]["inputs"][topics.SETPOINTS]

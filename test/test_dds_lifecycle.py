@@ -92,8 +92,9 @@ def test_stale_setpoints_make_the_plant_hold_and_are_counted(tmp_path):
         # 10 setpoints stamped with the plant's own time, then silence: stale after 50 ticks
         in_child(f"{PROBE}.publish", topics.SETPOINTS, {"g_ref": 0.7, "p_g_ref": 0.8, "source": "test"}, 10,
                  0.01, topics.MEASUREMENT, 0.0, 10.0, 1, "")  # run id "": a lone node's
-        assert plant.wait(60.0) == 0
+        assert plant.wait(60.0) == 4  # stale past its limit: degraded (health.py), as `vshp run` says
         rep = plant.read_report()
+        assert rep["degraded"]["stale_inputs"][0]["topic"] == topics.SETPOINTS
     finally:
         plant.stop()
     assert rep["completed"]

@@ -125,9 +125,13 @@ def test_a_foreign_setpoints_publisher_cannot_drive_the_plant_past_its_limits(tm
     metrics = json.loads((partial / "metrics.json").read_text())
     res = SimpleNamespace(metrics=metrics, timeseries=Timeseries.read_csv(partial / "timeseries.csv"))
     v = res.metrics["violations"]
-    # what was commanded on /vshp/setpoints broke the limits (and only the plant's guard stands
-    # between that and the actuators) ...
-    assert v["commanded"]["g_ref_range"] > 1.0 and v["commanded"]["p_g_ref_range"] > 1.0
+    # what the rogue writer commanded broke the limits, but it is a second writer on a topic
+    # with one producer: kept apart in the bag, so timeseries.csv (the run's own governor) shows
+    # no commanded violation (issue 14 item 7) ...
+    assert v["commanded"]["g_ref_range"] == 0.0 and v["commanded"]["p_g_ref_range"] == 0.0
+    writers = json.loads((partial / "logs" / "recorder.json").read_text())["writers"][topics.SETPOINTS]
+    (second,) = writers["second_writers"].values()
+    assert second["messages"] > 0 and second["topic"] == topics.SETPOINTS + "/second_writer_1"
     # ... what the plant applied did not, by construction
     applied = v["applied"]
     assert applied == {**applied, "g_ref_range": 0.0, "g_ref_rate_per_s": 0.0, "p_g_range": 0.0,

@@ -97,11 +97,13 @@ def _metrics(lost=None, timeouts=0, foreign=0):
 
 
 def test_the_checks_after_a_dds_run_fail_or_warn(capsys):
-    from vshp_ros.settings.transport import DdsTransportSettings
+    from vshp_ros.config import Config
+    from vshp_ros.settings.transport import SECTION, DdsTransportSettings
     from vshp_ros.transport.dds.launcher import LaunchError, _check
 
+    restart = Config.load().node(SECTION, DdsTransportSettings).restart
     settings = DdsTransportSettings(sync_timeout_s=10.0, max_sync_timeouts=2, foreign_inputs="warn",
-                                    recorder_flush_s=0.5)
+                                    recorder_flush_s=0.5, restart=restart)
     _check(_metrics(), settings, "sync")  # a clean run passes silently
     assert capsys.readouterr().err == ""
     with pytest.raises(LaunchError, match="lost 3 on /clock"):
@@ -115,6 +117,6 @@ def test_the_checks_after_a_dds_run_fail_or_warn(capsys):
     _check(_metrics(foreign=5), settings, "sync")
     assert "outside this run" in capsys.readouterr().err
     strict = DdsTransportSettings(sync_timeout_s=10.0, max_sync_timeouts=0, foreign_inputs="fail",
-                                  recorder_flush_s=0.5)
+                                  recorder_flush_s=0.5, restart=restart)
     with pytest.raises(LaunchError, match="foreign_inputs = fail"):
         _check(_metrics(foreign=5), strict, "sync")
