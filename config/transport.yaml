@@ -3,7 +3,8 @@ dds_transport:
   ros__parameters:
     sync_timeout_s: 10.0       # sync clock: longest wait for an owed input
     max_sync_timeouts: 0       # more sync timeouts than this (all nodes together) fail the run
-    foreign_inputs: warn       # warn | fail when messages from outside the run were rejected
+    foreign_inputs: warn       # warn | fail when messages from outside the run were rejected,
+                               # or a second writer claimed the run on a one-producer topic
     recorder_flush_s: 0.5      # bag.mcap is flushed at least this often (SIGKILL loses at most this)
     restart:                   # realtime: a node that died is restarted (issue 14 item 3); sync: never
       enabled: true

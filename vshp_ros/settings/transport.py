@@ -32,7 +32,8 @@ class DdsTransportSettings:
     max_sync_timeouts: int = param("sync clock: a run with more sync timeouts than this (over all nodes) "
                                    "fails", unit="-", lo=0)
     foreign_inputs: str = param("what a run does when a node received messages from writers outside "
-                                "the run (always rejected and counted): warn or fail",
+                                "the run (always rejected and counted), or a second writer claimed the "
+                                "run on a topic with one producer (kept apart): warn or fail",
                                 choices=("warn", "fail"))
     recorder_flush_s: float = param("the recorder closes an MCAP chunk and flushes bag.mcap at least this "
                                     "often: at most this much is lost if it is killed", unit="s",
