@@ -91,7 +91,8 @@ def run_realtime(r: NodeRunner, n_ticks: int, t0_wall: float, rtf: float = 1.0,
     t0 = t0_mono + (phase_s(r) if phase is None else phase) / rtf
     k = 0
     late = (time.monotonic() - t0) * rtf  # simulated seconds
-    if late > REJOIN_AFTER_S:  # started after the run began (a restart): join at the tick now due
+    first = bool(r.schedule.nodes) and r.schedule.nodes[0].name == r.node.name  # the plant: never restarted
+    if late > REJOIN_AFTER_S and not first:  # started after the run began (a restart): join at the tick now due
         k = min(math.ceil(late / (period * r.tick_s)) * period, n_ticks - n_ticks % period)
         r.joined_at_tick = k
     while k <= n_ticks:
