@@ -84,6 +84,61 @@ def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(
     assert v["applied"]["g_ref_rate_per_s"] == 0.0 and v["commanded"]["g_ref_rate_per_s"] < 1e-6, v
 
 
+def test_a_killed_mpc_is_restarted_rejoins_the_run_and_takes_control_back(tmp_path):
+    """A launched realtime run, the MPC killed (SIGKILL) by the test: the launcher restarts it
+    (dds_transport.restart) with the run's clock and run id; the governor holds the unit
+    meanwhile and hands control back once the new MPC has been healthy for its time."""
+    out = tmp_path / "restart"
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=26.0,
+                                       plots=False))
+    logs = out.with_name(out.name + ".partial") / "logs"
+    pids = wait_for(logs / "pids.json")
+    wait_until(lambda: (logs / "running").exists(), what="run started")
+    t0 = float((logs / "running").read_text())
+    time.sleep(3.0)
+    os.kill(pids["mpc_controller"], signal.SIGKILL)
+    t_kill = time.time() - t0
+    thread.join(240.0)
+    assert not thread.is_alive() and "error" not in result, result.get("error")
+    res = result["run"]
+    restarts = res.metrics["transport"]["restarts"]
+    assert restarts["count"] == {"mpc_controller": 1}, restarts
+    ev = restarts["events"][0]
+    assert ev["node"] == "mpc_controller" and ev["reason"] == "died" and ev["exit_status"] == -signal.SIGKILL
+    assert ev["pid"] != pids["mpc_controller"] and ev["restarted_t"] >= ev["t"] + 1.0 - 0.05, ev  # delay_s
+    # the new MPC joined the running run at the tick then due, on the run's clock and id
+    logs = res.out / "logs"  # the run completed: its folder is final
+    mpc = json.loads((logs / "mpc_controller.json").read_text())
+    assert mpc["completed"] and mpc["run_id"] == res.metrics["transport"]["run_id"]
+    assert mpc["realtime"]["joined_at_tick"] * 0.01 >= ev["restarted_t"] - 0.5, (mpc["realtime"], ev)
+    fb = res.metrics["nodes"]["pid_governor"]["fallback"]
+    assert _events(fb)[0][0] == "fallback" and fb["events"][0]["t"] <= t_kill + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3
+    assert _events(fb)[-1] == ("mpc", "healthy") and fb["in_control_at_end"] == "mpc", fb
+    back = fb["events"][-1]["t"]
+    assert back >= mpc["realtime"]["joined_at_tick"] * 0.01 + HEALTHY_S - 0.1, (back, mpc["realtime"])
+    ts = res.timeseries
+    assert ts["setpoint_source"][-1] == "mpc"
+    assert np.min(ts["omega"]) >= 0.9 and np.max(ts["omega"]) <= 1.1
+    assert res.metrics["violations"]["applied"]["g_ref_rate_per_s"] == 0.0
+    assert (logs / "mpc_controller.restart1.log").exists()
+
+
+def test_a_sync_run_is_not_restarted_a_node_death_fails_it(tmp_path):
+    out = tmp_path / "sync-kill"
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="sync", duration_s=600.0,
+                                       plots=False))
+    logs = out.with_name(out.name + ".partial") / "logs"
+    pids = wait_for(logs / "pids.json")
+    wait_until(lambda: (logs / "running").exists(), what="run started")
+    time.sleep(1.0)
+    os.kill(pids["mpc_controller"], signal.SIGKILL)
+    thread.join(240.0)
+    assert not thread.is_alive()
+    err = result.get("error")
+    assert err is not None and "mpc_controller died" in str(err), err
+    assert not (logs / "mpc_controller.restart1.log").exists()
+
+
 class HandNode(NodeProcess):
     """`vshp node NAME` started by the test with `--control stdin`: the test gives every node
     one start time (GO), as a launcher does, but no launcher watches them."""
@@ -126,14 +181,19 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
         os.kill(procs["mpc_controller"].proc.pid, signal.SIGKILL)
         t_kill = time.time() - t0
         for n, p in procs.items():
-            if n != "mpc_controller":
+            if n not in ("mpc_controller", "pid_governor"):
                 assert p.wait(120.0) == 0, p.log.read_text()[-2000:]
+        # the governor ended in control: `vshp node` exits 4 (degraded), as `vshp run` would
+        gov = procs["pid_governor"]
+        assert gov.wait(120.0) == 4, gov.log.read_text()[-2000:]
+        assert "the local governor was in control at the end of the run" in gov.log.read_text()
         reports = {n: p.read_report() for n, p in procs.items() if n != "mpc_controller"}
     finally:
         for p in procs.values():
             p.stop()
     fb = reports["pid_governor"]["diagnostics"]["fallback"]
     assert _events(fb)[0][0] == "fallback" and fb["in_control_at_end"] == "fallback", fb
+    assert reports["pid_governor"]["degraded"]["degraded"] and "degraded" not in reports["plant_simulator"]
     first = fb["events"][0]
     assert TIMEOUT_S < first["value"] <= TIMEOUT_S + TAKEOVER_SLACK_S, fb
     assert t_kill - 0.3 <= first["t"] <= t_kill + TIMEOUT_S + TAKEOVER_SLACK_S + 0.3, (t_kill, fb)
@@ -147,19 +207,19 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
     assert plant["protection_trip"] is None
 
 
-def spoof(run_id: str, seconds: float) -> int:
+def spoof(run_id: str, seconds: float, g_ref: float = 1.3, p_g_ref: float = 1.0, command: bool = True) -> int:
     """In a child process: the issue's spoofer. It claims the run id and stamps one tick ahead
     of the plant's newest measurement: g* = 1.3 and P_g* = 1 on /vshp/setpoints, a converter
-    command of 0 on /vshp/vsg/command, every 10 ms; how many pairs it sent."""
+    command of 0 on /vshp/vsg/command (unless not `command`), every 10 ms; how many it sent."""
     from vshp_ros.transport.dds.participant import RosParticipant
 
     p = RosParticipant("vshp_spoofer", run_id=run_id)
     try:
         w_sp = p.writer(topics.SETPOINTS, m.SETPOINTS)
-        w_cmd = p.writer(topics.VSG_COMMAND, m.CONVERTER_COMMAND)
+        w_cmd = p.writer(topics.VSG_COMMAND, m.CONVERTER_COMMAND) if command else None
         src = p.reader(topics.MEASUREMENT, m.PLANT_MEASUREMENT)
         p.announce()
-        p.wait_matched({w_sp: 1, w_cmd: 1}, 30.0)
+        p.wait_matched({w: 1 for w in (w_sp, w_cmd) if w is not None}, 30.0)
         sent, t, heard = 0, None, time.monotonic()
         end = time.monotonic() + seconds
         while time.monotonic() < end and time.monotonic() - heard < 2.0:
@@ -167,8 +227,9 @@ def spoof(run_id: str, seconds: float) -> int:
             if got:
                 t, heard = m.stamp_ns(got[-1]) * 1e-9, time.monotonic()
             if t is not None:
-                w_sp.publish(m.make(m.SETPOINTS, t + 0.01, g_ref=1.3, p_g_ref=1.0, source="mpc"))
-                w_cmd.publish(m.make(m.CONVERTER_COMMAND, t + 0.01, p_g_cmd=0.0))
+                w_sp.publish(m.make(m.SETPOINTS, t + 0.01, g_ref=g_ref, p_g_ref=p_g_ref, source="mpc"))
+                if w_cmd is not None:
+                    w_cmd.publish(m.make(m.CONVERTER_COMMAND, t + 0.01, p_g_cmd=0.0))
                 sent += 1
             time.sleep(0.01)
         return sent
@@ -214,3 +275,46 @@ def test_the_dds_run_with_a_healthy_mpc_has_no_transfer(tmp_path):
     assert set(res.timeseries["setpoint_source"]) == {"mpc"}
     assert not res.metrics["degraded"]["degraded"], res.metrics["degraded"]
     assert Path(res.out / "metrics.json").exists()
+
+
+def test_a_second_writer_claiming_the_run_is_detected_kept_apart_and_fails_the_run_when_asked(tmp_path):
+    """A spoofer with the run id on /vshp/setpoints (one producer: the governor), plausible
+    values this time (no trip): the recorder counts it as a second writer and keeps its
+    messages apart; the run's own setpoints are all in the bag; with
+    dds_transport.foreign_inputs = fail the run fails naming it."""
+    from vshp_ros import bag
+
+    out = tmp_path / "second"
+    env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
+                             "--clock", "realtime", "--duration", "12", "--out", str(out), "-q", "--no-plots",
+                             "--set", "dds_transport.foreign_inputs=fail"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    try:
+        partial = out.with_name("second.partial")
+        wait_until(lambda: (partial / "logs" / "running").exists(), 120.0, "run started")
+        run_id = json.loads((partial / "schedule.json").read_text())["run_id"]
+        sent = Background(f"{__name__}.spoof", run_id, 3.0, 0.76, 0.8, False).result(timeout_s=120.0)
+        _, err = proc.communicate(timeout=120.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    err = err.decode(errors="replace")
+    assert sent > 50
+    assert proc.returncode == 1, err
+    assert "a second writer claimed this run" in err and "/vshp/setpoints (1 writer(s)" in err, err
+    assert "foreign_inputs = fail" in err
+    metrics = json.loads((partial / "failure.json").read_text())["metrics"]
+    tr = metrics["transport"]
+    assert tr["second_writers"] == {topics.SETPOINTS: 1}, tr["second_writers"]
+    w = tr["recorder"]["writers"][topics.SETPOINTS]
+    (guid, second), = w["second_writers"].items()
+    assert guid != w["own"] and second["messages"] == sent, w
+    # every message the run's own governor sent is in the bag, on the topic itself
+    assert tr["recorder"]["lost"] == {}, tr["recorder"]
+    counts = bag.message_counts(partial / "bag")
+    assert counts[topics.SETPOINTS] == tr["recorder"]["sent"][topics.SETPOINTS]
+    # the spoofer's, apart (less those it stamped twice: it re-stamps the newest measurement)
+    twice = sum(tr["recorder"]["rejected"].get(topics.SETPOINTS, {}).values())
+    assert counts[topics.SETPOINTS + "/second_writer_1"] == sent - twice and twice < sent / 2

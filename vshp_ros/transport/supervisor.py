@@ -179,6 +179,8 @@ class ChildProcess:
     death_signal: what the child gets when the thread that started it ends (PR_SET_PDEATHSIG).
         Start children from a thread that lives as long as the run, e.g. the main thread.
     expect_exit: how the child is expected to end (`Exit`), for `failure_reason()`.
+    ok_exit: the exit statuses of an expected end (a dds node's 4: done, degraded; the
+        launcher judges the run's health from the reports).
     report_path: where the child writes its JSON report, for `report()`; its "error", if any,
         is quoted by `failure()`.
     on_status: called (in the reader thread) with every status line of the protocol, e.g. to
@@ -190,10 +192,17 @@ class ChildProcess:
                  sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
                  sigkill_timeout_s: float = SIGKILL_TIMEOUT_S, death_signal: int = signal.SIGTERM,
                  expect_exit: Exit = Exit.ZERO, report_path: Path | None = None,
-                 on_status: Callable[[str], None] | None = None):
+                 on_status: Callable[[str], None] | None = None, ok_exit: tuple[int, ...] = (0,)):
         if sigterm_timeout_s < 0 or sigkill_timeout_s < 0:
             raise ValueError(f"{name}: stop timeouts must be >= 0, got {sigterm_timeout_s}, {sigkill_timeout_s}")
         self.name, self.cmd, self.log_path, self.report_path = name, list(cmd), Path(log_path), report_path
+        self.env = env
+        #: what started it, for a restart with the same (Supervisor.restart)
+        self.options = dict(protocol=protocol, stop_request=stop_request, sigterm_timeout_s=sigterm_timeout_s,
+                            sigkill_timeout_s=sigkill_timeout_s, death_signal=death_signal,
+                            expect_exit=expect_exit, report_path=report_path, on_status=on_status,
+                            ok_exit=ok_exit)
+        self.ok_exit = ok_exit
         self.protocol, self.expect_exit, self.on_status = protocol, expect_exit, on_status
         self.stop_request = stop_request
         self.sigterm_timeout_s, self.sigkill_timeout_s = sigterm_timeout_s, sigkill_timeout_s
@@ -274,7 +283,7 @@ class ChildProcess:
 
     def finished(self) -> bool:
         """It ended as expected (`expect_exit`): status 0, after VSHP_DONE where that is expected."""
-        if self.returncode != 0 or self.expect_exit is Exit.NEVER:
+        if self.returncode not in self.ok_exit or self.expect_exit is Exit.NEVER:
             return False
         if self.expect_exit is Exit.AFTER_DONE:
             if not self.done:
@@ -290,7 +299,7 @@ class ChildProcess:
             return None
         if rc < 0:
             return "died"
-        if rc != 0 or self.expect_exit is Exit.NEVER:
+        if rc not in self.ok_exit or self.expect_exit is Exit.NEVER:
             return "exited early"
         return "stopped before the end of the run"
 
@@ -470,6 +479,17 @@ class Supervisor:
         self.children.append(child)
         return child
 
+    def restart(self, name: str, log_path: Path) -> ChildProcess:
+        """Start child `name` (which has exited) again, with the same command, environment and
+        options, logging to `log_path`; it takes the old one's place (transport/restart.py)."""
+        old = self[name]
+        if old.returncode is None:
+            raise ValueError(f"{name} is still running (pid {old.pid})")
+        old._close()
+        new = ChildProcess(name, old.cmd, log_path, old.env, **old.options)
+        self.children[self.children.index(old)] = new
+        return new
+
     def __getitem__(self, name: str) -> ChildProcess:
         for c in self.children:
             if c.name == name:
@@ -511,10 +531,13 @@ class Supervisor:
 
     def follow(self, until: Callable[[], bool], limit_s: float, *,
                progress: Callable[[int, int], None] | None = None, source: ChildProcess | None = None,
-               what: str = "the run did not end") -> None:
+               what: str = "the run did not end",
+               recover: Callable[[ChildProcess, str], bool] | None = None) -> None:
         """Watch the run until `until()` is true: relay `source`'s VSHP_PROGRESS to `progress`
         (in this thread, whenever it changes); raise LaunchError on the first child whose exit
-        fails the run, or after `limit_s`, naming the children still running."""
+        fails the run, or after `limit_s`, naming the children still running. `recover(child,
+        reason)`, asked at every poll while a child's exit would fail the run, returns True
+        while it handles it (a restart, transport/restart.py)."""
         deadline = time.monotonic() + limit_s
         shown = (0, 0)
 
@@ -526,7 +549,13 @@ class Supervisor:
 
         while True:
             relay()
-            self.check()
+            if recover is None:
+                self.check()
+            else:
+                for c in list(self.children):
+                    reason = c.failure_reason()
+                    if reason is not None and not recover(c, reason):
+                        raise LaunchError(c.failure(reason))
             if until():
                 if source is not None:
                     source._drain()

@@ -8,8 +8,10 @@ the nodes (logs in logs/NAME.log); wait until every process reports its peers ma
 (VSHP_READY); send "GO <t0>" to every node; follow the plant's progress; wait for every node
 to finish its ticks; stop the recorder (it drains its readers and closes the bag); gather the
 nodes' reports into the metrics. A node that exits early fails the run with its name and the
-tail of its log. The processes run under transport/supervisor.py: SIGINT or SIGTERM to this
-process stops every child (STOP, then SIGTERM, then SIGKILL), closes the bag and leaves no
+tail of its log; in a realtime run an estimator or controller that died is restarted instead
+(transport/restart.py, dds_transport.restart). The processes run under
+transport/supervisor.py: SIGINT or SIGTERM to this process stops every child (STOP, then
+SIGTERM, then SIGKILL), closes the bag and leaves no
 orphan; children also die with this process (PR_SET_PDEATHSIG, and stdin closing).
 
 Nothing is lost: on any failure or interrupt the run folder stays (`DIR.partial/`) with the
@@ -33,7 +35,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ...exitcodes import EXIT_DEGRADED, EXIT_OK
 from ...stats import summary
+from ..restart import Restarter
 from ..schedule import Schedule
 from ..supervisor import STOP_LINE, ChildProcess, Exit, LaunchError, Supervisor, Terminated, child_env
 from ..timeouts import (
@@ -119,7 +123,8 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
     def start(sup: Supervisor, name: str, cmd: list[str], expect_exit: Exit) -> ChildProcess:
         log_path = logs / f"{name}.log"
         return sup.start(name, cmd, log_path, env, protocol=True, stop_request=STOP_LINE, expect_exit=expect_exit,
-                         report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path))
+                         report_path=logs / f"{name}.json", on_status=_warnings_of(name, log_path),
+                         ok_exit=(EXIT_OK, EXIT_DEGRADED))  # degraded: judged from the reports (health.py)
 
     # SIGTERM is a KeyboardInterrupt (supervisor.Terminated) here: the orchestrator installs
     # that handler once for the whole run (supervisor.sigterm_raises)
@@ -143,8 +148,9 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
                 c.send(f"GO {t0!r}")
             (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
             state["phase"] = "running"
+            restarter = Restarter(sup, children, transport.restart, clock, t0, logs, warn)
             sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
-                       progress=progress, source=children[0])
+                       progress=progress, source=children[0], recover=restarter)
             for c in children:
                 if not c.report().get("completed", False):
                     raise LaunchError(c.failure("stopped before the end of the run"))
@@ -159,6 +165,7 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
             if recorder.returncode != 0:
                 raise LaunchError(recorder.failure("failed"))
         metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+        metrics["transport"]["restarts"] = restarter.report()
         metrics["transport"]["run_id"] = schedule.run_id
         metrics["transport"]["namespace"] = schedule.namespace
         state["phase"] = "checks after the run"
@@ -210,6 +217,17 @@ def _check(metrics: dict[str, Any], transport: Any, clock: str) -> None:
         text = ("messages from writers outside this run were rejected: "
                 + ", ".join(f"{n} {k}" for n, k in foreign.items())
                 + " (another run or publisher on this domain; see README 'Faults and isolation')")
+        if transport.foreign_inputs == "fail":
+            problems.append(text + "; dds_transport.foreign_inputs = fail")
+        else:
+            warn(text)
+    second = tr.get("second_writers", {})
+    if second:
+        text = ("a second writer claimed this run on a topic with one producer: "
+                + ", ".join(f"{t} ({n} writer(s), "
+                            f"{sum(w['messages'] for w in tr['recorder']['writers'][t]['second_writers'].values())}"
+                            " messages)" for t, n in second.items())
+                + "; kept apart in the bag (TOPIC/second_writer_N), not in timeseries.csv")
         if transport.foreign_inputs == "fail":
             problems.append(text + "; dds_transport.foreign_inputs = fail")
         else:
@@ -310,7 +328,11 @@ def _metrics(children: list[ChildProcess], recorder: ChildProcess | None, schedu
         "recorder": {"recorded": recorded, "sent": sent,
                      "lost": {t: n - recorded.get(t, 0) for t, n in sent.items() if n > recorded.get(t, 0)},
                      "foreign": {t: n - sent.get(t, 0) for t, n in recorded.items() if n > sent.get(t, 0)},
-                     "rejected_foreign": rec.get("foreign", {}), "rejected": rec.get("rejected", {})},
+                     "rejected_foreign": rec.get("foreign", {}), "rejected": rec.get("rejected", {}),
+                     "writers": rec.get("writers", {})},
+        # writers claiming the run on a topic with one producer, beside its own (dds/writers.py)
+        "second_writers": {t: len(w["second_writers"]) for t, w in rec.get("writers", {}).items()
+                           if w["second_writers"]},
     }
     if clock == "realtime":
         transport["realtime_factor"] = rtf

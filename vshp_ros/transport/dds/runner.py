@@ -120,6 +120,7 @@ class NodeRunner:
         self._diag_due = diagnostics.Periodic()
         self._diag_writer: RawWriter | None = None
         self.diagnostics_sent = 0
+        self.joined_at_tick: int | None = None  # realtime: a restarted node's first tick (clocks.py)
         self.lateness_ms = Samples()
         self.on_step: Callable[[int], None] | None = None
         self._armed: set[int] = set()  # id() of the inputs whose reader is attached to the waitset (sync)
@@ -426,4 +427,6 @@ class NodeRunner:
             rep["realtime"] = {"missed_deadlines": self.missed_deadlines, "skipped_ticks": self.skipped_ticks,
                                "missed_at": self.missed_at, "miss_causes": self.miss_causes,
                                "start_lateness_ms": summary(self.lateness_ms)}
+            if self.joined_at_tick is not None:
+                rep["realtime"]["joined_at_tick"] = self.joined_at_tick
         return rep
