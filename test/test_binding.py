@@ -5,6 +5,7 @@ that each transport really goes through them."""
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -98,3 +99,24 @@ def test_the_rclpy_steppers_go_through_the_same_core(run):
     rt = RealtimeStepper(plant, run.schedule, source=lambda: 0)
     assert not rt.offer(topics.SETPOINTS, m.serialize(m.make(m.SETPOINTS, 40.0, p_g_ref=0.8, g_ref=0.8)))
     assert reasons(plant, topics.SETPOINTS) == {"future": 1}
+
+
+def test_without_a_common_start_the_staleness_check_applies_the_producers_offset(run):
+    """A realtime node started on its own clock, 3 s after its producer (issue 15): the
+    producer's stamps are 3 s ahead of the node's time, and the first message sets that
+    offset; later messages are admitted and not stale at the node's step, as with one start."""
+    vsg = run.create_node("vsg_controller")
+    clock = RealtimeClock(TICK, common_start=False)
+    clock.start(time.monotonic() - 10.0, 1.0)  # the node is 10 s into its run
+    inputs = Inputs(vsg, run.schedule, clock)
+    box = inputs.inboxes[topics.FREQUENCY]
+    now = clock.now_ns() * 1e-9
+    assert inputs.offer(box, freq(now - 3.0), "run001")  # behind by 3 s: the producer started later
+    assert inputs.offer(box, freq(now - 2.99), "run001")
+    inputs.deliver(None)
+    assert vsg.stamp_offsets_ns[topics.FREQUENCY] < -2.9e9
+    vsg.tick(now)
+    assert topics.FREQUENCY not in vsg.stale and vsg.stats[topics.FREQUENCY].stale_steps == 0
+    vsg.stamp_offsets_ns.clear()  # without the offset the same input is 3 s old: stale
+    vsg.tick(now)
+    assert topics.FREQUENCY in vsg.stale

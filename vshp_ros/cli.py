@@ -179,6 +179,10 @@ def parser() -> argparse.ArgumentParser:
     n.add_argument("rest", nargs=argparse.REMAINDER)
     n.set_defaults(func=cmd_node)
 
+    rec = sub.add_parser("record", help="record a run's topics into a bag (nodes started by hand or on other "
+                         "hosts): vshp record --out BAG --spec RUN/run.json | --scenario S ...", add_help=False)
+    rec.add_argument("rest", nargs=argparse.REMAINDER)
+
     b = sub.add_parser("bag-info", help="summarise a rosbag2 bag without ROS")
     b.add_argument("bag", help="bag folder, e.g. runs/load-step-1pct/bag")
     b.add_argument("--recover", action="store_true",
@@ -227,6 +231,10 @@ def main(argv: list[str] | None = None) -> int:
         from .transport.backend import node_main
 
         return node_main(argv[1:])
+    if argv[:1] == ["record"]:  # the recorder's own parser (transport/dds/record_cmd.py)
+        from .transport.dds.record_cmd import main as record_main
+
+        return record_main(argv[1:])
     args = parser().parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="[%(levelname)s] %(name)s: %(message)s")

@@ -178,6 +178,9 @@ class Node:
         self.stats: dict[str, InputStats] = {p.topic: InputStats() for p in self.inputs}
         self._ports = {p.topic: p for p in self.inputs}
         self.stale: set[str] = set()
+        #: per input, its producer's clock minus this node's (ns), where they differ: realtime
+        #: nodes without a common start (transport/binding.py learns it); staleness applies it
+        self.stamp_offsets_ns: dict[str, int] = {}
         self.step_times_ms = Samples()
         self.clock = "lockstep"
 
@@ -268,7 +271,10 @@ class Node:
         now_stale = set()
         for topic in watched:
             msg = self._latest.get(topic)
-            if msg is not None and t - m.stamp_ns(msg) * 1e-9 > self.stale_after_s + 1e-9:
+            if msg is None:
+                continue
+            age = t + self.stamp_offsets_ns.get(topic, 0) * 1e-9 - m.stamp_ns(msg) * 1e-9
+            if age > self.stale_after_s + 1e-9:
                 now_stale.add(topic)
                 self.stats[topic].stale_steps += 1
         for topic in now_stale - self.stale:

@@ -204,6 +204,7 @@ class Inputs:
         now, lead, window, stale_ref = self.clock.window(inbox, self.node.stale_after_s)
         if lead is None:  # realtime by hand: the first message sets the producer's offset
             inbox.clock_offset_ns = stamp - now
+            self.node.stamp_offsets_ns[inbox.topic] = inbox.clock_offset_ns  # for the staleness check
             return True
         return self.node.admit_stamp(inbox.topic, stamp, now, lead, window, stale_ref)
 

@@ -245,6 +245,10 @@ def run_dds(args: argparse.Namespace) -> int:
             threading.Thread(target=_control_thread, args=(runner, go, t0), daemon=True).start()
             while not go.wait(0.2):
                 pass
+        elif clock == "realtime":  # by hand: the run's common start from its plant (start.py)
+            from .start import hand_start
+
+            t0[0], runner.common_start = hand_start(runner, args.discovery_timeout)
         else:
             t0[0] = time.time()
         if not runner.stopping:

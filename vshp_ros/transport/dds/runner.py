@@ -102,6 +102,7 @@ class NodeRunner:
         self.guard = GuardCondition(self.participant.dp)
         self.participant.waitset.attach(self.guard)
         self.steps = 0
+        self.start_writer: Any = None  # realtime by hand, the plant: the run's start (start.py)
         self.last_tick: int | None = None
         self.completed = False
         self.wait_s = 0.0
