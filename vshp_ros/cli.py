@@ -57,7 +57,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     request = RunRequest(scenario=args.scenario, out=out, backend=args.backend, clock=args.clock,
                          overrides=_overrides(args.set), duration_s=args.duration, overwrite=args.overwrite,
                          plots=not args.no_plots, realtime_factor=args.rtf, namespace=args.namespace,
-                         secure=args.secure, keystore=Path(args.keystore) if args.keystore else None)
+                         secure=args.secure, keystore=Path(args.keystore) if args.keystore else None,
+                         nodes=_split_nodes(args))
     planned = plan(request)  # every input checked; nothing written yet
     with ProgressBar(f"{args.scenario} ({args.backend})") if not args.quiet else _NoProgress() as progress:
         result = execute(planned, progress if not args.quiet else None)
@@ -67,6 +68,14 @@ def cmd_run(args: argparse.Namespace) -> int:
           f"h_st max {p['h_st_max']:.4f}, ω [{p['omega_min']:.4f}, {p['omega_max']:.4f}]")
     print(f"outputs in {out}/ (timeseries.csv, metrics.json, plots/)")
     return _health(result.metrics)
+
+
+def _split_nodes(args: argparse.Namespace) -> tuple[str, ...] | None:
+    """--nodes (a run split over hosts) and --interface/--peer (this host's Cyclone config), checked."""
+    from .transport.dds.netcfg import apply_network_flags
+
+    apply_network_flags(args)
+    return tuple(n.strip() for n in args.nodes.split(",")) if args.nodes is not None else None
 
 
 def _health(metrics: dict[str, Any]) -> int:
@@ -172,7 +181,17 @@ def parser() -> argparse.ArgumentParser:
                         "ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)")
     r.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     r.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--nodes", metavar="N,...",
+                   help="dds: run only these nodes (and the recorder) on this host, the owner of the run; the "
+                        "others run on hosts that `vshp join` (README 'Nodes on separate machines')")
+    from .transport.dds.netcfg import add_network_flags
+
+    add_network_flags(r)
     r.set_defaults(func=cmd_run)
+
+    j = sub.add_parser("join", help="run this host's nodes of a run another host owns (`vshp run ... --nodes`)",
+                       add_help=False)
+    j.add_argument("rest", nargs=argparse.REMAINDER)
 
     n = sub.add_parser("node", help="run one node (e.g. on another host): vshp node NAME --backend dds ...",
                        add_help=False)
@@ -231,6 +250,10 @@ def main(argv: list[str] | None = None) -> int:
         from .transport.backend import node_main
 
         return node_main(argv[1:])
+    if argv[:1] == ["join"]:  # its own parser (transport/dds/join.py)
+        from .transport.dds.join import main as join_main
+
+        return join_main(argv[1:])
     if argv[:1] == ["record"]:  # the recorder's own parser (transport/dds/record_cmd.py)
         from .transport.dds.record_cmd import main as record_main
 

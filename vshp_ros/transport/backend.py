@@ -55,6 +55,7 @@ class RunRequest:
     namespace: str | None = None  # distributed runs: topics under /NS/... instead of /vshp/...
     secure: bool = False  # rclpy: SROS2, every process in its enclave, Enforce (rclpy_adapter/security.py)
     keystore: Path | None = None  # with secure: the keystore (default: security.default_keystore)
+    nodes: tuple[str, ...] | None = None  # dds: the nodes this host runs; other hosts `vshp join` (dds/split.py)
 
 
 @dataclass
@@ -107,6 +108,13 @@ def _check_clock(backend: Backend, request: RunRequest) -> None:
     if (request.secure or request.keystore) and backend.name != "rclpy":
         raise InputError(f"--secure: the {backend.name} backend cannot run secured: the pip cyclonedds has no DDS "
                          "Security plugins (README 'Security'); use --backend rclpy --secure on ROS 2 Jazzy")
+    if request.nodes is not None and backend.name != "dds":
+        raise InputError(f"--nodes: the {backend.name} backend runs every node on this host; a run split over "
+                         "hosts is --backend dds (README 'Nodes on separate machines')")
+    if request.nodes is not None:
+        from .dds.split import check_nodes
+
+        check_nodes(request.nodes)
 
 
 # -- inproc ------------------------------------------------------------------------------------
@@ -193,9 +201,11 @@ class DdsBackend:
         check_cyclonedds_uri()
 
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
+        import functools
+
         from .dds.launcher import run_distributed
 
-        return run_launched(run_distributed, job, progress)
+        return run_launched(functools.partial(run_distributed, local_nodes=job.request.nodes), job, progress)
 
     @staticmethod
     def node_main(argv: list[str]) -> int:

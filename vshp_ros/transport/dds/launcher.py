@@ -43,6 +43,7 @@ from ..timeouts import (
     SIGTERM_TIMEOUT_S,
     run_limit_s,
 )
+from .split import progress_source, split_plan, with_remote_nodes
 
 #: a node's VSHP_WARN lines shown on this process's stderr (the rest: a pointer to its log)
 WARNINGS_SHOWN = 20
@@ -84,7 +85,8 @@ def node_command(name: str, spec: Path, report: Path, sync_timeout_s: float | No
 
 def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int], None] | None = None,
                     sync_timeout_s: float | None = None, *, sigterm_timeout_s: float = SIGTERM_TIMEOUT_S,
-                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S) -> dict[str, Any]:
+                    sigkill_timeout_s: float = SIGKILL_TIMEOUT_S,
+                    local_nodes: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Run the run spec's nodes (transport/spec.RunSpec, written as partial_dir/run.json) as
     separate processes; leave the bag at partial_dir/bag; return the
     transport's metrics (per node: step times, latency, missed deadlines or sync timeouts,
@@ -92,7 +94,9 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
     interrupt, partial_dir is kept with failure.json and the closed bag, and the error (a
     LaunchError, or KeyboardInterrupt for SIGINT/SIGTERM) names it. Every process is stopped
     as transport/supervisor.py does: STOP on stdin, SIGTERM to its group after
-    `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py)."""
+    `sigterm_timeout_s`, SIGKILL after `sigkill_timeout_s` more (defaults: transport/timeouts.py).
+    `local_nodes`: the nodes this host runs (None: all); the others run on hosts that `vshp join`
+    (dds/split.py: one more child, the link to those hosts, stands for them)."""
     from ...settings.transport import SECTION, DdsTransportSettings
     from ..spec import RUN_SPEC
 
@@ -131,9 +135,12 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
                               str(partial / "bag"), "--spec", str(spec_path), "--control", "stdin",
                               "--report", str(logs / "recorder.json"),
                               "--flush-s", repr(transport.recorder_flush_s)], Exit.NEVER)
-            for name in spec.node_names:
+            here, link_cmd = split_plan(spec, spec_path, local_nodes, logs)
+            for name in here:
                 children.append(start(sup, name, node_command(
                     name, spec_path, logs / f"{name}.json", sync_timeout_s), Exit.AFTER_DONE))
+            if link_cmd:  # the other hosts' nodes, as one child (dds/hosts.py owner)
+                children.append(start(sup, "hosts", link_cmd, Exit.AFTER_DONE))
             (logs / "pids.json").write_text(json.dumps(sup.pids()))
             sup.wait_ready()
             ready_s = time.perf_counter() - start_wall
@@ -144,11 +151,11 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
             (logs / "running").write_text(f"{t0!r}\n")  # for operators (and tests): past start-up
             state["phase"] = "running"
             sup.follow(lambda: all(c.finished() for c in children), run_limit_s(clock, duration_s, rtf),
-                       progress=progress, source=children[0])
+                       progress=progress, source=progress_source(children))
             for c in children:
                 if not c.report().get("completed", False):
                     raise LaunchError(c.failure("stopped before the end of the run"))
-            if progress is not None and children[0].progress[0] != n_ticks:
+            if progress is not None and progress_source(children).progress[0] != n_ticks:
                 progress(n_ticks, n_ticks)
             run_s = time.perf_counter() - run_start
             state["phase"] = "closing the bag"
@@ -158,7 +165,7 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
                     f"did not close the bag within {RECORDER_CLOSE_TIMEOUT_S:.0f} s"))
             if recorder.returncode != 0:
                 raise LaunchError(recorder.failure("failed"))
-        metrics = _metrics(children, recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+        metrics = _metrics(with_remote_nodes(children), recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
         metrics["transport"]["run_id"] = schedule.run_id
         metrics["transport"]["namespace"] = schedule.namespace
         state["phase"] = "checks after the run"

@@ -38,6 +38,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--discovery-timeout", type=float, default=30.0, metavar="S",
                    help="wait at most S seconds for the run's producers (default 30)")
     p.add_argument("--flush-s", type=float, default=0.5, help="flush the bag at least this often (default 0.5 s)")
+    from .netcfg import add_network_flags
+
+    add_network_flags(p)
     return p
 
 
@@ -54,6 +57,9 @@ def main(argv: list[str] | None = None) -> int:
             raise InputError(f"--out {out}: already exists (a bag is written into a new folder)")
         if not out.parent.is_dir():
             raise InputError(f"--out {out}: the folder {out.parent} does not exist")
+        from .netcfg import apply_network_flags
+
+        apply_network_flags(args)
         check_cyclonedds_uri(ask_cyclone=True)
         spec = _spec(args)
     except InputError as err:
