@@ -41,7 +41,7 @@ OFFER_TOPIC, STATUS_TOPIC, CONTROL_TOPIC = "/_vshp/run_offer", "/_vshp/run_hosts
 #: a member publishes its state at least this often (seconds)
 HEARTBEAT_S = 0.5
 #: a host silent this long during a run is lost (seconds)
-HOST_SILENCE_S = 10.0
+HOST_SILENCE_S = 5.0
 #: the owner's offer is awaited this long by default (seconds)
 OFFER_WAIT_S = 120.0
 #: a host's last state is kept for its peers at most this long after it is done (seconds)
@@ -124,7 +124,7 @@ def owner(args: argparse.Namespace) -> int:
             hosts[host], heard[host] = body, now
             report["hosts"][host] = {"nodes": body.get("nodes"), "state": body.get("state")}
             if body.get("state") == "failed":
-                return f"host {host} ({', '.join(body.get('nodes', []))}): {body.get('error')}"
+                return f"on host {host}: {body.get('error')}"
         for host, t in heard.items():
             if now - t > HOST_SILENCE_S and hosts[host].get("state") != "done":
                 names = ", ".join(hosts[host].get("nodes", []))
