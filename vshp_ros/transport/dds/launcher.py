@@ -43,7 +43,7 @@ from ..timeouts import (
     SIGTERM_TIMEOUT_S,
     run_limit_s,
 )
-from .split import progress_source, split_plan, with_remote_nodes
+from .split import note_link_losses, progress_source, split_plan, with_remote_nodes
 
 #: a node's VSHP_WARN lines shown on this process's stderr (the rest: a pointer to its log)
 WARNINGS_SHOWN = 20
@@ -166,6 +166,7 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
             if recorder.returncode != 0:
                 raise LaunchError(recorder.failure("failed"))
         metrics = _metrics(with_remote_nodes(children), recorder, schedule, clock, rtf, n_ticks, ready_s, run_s)
+        note_link_losses(metrics, with_remote_nodes(children), warn)
         metrics["transport"]["run_id"] = schedule.run_id
         metrics["transport"]["namespace"] = schedule.namespace
         state["phase"] = "checks after the run"

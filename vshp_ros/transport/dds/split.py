@@ -72,3 +72,35 @@ def with_remote_nodes(children: list[Any]) -> list[Any]:
         else:
             out.append(c)
     return out
+
+
+#: per (topic, consumer): this many of the producers' messages may be sent after the consumer's
+#: last step (its final tick's, or a slow producer's last one) and are not counted as lost
+TAIL_ALLOWANCE = 1
+
+
+def lost_on_link(nodes: list[Any]) -> dict[str, dict[str, int]]:
+    """{topic: {consumer: n}}: messages the run's producers sent that a consumer never took,
+    beyond TAIL_ALLOWANCE (a node's report: "sent" per output, "taken" per input)."""
+    reports = {c.name: c.report() for c in nodes}
+    sent: dict[str, int] = {}
+    for r in reports.values():
+        for topic, n in r.get("sent", {}).items():
+            sent[topic] = sent.get(topic, 0) + n
+    out: dict[str, dict[str, int]] = {}
+    for name, r in reports.items():
+        for topic, taken in r.get("taken", {}).items():
+            missing = sent.get(topic, 0) - taken - TAIL_ALLOWANCE
+            if missing > 0:
+                out.setdefault(topic, {})[name] = missing
+    return out
+
+
+def note_link_losses(metrics: dict[str, Any], nodes: list[Any], warn: Any) -> None:
+    """metrics["transport"]["lost_on_link"], and a warning per topic that lost messages."""
+    lost = lost_on_link(nodes)
+    metrics["transport"]["lost_on_link"] = lost
+    for topic, by in sorted(lost.items()):
+        warn(f"{sum(by.values())} message(s) on {topic} never reached "
+             + ", ".join(f"{n} ({k})" for n, k in sorted(by.items()))
+             + " (lost on the link, or overwritten in a full reader queue); metrics.json transport.lost_on_link")
