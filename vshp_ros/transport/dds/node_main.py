@@ -83,6 +83,9 @@ def parser() -> argparse.ArgumentParser:
                         "a schedule built here has '')")
     p.add_argument("--progress", action="store_true", help="print VSHP_PROGRESS lines (the plant always does)")
     p.add_argument("--log-level", default="INFO")
+    from .netcfg import add_network_flags  # by hand on a host of a split run (docs/multi-host.md)
+
+    add_network_flags(p)
     return p
 
 
@@ -198,9 +201,11 @@ def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
 def run_dds(args: argparse.Namespace) -> int:
     from .clocks import run_realtime, run_sync
     from .env import check_cyclonedds_uri
+    from .netcfg import apply_network_flags
     from .participant import domain_id_from_env
     from .runner import NodeRunner, SyncTimeoutsExceeded
 
+    apply_network_flags(args)
     # a node the launcher starts (--control stdin) runs with the URI the launcher checked
     check_cyclonedds_uri(ask_cyclone=args.control != "stdin")
     try:

@@ -55,8 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.out)
         if out.exists():
             raise InputError(f"--out {out}: already exists (a bag is written into a new folder)")
-        if not out.parent.is_dir():
-            raise InputError(f"--out {out}: the folder {out.parent} does not exist")
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise InputError(f"--out {out}: cannot create {out.parent}: {err.strerror}") from None
         from .netcfg import apply_network_flags
 
         apply_network_flags(args)
