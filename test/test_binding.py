@@ -5,6 +5,7 @@ that each transport really goes through them."""
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -132,3 +133,24 @@ def test_by_hand_a_late_first_message_does_not_leave_the_input_stale_for_good(ru
     # a spoofer's single sample far ahead does not move the offset: refused as future
     assert not inputs.offer(box, freq(30.0), "run001")
     assert inputs.offer(box, freq(0.5 + 101 * TICK), "run001")
+
+
+def test_without_a_common_start_the_staleness_check_applies_the_producers_offset(run):
+    """A realtime node started on its own clock, 3 s after its producer (issue 15): the
+    producer's stamps are 3 s ahead of the node's time, and the first message sets that
+    offset; later messages are admitted and not stale at the node's step, as with one start."""
+    vsg = run.create_node("vsg_controller")
+    clock = RealtimeClock(TICK, common_start=False)
+    clock.start(time.monotonic() - 10.0, 1.0)  # the node is 10 s into its run
+    inputs = Inputs(vsg, run.schedule, clock)
+    box = inputs.inboxes[topics.FREQUENCY]
+    now = clock.now_ns() * 1e-9
+    assert inputs.offer(box, freq(now - 3.0), "run001")  # behind by 3 s: the producer started later
+    assert inputs.offer(box, freq(now - 2.99), "run001")
+    inputs.deliver(None)
+    assert vsg.stamp_offsets_ns[topics.FREQUENCY] < -2.9e9
+    vsg.tick(now)
+    assert topics.FREQUENCY not in vsg.stale and vsg.stats[topics.FREQUENCY].stale_steps == 0
+    vsg.stamp_offsets_ns.clear()  # without the offset the same input is 3 s old: stale
+    vsg.tick(now)
+    assert topics.FREQUENCY in vsg.stale

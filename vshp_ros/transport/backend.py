@@ -56,6 +56,7 @@ class RunRequest:
     secure: bool = False  # rclpy: SROS2, every process in its enclave, Enforce (rclpy_adapter/security.py)
     keystore: Path | None = None  # with secure: the keystore (default: security.default_keystore)
     rt_priority: int = 0  # distributed runs: SCHED_FIFO priority and mlockall of every node (0: off)
+    nodes: tuple[str, ...] | None = None  # dds: the nodes this host runs; other hosts `vshp join` (dds/split.py)
 
 
 @dataclass
@@ -108,6 +109,13 @@ def _check_clock(backend: Backend, request: RunRequest) -> None:
     if (request.secure or request.keystore) and backend.name != "rclpy":
         raise InputError(f"--secure: the {backend.name} backend cannot run secured: the pip cyclonedds has no DDS "
                          "Security plugins (README 'Security'); use --backend rclpy --secure on ROS 2 Jazzy")
+    if request.nodes is not None and backend.name != "dds":
+        raise InputError(f"--nodes: the {backend.name} backend runs every node on this host; a run split over "
+                         "hosts is --backend dds (README 'Nodes on separate machines')")
+    if request.nodes is not None:
+        from .dds.split import check_nodes
+
+        check_nodes(request.nodes)
 
 
 # -- inproc ------------------------------------------------------------------------------------
@@ -194,9 +202,11 @@ class DdsBackend:
         check_cyclonedds_uri()
 
     def run(self, job: BackendJob, progress: Progress | None) -> dict[str, Any]:
+        import functools
+
         from .dds.launcher import run_distributed
 
-        return run_launched(run_distributed, job, progress)
+        return run_launched(functools.partial(run_distributed, local_nodes=job.request.nodes), job, progress)
 
     @staticmethod
     def node_main(argv: list[str]) -> int:

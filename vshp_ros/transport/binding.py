@@ -206,6 +206,7 @@ class Inputs:
         now, lead, window, stale_ref = self.clock.window(inbox, self.node.stale_after_s)
         if lead is None:  # realtime by hand: the first message sets the producer's offset
             inbox.clock_offset_ns = stamp - now
+            self.node.stamp_offsets_ns[inbox.topic] = inbox.clock_offset_ns  # for the staleness check
             return True
         if inbox.clock_offset_ns is not None and stamp > now + lead:
             if self._relearn(inbox, stamp, now - inbox.clock_offset_ns, window):

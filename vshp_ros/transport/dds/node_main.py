@@ -88,6 +88,9 @@ def parser() -> argparse.ArgumentParser:
                         "default: the run spec's, else 0: off)")
     p.add_argument("--progress", action="store_true", help="print VSHP_PROGRESS lines (the plant always does)")
     p.add_argument("--log-level", default="INFO")
+    from .netcfg import add_network_flags  # by hand on a host of a split run (docs/multi-host.md)
+
+    add_network_flags(p)
     return p
 
 
@@ -203,9 +206,11 @@ def _control_thread(runner: Any, go: threading.Event, t0: list[float]) -> None:
 def run_dds(args: argparse.Namespace) -> int:
     from .clocks import run_realtime, run_sync
     from .env import check_cyclonedds_uri
+    from .netcfg import apply_network_flags
     from .participant import domain_id_from_env
     from .runner import NodeRunner, SyncTimeoutsExceeded
 
+    apply_network_flags(args)
     # a node the launcher starts (--control stdin) runs with the URI the launcher checked
     check_cyclonedds_uri(ask_cyclone=args.control != "stdin")
     try:
@@ -258,6 +263,10 @@ def run_dds(args: argparse.Namespace) -> int:
             threading.Thread(target=_control_thread, args=(runner, go, t0), daemon=True).start()
             while not go.wait(0.2):
                 pass
+        elif clock == "realtime":  # by hand: the run's common start from its plant (start.py)
+            from .start import hand_start
+
+            t0[0], runner.common_start = hand_start(runner, args.discovery_timeout)
         else:
             t0[0] = time.time()
         if not runner.stopping:
