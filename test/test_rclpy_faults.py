@@ -3,15 +3,18 @@ missing; run in the ROS job, .ci/run): an rclpy node applies the binding core's 
 (transport/binding.py) to what arrives on its subscriptions, counted by reason (Node.reject)
 as on dds: future, stale, out-of-order, undecodable and NaN messages change nothing.
 
-Foreign writers: rclpy hands a subscription no writer identity (no USER_DATA, no publisher
-GID per message), so an rclpy node trusts its domain and namespace, as every ROS 2 node does;
-per-run isolation is the dds transport's (test_dds_faults, test_input_trust).
+Foreign writers: rclpy hands a subscription no writer identity per message, so a node of a
+launched run (a run id) takes its writers' run from the graph (rclpy_adapter/trust.py: the
+producer's node name and the run's enclave); a node without a run id trusts its domain.
 """
 
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -21,10 +24,12 @@ pytest.importorskip("vshp_msgs")
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 
 from vshp_ros import messages as m  # noqa: E402
-from vshp_ros.config import Config  # noqa: E402
+from vshp_ros.config import Config, resolve  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
 from vshp_ros.transport.rclpy_adapter import convert  # noqa: E402
 from vshp_ros.transport.rclpy_adapter.node import VshpNode, qos_profile  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.trust import run_enclave  # noqa: E402
+from vshp_ros.transport.spec import build_spec  # noqa: E402
 
 TICK = 0.01
 
@@ -98,3 +103,52 @@ def test_an_rclpy_node_rejects_what_the_dds_nodes_reject(vsg):
     assert node.core.newest(topics.FREQUENCY).delta_f == 0.0
     diag = node.diagnostics()["inputs"][topics.FREQUENCY]["rejected_by_reason"]
     assert diag == stats.by_reason
+
+
+FEEDER = Path(__file__).resolve().parent / "rclpy_feeder.py"
+RUN_ID = "a1b2c3d4e5f6"
+
+
+def _feed(executor, name: str, enclave: str, stamps: list[float]) -> None:
+    """Publish FrequencyEstimates from process `name` in `enclave`, spinning the node meanwhile."""
+    proc = subprocess.Popen([sys.executable, str(FEEDER), name, topics.FREQUENCY, m.FREQUENCY_ESTIMATE,
+                             *map(str, stamps), "--ros-args", "--enclave", enclave])
+    try:
+        assert _spin_until(executor, lambda: proc.poll() is not None, timeout_s=90.0)
+    finally:
+        proc.kill()
+        proc.wait()
+    assert proc.returncode == 0
+
+
+def test_an_rclpy_node_of_a_run_rejects_the_writers_of_another_run(tmp_path):
+    spec = build_spec("load-step-1pct", *resolve("load-step-1pct", {}), duration_s=2.0, run_id=RUN_ID)
+    spec.write(tmp_path / "run.json")
+    rclpy.init(args=["test", "--ros-args", "-p", f"runtime.spec:={tmp_path / 'run.json'}"])
+    node = VshpNode("vsg_controller")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        stats = node.core.stats[topics.FREQUENCY]
+        # the frequency's producer by name, but in another run's enclave: every message foreign
+        _feed(executor, "pll_estimator", run_enclave("0ther0run000"), [0.0, 0.0, 0.0])
+        assert _spin_until(executor, lambda: stats.by_reason.get("foreign") == 3)
+        # this run's enclave, but not a producer of the topic in the run's schedule
+        _feed(executor, "vshp_intruder", run_enclave(RUN_ID), [0.0])
+        assert _spin_until(executor, lambda: stats.by_reason.get("foreign") == 4)
+        assert not node.stepper.buffer[topics.FREQUENCY]  # nothing of them was queued
+        report = node.diagnostics()
+        assert report["foreign"] == {topics.FREQUENCY: 4}
+        assert report["foreign_writers"][topics.FREQUENCY]["/pll_estimator (enclave /vshp_run/r0ther0run000)"] \
+            == "0ther0run000"
+        assert report["foreign_writers"][topics.FREQUENCY]["/vshp_intruder (no producer of "
+                                                           f"{topics.FREQUENCY} in this run)"] is None
+        assert report["run_id"] == RUN_ID
+        # the producer in the run's enclave: taken and queued
+        _feed(executor, "pll_estimator", run_enclave(RUN_ID), [0.0])
+        assert _spin_until(executor, lambda: len(node.stepper.buffer[topics.FREQUENCY]) == 1
+                           or node.stepper.stats.steps > 0)
+        assert stats.by_reason == {"foreign": 4}
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -27,6 +27,7 @@ from typing import Any
 from ..supervisor import ChildProcess, Supervisor, child_env
 from ..timeouts import FINISH_GRACE_S, SIGKILL_TIMEOUT_S, SIGTERM_TIMEOUT_S, run_limit_s
 from . import security
+from .trust import run_enclave
 
 PLANT = "plant_simulator"
 RECORDER = "vshp_recorder"
@@ -115,9 +116,9 @@ def _secure(spec: Any, keystore: Path | None, partial_dir: Path, env: dict[str, 
     """For `--secure` (a `keystore`, checked by the backend): the keystore made ready (every
     enclave's permissions from the policy of the run's schedule, written to
     partial_dir/security_policy.xml), the security variables added to `env`; the enclave of
-    each process (None for every process of an unsecured run)."""
-    if keystore is None:
-        return lambda _name: None
+    each process (unsecured: the run's, trust.run_enclave)."""
+    if keystore is None:  # the run's enclave: how its processes tell each other apart (trust.py)
+        return lambda _name: run_enclave(spec.run_id) if spec.run_id else None
     security.prepare_keystore(keystore, spec.schedule, partial_dir / "security_policy.xml", env)
     env.update(security.secure_env(keystore))
     return lambda name: security.enclave_of(name, spec.namespace)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -56,6 +57,7 @@ from ..spec import RunSpec, build_spec
 from .convert import ros_class
 from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameters, declarations
 from .sync import RealtimeStepper, SyncStepper
+from .trust import GraphTrust
 
 log = logging.getLogger("vshp_ros")
 
@@ -172,6 +174,8 @@ class VshpNode(DeclaringNode):
         self._clock_ns = 0
         self.stepper = (SyncStepper(self.core, self.schedule, self.n, self.runtime.timeout_s) if self.sync
                         else RealtimeStepper(self.core, self.schedule, source=lambda: self._clock_ns, rtf=self.rtf))
+        self.stepper.inputs.on_warning = self.get_logger().warning  # a foreign writer's first message
+        self.trust = GraphTrust(self, self.schedule, secure=os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true")
         self.interrupted = False
         self.finished = Future()  # main() spins until it is done
         self.error: str | None = None
@@ -181,10 +185,9 @@ class VshpNode(DeclaringNode):
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
             ros_class(p.msg_type), p.topic, qos_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
-        for port in self.core.inputs:
-            self.create_subscription(ros_class(port.msg_type), port.topic, self._receiver(port.topic, port.msg_type),
-                                     reader_profile(port.qos), raw=True,
-                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+        self._vshp_subs = {port.topic: self.create_subscription(
+            ros_class(port.msg_type), port.topic, self._receiver(port.topic), reader_profile(port.qos), raw=True,
+            event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False)) for port in self.core.inputs}
         self._last_k = -1
         self._clock_seen: float | None = None
         if not self.sync and not self.is_plant:
@@ -211,11 +214,12 @@ class VshpNode(DeclaringNode):
             msg = m.clock(0.0) if port.msg_type == m.CLOCK else m.make(port.msg_type, 0.0)
             m.stamp_ns(m.deserialize(m.serialize(msg), port.msg_type))
 
-    def _receiver(self, topic: str, typename: str):
+    def _receiver(self, topic: str):
         def callback(data: bytes) -> None:
-            # trust, decoding, stamp admission and the ordered queue: the binding core's
-            # (an undecodable, future or stale message is rejected there, by Node.reject)
-            self.stepper.offer(topic, data)
+            # trust (the run its writers announce, from the graph: trust.py), decoding, stamp
+            # admission and the ordered queue: the binding core's (a foreign, undecodable,
+            # future or stale message is rejected there, by Node.reject)
+            self.stepper.offer(topic, data, self.trust.writer_of(topic, self._vshp_subs[topic]))
             if self.sync:
                 self._advance()
         return callback

@@ -71,10 +71,9 @@ class _Bound:
     def __init__(self, node: Node, schedule: Schedule, time_: Any):
         self.node, self.schedule = node, schedule
         self.time = time_
-        # rclpy hands a subscription no writer identity (no USER_DATA, no publisher GID per
-        # message): its nodes trust their domain and namespace, as every rclpy node does
-        # (schedule.trusted_run with run id "")
-        self.inputs = Inputs(node, schedule, time_, run_id="")
+        # the trust rule is the run's (schedule.trusted_run); rclpy knows a message's writer
+        # only from the graph, so the node tells `offer` the run its writers announce (trust.py)
+        self.inputs = Inputs(node, schedule, time_)
         self.stats = StepperStats()
 
     @property
@@ -82,11 +81,16 @@ class _Bound:
         """topic -> the queue of admitted, undelivered (stamp_ns, msg) of each input."""
         return {t: ib.buffer for t, ib in self.inputs.inboxes.items()}
 
-    def offer(self, topic: str, data: bytes | Any) -> bool:
-        """A message arrived on input `topic` (CDR bytes, or a decoded message); whether the
-        binding core admitted it (a refusal is counted by reason, Node.reject)."""
+    def offer(self, topic: str, data: bytes | Any, writer: tuple[str | None, str] | None = None) -> bool:
+        """A message arrived on input `topic` (CDR bytes, or a decoded message) from `writer`
+        ((announced run id, description); None: a writer of this run); whether the binding
+        core admitted it (a refusal is counted by reason, Node.reject)."""
         inbox = self.inputs.inboxes.get(topic)
-        return False if inbox is None else self.inputs.offer(inbox, data, trusted=True)
+        if inbox is None:
+            return False
+        if writer is None:
+            return self.inputs.offer(inbox, data, trusted=True)
+        return self.inputs.offer(inbox, data, writer_run=writer[0], writer=writer[1])
 
     def _tick(self, k: int) -> dict[str, Any]:
         out = self.node.tick(k * self.schedule.tick_s)
@@ -130,9 +134,10 @@ class SyncStepper(_Bound):
         if self._wait_start is None:
             self._wait_start = self.clock()
 
-    def offer(self, topic: str, data: bytes | Any) -> bool:
-        ok = super().offer(topic, data)
-        self.start_waiting()
+    def offer(self, topic: str, data: bytes | Any, writer: tuple[str | None, str] | None = None) -> bool:
+        ok = super().offer(topic, data, writer)
+        if ok:  # a rejected message says nothing of upstream's progress
+            self.start_waiting()
         return ok
 
     def poll(self) -> list[tuple[int, dict[str, Any]]]:
