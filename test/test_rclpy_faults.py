@@ -27,7 +27,7 @@ from vshp_ros import messages as m  # noqa: E402
 from vshp_ros.config import Config, resolve  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
 from vshp_ros.transport.rclpy_adapter import convert  # noqa: E402
-from vshp_ros.transport.rclpy_adapter.node import VshpNode, qos_profile  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.node import VshpNode, autostart, qos_profile  # noqa: E402
 from vshp_ros.transport.rclpy_adapter.trust import run_enclave  # noqa: E402
 from vshp_ros.transport.spec import build_spec  # noqa: E402
 
@@ -41,6 +41,7 @@ def vsg(tmp_path):
     rclpy.init(args=["test", "--ros-args", "--params-file", str(params),
                      "-p", "runtime.scenario:=load-step-1pct", "-p", "runtime.duration_s:=2.0"])
     node = VshpNode("vsg_controller")
+    autostart(node)
     peer = rclpy.create_node("vshp_test_feeder")
     pubs = {t: peer.create_publisher(convert.ros_class(typ), t, qos_profile("data"))
             for t, typ in ((topics.FREQUENCY, m.FREQUENCY_ESTIMATE), (topics.SETPOINTS, m.SETPOINTS))}
@@ -126,6 +127,7 @@ def test_an_rclpy_node_of_a_run_rejects_the_writers_of_another_run(tmp_path):
     spec.write(tmp_path / "run.json")
     rclpy.init(args=["test", "--ros-args", "-p", f"runtime.spec:={tmp_path / 'run.json'}"])
     node = VshpNode("vsg_controller")
+    autostart(node)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:

@@ -25,7 +25,7 @@ from vshp_ros.config import Config, ConfigError  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
 from vshp_ros.orchestrator import RunRequest, run  # noqa: E402
 from vshp_ros.transport.rclpy_adapter import convert  # noqa: E402
-from vshp_ros.transport.rclpy_adapter.node import VshpNode, qos_profile  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.node import VshpNode, autostart, qos_profile  # noqa: E402
 
 TYPES = [m.CLOCK, *m.msg_definitions()]
 
@@ -62,6 +62,7 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
     nodes = []
     try:
         plant = VshpNode("plant_simulator")
+        autostart(plant)  # configure, activate: what main() does with runtime.autostart
         listener = rclpy.create_node("vshp_test_listener")
         nodes += [plant, listener]
         got: list = []

@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -41,9 +42,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node as RosNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.subscription import Subscription
 from rclpy.task import Future
+from rclpy.timer import Timer
 
 from ... import messages as m
 from ...bag import QOS_PROFILES, stamp_from_cdr
@@ -59,7 +64,6 @@ from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameter
 from .sync import RealtimeStepper, SyncStepper
 from .trust import GraphTrust
 
-log = logging.getLogger("vshp_ros")
 
 PLANT = "plant_simulator"
 READER_DEPTH = 100  # local to the reader; does not affect matching
@@ -107,7 +111,7 @@ def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
-class DeclaringNode(RosNode):
+class DeclaringNode(LifecycleNode):
     """An rclpy node that declares its parameters from the settings (with descriptors); a
     parameter given but not known is declared too, so the settings name it in their error.
     With `runtime.spec` (the run spec `vshp run` writes, run.json) the defaults are the run's
@@ -151,10 +155,89 @@ def node_spec(name: str, cfg: Config, runtime: RuntimeSettings, given: RunSpec |
 
 
 class VshpNode(DeclaringNode):
-    """A node of nodes/ on rclpy, driven by its executor's callbacks."""
+    """A node of nodes/ on rclpy, a managed (lifecycle) node driven by its executor's callbacks.
+
+    configure: the parameters read back and validated, the run spec, the plain node, its
+    publishers and subscriptions. activate: the I/O starts (the plant forms the graph, then
+    ticks; the others step on what arrives). deactivate: inputs are dropped and nothing is
+    published, so its consumers see a stale input and take their safe behaviour (the
+    governor's fallback for the MPC, docs/architecture.md §11); the plant's clock pauses.
+    cleanup: every endpoint and the plain node go (configure again to rerun). shutdown: the
+    process ends (exit 0). With `runtime.autostart` (the default) the node configures and
+    activates itself; the launch file drives the transitions instead (lifecycle_manager.py)."""
 
     def __init__(self, name: str):
         super().__init__(name)
+        self.interrupted = False
+        self.finished = Future()  # main() spins until it is done
+        self.error: str | None = None
+        self.phase = "unconfigured"
+        self.ticks_wall_s: float | None = None  # plant: wall time from tick 0 to the end of the run
+        self._io: list[Any] = []  # the endpoints and timers configure made (cleanup destroys them)
+
+    # -- lifecycle transitions --------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except (SettingsError, ConfigError, ValueError) as err:
+            self.error = str(err)
+            self.get_logger().error(f"configure failed: {err}")
+            self._destroy_io()
+            return TransitionCallbackReturn.FAILURE
+        self.phase = "inactive"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        now = time.monotonic()
+        if self.phase == "paused":  # again after a deactivate: carry on where it stopped
+            self.phase = "running"
+            if self.is_plant and not self.sync:  # the wall clock resumes at the tick it paused at
+                self._t0 = now - self._k * self.core.tick_s / self.rtf
+                self._wall_timer.reset()
+            elif self.sync:
+                self.stepper.start_waiting()
+                self._advance()
+        elif self.is_plant:
+            self.phase, self._deadline = "discovery", now + self.runtime.discovery_timeout_s
+        else:
+            self.phase = "running"
+        self.get_logger().info(f"active ({self.phase})")
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if self.phase == "running":
+            self.phase = "paused"
+            if self._wall_timer is not None:
+                self._wall_timer.cancel()
+            self.get_logger().warning("deactivated: inputs dropped, nothing published (consumers take their "
+                                      "stale-input behaviour)")
+        elif self.phase in ("discovery", "settle"):
+            self.phase = "inactive"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy_io()
+        self.phase = "unconfigured"
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.get_logger().info("shutdown")
+        if not self.finished.done():
+            self.finished.set_result(True)
+        return TransitionCallbackReturn.SUCCESS
+
+    def _destroy_io(self) -> None:
+        for entity in self._io:
+            if isinstance(entity, Timer):
+                self.destroy_timer(entity)
+            elif isinstance(entity, Subscription):
+                self.destroy_subscription(entity)
+            else:
+                self.destroy_publisher(entity)
+        self._io = []
+
+    def _configure(self) -> None:
+        name = self.get_name()
         cfg, self.runtime = config_from_parameters(name, parameters_of(self), self.base_config)
         if self.run_spec is not None:
             cfg = self.run_spec.config()  # the run's parameters as resolved, not read back from ROS ones
@@ -176,9 +259,6 @@ class VshpNode(DeclaringNode):
                         else RealtimeStepper(self.core, self.schedule, source=lambda: self._clock_ns, rtf=self.rtf))
         self.stepper.inputs.on_warning = self.get_logger().warning  # a foreign writer's first message
         self.trust = GraphTrust(self, self.schedule, secure=os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true")
-        self.interrupted = False
-        self.finished = Future()  # main() spins until it is done
-        self.error: str | None = None
         # no default QoS-event handlers (incompatible QoS/type warnings): each is a waitable the
         # executor walks on every wake-up, two per endpoint; a ROS tool or node joining with an
         # incompatible QoS still gets the warning from its own endpoint
@@ -188,21 +268,23 @@ class VshpNode(DeclaringNode):
         self._vshp_subs = {port.topic: self.create_subscription(
             ros_class(port.msg_type), port.topic, self._receiver(port.topic), reader_profile(port.qos), raw=True,
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False)) for port in self.core.inputs}
+        self._io = [*(pub for _, pub in self._vshp_pubs.values()), *self._vshp_subs.values()]
         self._last_k = -1
         self._clock_seen: float | None = None
         if not self.sync and not self.is_plant:
-            self.create_subscription(ros_class(m.CLOCK), CLOCK, self._on_clock, reader_profile("clock"), raw=True)
+            self._io.append(self.create_subscription(ros_class(m.CLOCK), CLOCK, self._on_clock,
+                                                     reader_profile("clock"), raw=True))
         self._warm_up()
-        # phases: "discovery" (plant) -> "running" -> "ending" (plant: last commands) -> "linger"
-        self.phase = "discovery" if self.is_plant else "running"
-        self._deadline = time.monotonic() + self.runtime.discovery_timeout_s
+        # phases: "inactive" -> (activate) "discovery" (plant) -> "settle" -> "running" ("paused"
+        # while deactivated) -> "ending" (plant: last commands) -> "linger"
+        self._deadline = 0.0
         self._discovery_clock = m.serialize(m.clock(DISCOVERY_CLOCK_NS * 1e-9)) if self.is_plant else b""
         self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
-        self._wall_timer = None
+        self._wall_timer: Timer | None = None
+        self._io.append(self._watch)
         self._k = 0
         self._t0 = 0.0
         self._ticks_start: float | None = None
-        self.ticks_wall_s: float | None = None  # plant: wall time from tick 0 to the end of the run
         self.get_logger().info(f"{name}: {spec.clock} clock, ticks 0..{self.n} of "
                                f"{self.core.tick_s} s, period {self.core.period_ticks} ticks")
 
@@ -219,6 +301,8 @@ class VshpNode(DeclaringNode):
             # trust (the run its writers announce, from the graph: trust.py), decoding, stamp
             # admission and the ordered queue: the binding core's (a foreign, undecodable,
             # future or stale message is rejected there, by Node.reject)
+            if self.phase not in ("running", "ending"):
+                return  # not active (or not yet stepping): dropped, as a stopped node's input
             self.stepper.offer(topic, data, self.trust.writer_of(topic, self._vshp_subs[topic]))
             if self.sync:
                 self._advance()
@@ -286,6 +370,7 @@ class VshpNode(DeclaringNode):
             self._t0 = time.monotonic()
             self._wall_timer = self.create_timer(self.core.tick_s / self.rtf, self._on_wall_tick,
                                                  clock=steady_clock())
+            self._io.append(self._wall_timer)
             self._on_wall_tick()
 
     def _end(self) -> None:
@@ -388,23 +473,71 @@ class VshpNode(DeclaringNode):
         }
 
     def write_diagnostics(self) -> None:
-        if self.runtime.diagnostics_dir:
+        if self.phase != "unconfigured" and self.runtime.diagnostics_dir:
             folder = Path(self.runtime.diagnostics_dir)
             folder.mkdir(parents=True, exist_ok=True)
             (folder / f"{self.core.name}.json").write_text(json.dumps(self.diagnostics(), indent=1, default=str))
 
 
+class RosLogHandler(logging.Handler):
+    """Python logging of the package (nodes/, control/: staleness, rejections, solver warnings)
+    into the node's logger, so that it reaches /rosout and the console as ROS 2 prints it."""
+
+    def __init__(self, ros_node: RosNode):
+        super().__init__()
+        self.logger = ros_node.get_logger()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        level = record.levelno
+        log_at = (self.logger.error if level >= logging.ERROR else self.logger.warning if level >= logging.WARNING
+                  else self.logger.info if level >= logging.INFO else self.logger.debug)
+        log_at(record.getMessage())
+
+
+class StopSignal:
+    """SIGINT and SIGTERM (ros2 launch sends one, then the other if late) as a flag the spin loop
+    reads: rclpy's own handlers are off, so no KeyboardInterrupt can land inside a callback, in
+    destroy_node or in the report, and the node ends with exit 0 after writing its report."""
+
+    def __init__(self) -> None:
+        self.caught: int | None = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.caught = signum
+
+
+def spin(executor: SingleThreadedExecutor, finished: Future, stop: StopSignal) -> None:
+    """Spin until `finished` or a stop signal (checked at least every WATCH_PERIOD_S)."""
+    while not finished.done() and stop.caught is None:
+        executor.spin_once(timeout_sec=WATCH_PERIOD_S)
+
+
+def autostart(node: VshpNode) -> None:
+    """configure and activate, as a lifecycle manager would; a failed configure is the error."""
+    if node.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+        raise ConfigError(node.error or "configure failed")
+    node.trigger_activate()
+
+
 def main(name: str, argv: list[str] | None = None) -> int:
-    """Run node `name` until its last tick (or SIGINT/SIGTERM); the process exit code."""
+    """Run node `name` until its last tick, a lifecycle shutdown or SIGINT/SIGTERM; the exit code."""
+    stop = StopSignal()
     logging.basicConfig(level=logging.WARNING, format=f"[%(levelname)s] {name}: %(message)s")
-    rclpy.init(args=sys.argv if argv is None else argv)
+    rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
+    package_log = logging.getLogger("vshp_ros")
     try:
         node = VshpNode(name)
+        package_log.addHandler(RosLogHandler(node))
+        package_log.propagate = False  # printed once, by the ROS 2 logger
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin_until_future_complete(node.finished)
-        node.interrupted = not rclpy.ok()  # rclpy's SIGINT/SIGTERM handler shut the context down
+        if node.get_parameter("runtime.autostart").value:
+            autostart(node)
+        spin(executor, node.finished, stop)
+        node.interrupted = stop.caught is not None
         if node.error:
             print(f"{name}: failed: {node.error}", file=sys.stderr)
             return 1
@@ -412,18 +545,10 @@ def main(name: str, argv: list[str] | None = None) -> int:
     except (SettingsError, ConfigError, ValueError) as err:
         print(f"{name}: error: {err}", file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         if node is not None:
             node.interrupted = True
         return 0
-    except RuntimeError as err:
-        if node is not None and not rclpy.ok():
-            # SIGINT/SIGTERM shut the context down under a running callback: rclpy then raises
-            # from the handle in use (seen: "Unable to convert call argument to Python object")
-            node.interrupted = True
-            return 0
-        print(f"{name}: failed: {err}", file=sys.stderr)
-        return 1
     finally:
         if node is not None:
             node.write_diagnostics()

@@ -65,6 +65,9 @@ class RuntimeSettings:
     bag_path: str = param("recorder: the bag folder to write", unit="-", source=ADAPTER, default="")
     progress: bool = param("plant: print 'VSHP_PROGRESS k n' lines on stdout", unit="-", source=ADAPTER,
                            default=False)
+    autostart: bool = param("configure and activate the (lifecycle) node by itself at start; false: wait for "
+                            "`ros2 lifecycle set` or the launch file's manager", unit="-", source=ADAPTER,
+                            default=True)
 
 
 @dataclasses.dataclass(frozen=True)
