@@ -15,12 +15,17 @@ Arguments:
 
 Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` section and its
 own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
-runtime.* parameters. The plant publishes /clock; when it has run the last tick the launch
-shuts everything down (a recording is closed cleanly).
+runtime.* parameters. The nodes are lifecycle nodes: vshp_lifecycle_manager configures every
+one, then activates them, the plant last. The
+plant publishes /clock; when it has run the last tick the launch shuts everything down (a
+recording is closed cleanly) and removes its temporary folder.
 """
 
 from __future__ import annotations
 
+import atexit
+import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -61,11 +66,13 @@ def _setup(context, *_args, **_kwargs):
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     scenario = arg["scenario"]
+    secure = arg["secure"].lower() in ("true", "1", "yes")
     record = arg["record"].lower() in ("true", "1", "yes")
     config = Path(get_package_share_directory("vshp_ros")) / "config"
     files = [str(p) for p in sorted(config.glob("*.yaml"))]
-    overrides = write_scenario_overrides(scenario, Path(tempfile.mkdtemp(prefix="vshp_launch_")) / "overrides.yaml",
-                                         config)
+    scratch = Path(tempfile.mkdtemp(prefix="vshp_launch_"))
+    atexit.register(shutil.rmtree, scratch, True)  # when the launch ends (the nodes read it at start)
+    overrides = write_scenario_overrides(scenario, scratch / "overrides.yaml", config)
     runtime = {
         "use_sim_time": True,
         "runtime.scenario": scenario,
@@ -73,9 +80,11 @@ def _setup(context, *_args, **_kwargs):
         "runtime.rtf": float(arg["rtf"]),
         "runtime.duration_s": float(arg["duration"]),
         "runtime.config_dir": str(config),
+        # the lifecycle manager below drives the transitions (secure: the nodes themselves,
+        # the SROS2 policy grants no one their lifecycle services' requests)
+        "runtime.autostart": secure,
     }
     names = node_names(load_scenario(scenario))
-    secure = arg["secure"].lower() in ("true", "1", "yes")
     env: dict[str, str] = {}
     if secure:  # a bad domain, keystore or a missing sros2 stops the launch here, before any process
         keystore = security.check_secure(Path(arg["keystore"]) if arg["keystore"] else None)
@@ -104,6 +113,12 @@ def _setup(context, *_args, **_kwargs):
             actions.append(RegisterEventHandler(OnProcessExit(
                 target_action=node,
                 on_exit=[EmitEvent(event=Shutdown(reason="plant_simulator ran its last tick"))])))
+    # configure all, then activate all, the plant last (rclpy_adapter/lifecycle_manager.py)
+    order = sorted(names, key=lambda n: n == "plant_simulator")
+    if not secure:
+        actions.append(ExecuteProcess(
+            cmd=[sys.executable, "-m", "vshp_ros.transport.rclpy_adapter.lifecycle_manager", *order],
+            name="vshp_lifecycle_manager", output="screen"))
     if record:
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
         actions.insert(0, ExecuteProcess(

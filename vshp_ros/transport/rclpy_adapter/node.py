@@ -64,7 +64,6 @@ from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameter
 from .sync import RealtimeStepper, SyncStepper
 from .trust import GraphTrust
 
-
 PLANT = "plant_simulator"
 READER_DEPTH = 100  # local to the reader; does not affect matching
 WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock

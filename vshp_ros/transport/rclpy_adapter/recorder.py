@@ -16,6 +16,7 @@ from pathlib import Path
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node as RosNode
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from ...bag import BagWriter, stamp_from_cdr
@@ -24,7 +25,7 @@ from ...settings.base import SettingsError
 from ..schedule import tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
-from .node import WATCH_PERIOD_S, parameters_of, qos_profile, steady_clock
+from .node import WATCH_PERIOD_S, StopSignal, parameters_of, qos_profile, spin, steady_clock
 from .params import config_from_parameters
 from .sync import final_ticks
 
@@ -86,13 +87,14 @@ class BagRecorderNode(RosNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    rclpy.init(args=sys.argv if argv is None else argv)
+    stop = StopSignal()  # SIGINT/SIGTERM end the spin loop, the bag is closed below
+    rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
         node = BagRecorderNode()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin_until_future_complete(node.finished)
+        spin(executor, node.finished, stop)
         if not node.complete:
             short = {t: (node.newest.get(t, -1), k) for t, k in node.final.items() if node.newest.get(t, -1) < k}
             print(f"{NAME}: stopped before the last tick of {short}", file=sys.stderr)
@@ -100,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     except (SettingsError, ConfigError, ValueError) as err:
         print(f"{NAME}: error: {err}", file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except ExternalShutdownException:
         return 0
     finally:
         if node is not None:

@@ -49,6 +49,10 @@ NODE_PUBLISH = ("/rosout", "/parameter_events")
 NODE_SUBSCRIBE = ("/parameter_events", CLOCK)
 NODE_SERVICES = ("~/describe_parameters", "~/get_parameter_types", "~/get_parameters", "~/list_parameters",
                  "~/set_parameters", "~/set_parameters_atomically", "~/get_type_description")
+#: what a managed (lifecycle) node of the run also creates: its lifecycle services and events
+LIFECYCLE_SERVICES = ("~/change_state", "~/get_state", "~/get_available_states", "~/get_available_transitions",
+                      "~/get_transition_graph")
+LIFECYCLE_PUBLISH = ("~/transition_event",)
 SECURITY_ENV = ("ROS_SECURITY_KEYSTORE", "ROS_SECURITY_ENABLE", "ROS_SECURITY_STRATEGY")
 _DOMAIN_RE = re.compile(r"<id>\s*(\d+)\s*</id>|<id_range>\s*<min>\s*(\d+)\s*</min>\s*<max>\s*(\d+)\s*</max>")
 
@@ -112,9 +116,10 @@ def policy_of(granted: list[Grant]) -> str:
         enclave = ET.SubElement(enclaves, "enclave", {"path": g.enclave})
         profiles = ET.SubElement(enclave, "profiles")
         profile = ET.SubElement(profiles, "profile", {"ns": "/", "node": g.node})
-        _topics(profile, "publish", tuple(sorted({*g.publish, *NODE_PUBLISH})))
+        managed = g.node not in ("vshp_recorder", ROS2CLI_NODE)  # the run's nodes (node.VshpNode)
+        _topics(profile, "publish", tuple(sorted({*g.publish, *NODE_PUBLISH, *(LIFECYCLE_PUBLISH if managed else ())})))
         _topics(profile, "subscribe", tuple(sorted({*g.subscribe, *NODE_SUBSCRIBE})))
-        _services(profile, NODE_SERVICES)
+        _services(profile, NODE_SERVICES + (LIFECYCLE_SERVICES if managed else ()))
         if g.node == "vshp_recorder":  # `ros2 bag record` in the same enclave
             bag = ET.SubElement(profiles, "profile", {"ns": "/", "node": ROSBAG2_NODE})
             _topics(bag, "publish", tuple(sorted({*NODE_PUBLISH, *ROSBAG2_TOPICS})))
