@@ -24,6 +24,7 @@ recording is closed cleanly) and removes its temporary folder.
 from __future__ import annotations
 
 import atexit
+import json
 import shutil
 import sys
 import tempfile
@@ -62,6 +63,7 @@ def _setup(context, *_args, **_kwargs):
     from vshp_ros.config import load_scenario
     from vshp_ros.nodes.registry import node_names
     from vshp_ros.transport.rclpy_adapter import security
+    from vshp_ros.transport.rclpy_adapter.node import recording_qos
     from vshp_ros.transport.rclpy_adapter.params import write_scenario_overrides
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
@@ -86,12 +88,12 @@ def _setup(context, *_args, **_kwargs):
     }
     names = node_names(load_scenario(scenario))
     env: dict[str, str] = {}
+    from vshp_ros.config import resolve
+    from vshp_ros.transport.spec import build_spec
+
+    schedule = build_spec(scenario, *resolve(scenario, {})).schedule  # as each node builds it
     if secure:  # a bad domain, keystore or a missing sros2 stops the launch here, before any process
         keystore = security.check_secure(Path(arg["keystore"]) if arg["keystore"] else None)
-        from vshp_ros.config import resolve
-        from vshp_ros.transport.spec import build_spec
-
-        schedule = build_spec(scenario, *resolve(scenario, {})).schedule  # as each node builds it
         security.prepare_keystore(keystore, schedule, Path(overrides).parent / "security_policy.xml")
         env = security.secure_env(keystore)
 
@@ -121,8 +123,13 @@ def _setup(context, *_args, **_kwargs):
             name="vshp_lifecycle_manager", output="screen"))
     if record:
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
+        # the recorder's readers keep the nodes' history depth: a stall of the recorder up to
+        # node.HISTORY_DEPTH samples loses nothing (JSON is YAML)
+        qos = scratch / "record_qos.yaml"
+        qos.write_text(json.dumps(recording_qos([(schedule.wire(t), typ, q) for t, typ, q in schedule.topics()])))
         actions.insert(0, ExecuteProcess(
-            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
+            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX,
+                 "--qos-profile-overrides-path", str(qos)],
             output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
             # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
             additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER)}

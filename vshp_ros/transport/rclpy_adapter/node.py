@@ -65,7 +65,11 @@ from .sync import RealtimeStepper, SyncStepper
 from .trust import GraphTrust
 
 PLANT = "plant_simulator"
-READER_DEPTH = 100  # local to the reader; does not affect matching
+#: history of the regular ("data") readers and writers, local to each (it does not affect
+#: matching): a reader, the recorder included, may stall this many samples (2 s of the 10 ms
+#: topics) without a loss; `ros2 bag record` gets the same depth (recording_qos)
+HISTORY_DEPTH = 200
+READER_DEPTH = HISTORY_DEPTH
 WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock
 SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
 LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
@@ -85,6 +89,22 @@ def qos_profile(name: str, depth: int | None = None) -> QoSProfile:
 
 def reader_profile(name: str) -> QoSProfile:
     return qos_profile(name, READER_DEPTH if name == "data" else None)
+
+
+def writer_profile(name: str) -> QoSProfile:
+    return qos_profile(name, HISTORY_DEPTH if name == "data" else None)
+
+
+def recording_qos(topics: list[tuple[str, str, str]]) -> dict[str, dict[str, Any]]:
+    """`ros2 bag record --qos-profile-overrides-path` content for the run's (wire topic, type,
+    profile): each topic's QoS of the table, with the regular topics' history HISTORY_DEPTH."""
+    out = {}
+    for topic, _, name in topics:
+        q = QOS_PROFILES[name]
+        out[topic] = {"history": "keep_last", "depth": HISTORY_DEPTH if name == "data" else q.depth,
+                      "reliability": "reliable" if q.reliable else "best_effort",
+                      "durability": "transient_local" if q.transient_local else "volatile"}
+    return out
 
 
 def parameters_of(node: RosNode) -> dict[str, Any]:
@@ -262,7 +282,7 @@ class VshpNode(DeclaringNode):
         # executor walks on every wake-up, two per endpoint; a ROS tool or node joining with an
         # incompatible QoS still gets the warning from its own endpoint
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
-            ros_class(p.msg_type), p.topic, qos_profile(p.qos),
+            ros_class(p.msg_type), p.topic, writer_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
         self._vshp_subs = {port.topic: self.create_subscription(
             ros_class(port.msg_type), port.topic, self._receiver(port.topic), reader_profile(port.qos), raw=True,
@@ -487,10 +507,16 @@ class RosLogHandler(logging.Handler):
         self.logger = ros_node.get_logger()
 
     def emit(self, record: logging.LogRecord) -> None:
-        level = record.levelno
-        log_at = (self.logger.error if level >= logging.ERROR else self.logger.warning if level >= logging.WARNING
-                  else self.logger.info if level >= logging.INFO else self.logger.debug)
-        log_at(record.getMessage())
+        # one call site per severity: rclpy keys a logger call by its caller's line
+        text, level = record.getMessage(), record.levelno
+        if level >= logging.ERROR:
+            self.logger.error(text)
+        elif level >= logging.WARNING:
+            self.logger.warning(text)
+        elif level >= logging.INFO:
+            self.logger.info(text)
+        else:
+            self.logger.debug(text)
 
 
 class StopSignal:

@@ -1,0 +1,124 @@
+"""Lifecycle and shutdown of `ros2 launch vshp_ros vshp.launch.py` (ROS 2 Jazzy machine,
+workspace built and sourced; run by `colcon test`, see docs/ros2.md):
+
+- SIGINT ends every process with exit 0 and no traceback, in 20 of 20 launches, sent at
+  different moments (while the nodes start, configure, form the graph and run), to the
+  launch alone (it forwards SIGINT) or to its whole process group (Ctrl-C in a terminal);
+  no `vshp_launch_*` folder is left in the temporary directory;
+- the nodes are managed nodes: `ros2 lifecycle get` shows them active once the launch's
+  manager has driven them; `ros2 lifecycle set /mpc_controller deactivate` mid-run stops the
+  MPC's requests and the governor's fallback takes over /vshp/setpoints (source "fallback",
+  docs/architecture.md §11); activating it again hands control back.
+
+Not collected by the pip-side suite (no test_*.py name). Waits bound a failure; nothing is timed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("vshp_msgs")
+if shutil.which("ros2") is None:
+    pytest.skip("the ros2 command is not on PATH (source the workspace)", allow_module_level=True)
+
+from vshp_ros import messages as m  # noqa: E402
+from vshp_ros.nodes import base as topics  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.convert import ros_class  # noqa: E402
+from vshp_ros.transport.rclpy_adapter.node import qos_profile  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+WAIT_S = 180.0
+LAUNCHES = 20
+os.environ.setdefault("ROS_DOMAIN_ID", str(160 + os.getpid() % 40))
+os.environ.setdefault("CYCLONEDDS_URI", (REPO / "config" / "cyclonedds-loopback.xml").as_uri())
+
+
+def _launch(log: Path, tmp: Path, *args: str) -> subprocess.Popen:
+    tmp.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(["ros2", "launch", "vshp_ros", "vshp.launch.py", "scenario:=load-step-1pct", *args],
+                            stdout=log.open("w"), stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            start_new_session=True, env={**os.environ, "TMPDIR": str(tmp)})
+
+
+def _wait(proc: subprocess.Popen) -> int:
+    try:
+        return proc.wait(timeout=WAIT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
+
+
+def _ros2(*args: str) -> str:
+    return subprocess.run(["ros2", *args], capture_output=True, text=True, timeout=120).stdout
+
+
+def test_sigint_ends_every_launch_cleanly(tmp_path):
+    for i in range(LAUNCHES):
+        log, tmp = tmp_path / f"launch{i}.log", tmp_path / f"tmp{i}"
+        proc = _launch(log, tmp, "clock:=realtime", "duration:=60")
+        # once the launch has started every process (before, `ros2 launch` itself may still be
+        # importing), at moments the nodes import, configure, form the graph, run
+        end = time.monotonic() + WAIT_S
+        while "vshp_lifecycle_manager-" not in log.read_text() and time.monotonic() < end:
+            assert proc.poll() is None, log.read_text()
+            time.sleep(0.1)
+        time.sleep((i % 5) * 2.0)
+        assert proc.poll() is None, log.read_text()
+        if i % 2:
+            os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: every process of the group
+        else:
+            proc.send_signal(signal.SIGINT)  # the launch alone: it signals its processes
+        code = _wait(proc)
+        text = log.read_text()
+        assert code == 0, text
+        for bad in ("Traceback", "KeyboardInterrupt", "process has died", "exit code"):
+            assert bad not in text, f"launch {i}: {bad}\n{text}"
+        assert not list(tmp.glob("vshp_launch_*")), f"launch {i} left its temporary folder"
+
+
+def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
+    rclpy.init()
+    node = rclpy.create_node("vshp_lifecycle_test")
+    got: list = []  # (arrival, source)
+    node.create_subscription(ros_class(m.SETPOINTS), topics.SETPOINTS,
+                             lambda msg: got.append((time.monotonic(), msg.source)), qos_profile("data", 1000))
+    proc = _launch(tmp_path / "launch.log", tmp_path / "tmp", "clock:=realtime", "duration:=120")
+
+    def spin_until(done, what: str) -> None:
+        end = time.monotonic() + WAIT_S
+        while not done() and time.monotonic() < end:
+            assert proc.poll() is None, (tmp_path / "launch.log").read_text()
+            rclpy.spin_once(node, timeout_sec=0.1)
+        assert done(), what
+
+    try:
+        spin_until(lambda: sum(s == "mpc" for _, s in got) >= 20, "the MPC in control")
+        assert "active [3]" in _ros2("lifecycle", "get", "/mpc_controller")
+        assert "active [3]" in _ros2("lifecycle", "get", "/plant_simulator")
+        assert "Transitioning successful" in _ros2("lifecycle", "set", "/mpc_controller", "deactivate")
+        off = time.monotonic()
+        assert "inactive [2]" in _ros2("lifecycle", "get", "/mpc_controller")
+        spin_until(lambda: any(s == "fallback" and t > off for t, s in got), "the fallback taking over")
+        taken = next(t for t, s in got if s == "fallback" and t > off)
+        spin_until(lambda: sum(t > taken for t, _ in got) >= 20, "setpoints after the takeover")
+        assert {s for t, s in got if t > taken} == {"fallback"}  # the governor keeps control
+        assert "Transitioning successful" in _ros2("lifecycle", "set", "/mpc_controller", "activate")
+        on = time.monotonic()
+        spin_until(lambda: any(s == "mpc" and t > on for t, s in got), "the MPC back in control")
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGINT)
+        code = _wait(proc)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    assert code == 0, (tmp_path / "launch.log").read_text()
