@@ -45,12 +45,15 @@ def produced(sched) -> set[str]:
 def test_each_node_may_publish_its_outputs_and_read_its_inputs_only(scenario):
     sched = schedule(scenario)
     policy = rules(security.policy_xml(sched))
-    common_pub, common_sub = set(security.NODE_PUBLISH), set(security.NODE_SUBSCRIBE)
+    # every node of the run is a lifecycle node: its transition events besides
+    common_pub = set(security.NODE_PUBLISH) | set(security.LIFECYCLE_PUBLISH)
+    common_sub = set(security.NODE_SUBSCRIBE)
     for node in sched.nodes:
         got = policy[f"/vshp/{node.name}"]
         assert got["publish"] == {t for t, _, _ in node.outputs} | common_pub, node.name
         assert got["subscribe"] == {t for t, _, _ in node.inputs} | common_sub, node.name
         assert "~/get_type_description" in got["reply"]  # Jazzy: node creation needs it
+        assert set(security.LIFECYCLE_SERVICES) <= got["reply"]  # and a lifecycle node's services
     # the attack of the README: only the node the schedule has writing setpoints may command the plant
     writers = {e for e, g in policy.items() if base.SETPOINTS in g["publish"]}
     assert writers == {f"/vshp/{n.name}" for n in sched.nodes if base.SETPOINTS in {t for t, _, _ in n.outputs}}

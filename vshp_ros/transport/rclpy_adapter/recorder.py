@@ -4,14 +4,17 @@ at its header stamp (sim time), so the bag has the same order and times as the i
 
 It stops by itself once every regular topic has reached the stamp of its last tick (or on
 SIGINT/SIGTERM, or after `runtime.timeout_s` with nothing new once the run has started), and
-always closes the bag. (`ros2 launch ... record:=true` uses `ros2 bag record` instead.)
+always closes the bag. Messages of writers outside the run (trust.py) are not recorded, and
+counted. (`ros2 launch ... record:=true` uses `ros2 bag record` instead.)
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -22,12 +25,13 @@ from rclpy.task import Future
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
 from ...settings.base import SettingsError
-from ..schedule import tick_at_ns
+from ..schedule import tick_at_ns, trusted_run
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
 from .node import WATCH_PERIOD_S, StopSignal, parameters_of, qos_profile, spin, steady_clock
 from .params import config_from_parameters
 from .sync import final_ticks
+from .trust import GraphTrust
 
 NAME = "vshp_recorder"
 DEPTH = {"data": 1000, "clock": 100, "latched": 10}
@@ -55,10 +59,14 @@ class BagRecorderNode(RosNode):
         self.bag = BagWriter(Path(self.runtime.bag_path), topics,
                              custom_data={"vshp_ros.scenario": spec.scenario_name,
                                           "vshp_ros.clock": spec.clock})
+        # the run's trust rule (trust.py), as the dds recorder's: other runs' writers stay out
+        self.trust = GraphTrust(self, self.schedule, secure=os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true")
+        self.rejected_foreign: dict[str, int] = {}
+        self._subs: dict[str, Any] = {}
         try:
             for topic, typename, qos in topics:
-                self.create_subscription(ros_class(typename), topic, self._writer(topic),
-                                         qos_profile(qos, DEPTH[qos]), raw=True)
+                self._subs[topic] = self.create_subscription(ros_class(typename), topic, self._writer(topic),
+                                                             qos_profile(qos, DEPTH[qos]), raw=True)
         except BaseException:
             self.bag.close()
             raise
@@ -71,6 +79,9 @@ class BagRecorderNode(RosNode):
 
     def _writer(self, topic: str):
         def callback(data: bytes) -> None:
+            if not trusted_run(self.trust.writer_of(topic, self._subs[topic])[0], self.schedule.run_id):
+                self.rejected_foreign[topic] = self.rejected_foreign.get(topic, 0) + 1
+                return
             stamp = stamp_from_cdr(data)
             self.bag.write(topic, stamp, data)
             self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
@@ -95,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         spin(executor, node.finished, stop)
+        if node.rejected_foreign:
+            print(f"{NAME}: rejected messages of writers outside the run: {node.rejected_foreign}", file=sys.stderr)
         if not node.complete:
             short = {t: (node.newest.get(t, -1), k) for t, k in node.final.items() if node.newest.get(t, -1) < k}
             print(f"{NAME}: stopped before the last tick of {short}", file=sys.stderr)
