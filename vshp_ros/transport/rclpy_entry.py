@@ -16,6 +16,7 @@ import sys
 
 from ..exitcodes import EXIT_NO_ROS
 from ..nodes.registry import ALL_NODES
+from .rclpy_adapter.stop import stop_signal
 
 
 def _no_ros(name: str) -> str | None:
@@ -37,6 +38,7 @@ def run(name: str, argv: list[str] | None = None) -> int:
     if problem:
         print(problem, file=sys.stderr)
         return EXIT_NO_ROS
+    stop_signal()  # SIGINT/SIGTERM a flag from here on, before numpy, scipy and rclpy load
     if name == "recorder":
         from .rclpy_adapter.recorder import main as recorder_main
 

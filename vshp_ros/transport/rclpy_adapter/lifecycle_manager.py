@@ -15,15 +15,19 @@ from __future__ import annotations
 import sys
 import time
 
-import rclpy
-from lifecycle_msgs.msg import Transition
-from lifecycle_msgs.srv import ChangeState
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
+from .stop import StopSignal, stop_signal
 
-from .node import PLANT, StopSignal
+STOP = stop_signal()  # before rclpy is imported: a signal while this process starts is caught too
+
+import rclpy  # noqa: E402
+from lifecycle_msgs.msg import Transition  # noqa: E402
+from lifecycle_msgs.srv import ChangeState  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.signals import SignalHandlerOptions  # noqa: E402
+from rclpy.task import Future  # noqa: E402
+from rclpy.utilities import remove_ros_args  # noqa: E402
+
+from .node import PLANT  # noqa: E402
 
 NAME = "vshp_lifecycle_manager"
 #: a node's lifecycle services must appear within this (a loaded machine imports scipy slowly)
@@ -76,7 +80,7 @@ def drive(node, executor: SingleThreadedExecutor, names: list[str], stop: StopSi
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv if argv is None else argv
-    stop = StopSignal()
+    stop = STOP
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(NAME)
     executor = SingleThreadedExecutor()

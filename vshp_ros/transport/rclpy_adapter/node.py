@@ -30,7 +30,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import sys
 import time
 from pathlib import Path
@@ -61,6 +60,7 @@ from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
 from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameters, declarations
+from .stop import StopSignal, stop_signal
 from .sync import RealtimeStepper, SyncStepper
 from .trust import GraphTrust
 
@@ -519,20 +519,6 @@ class RosLogHandler(logging.Handler):
             self.logger.debug(text)
 
 
-class StopSignal:
-    """SIGINT and SIGTERM (ros2 launch sends one, then the other if late) as a flag the spin loop
-    reads: rclpy's own handlers are off, so no KeyboardInterrupt can land inside a callback, in
-    destroy_node or in the report, and the node ends with exit 0 after writing its report."""
-
-    def __init__(self) -> None:
-        self.caught: int | None = None
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._on_signal)
-
-    def _on_signal(self, signum: int, _frame: Any) -> None:
-        self.caught = signum
-
-
 def spin(executor: SingleThreadedExecutor, finished: Future, stop: StopSignal) -> None:
     """Spin until `finished` or a stop signal (checked at least every WATCH_PERIOD_S)."""
     while not finished.done() and stop.caught is None:
@@ -548,7 +534,7 @@ def autostart(node: VshpNode) -> None:
 
 def main(name: str, argv: list[str] | None = None) -> int:
     """Run node `name` until its last tick, a lifecycle shutdown or SIGINT/SIGTERM; the exit code."""
-    stop = StopSignal()
+    stop = stop_signal()
     logging.basicConfig(level=logging.WARNING, format=f"[%(levelname)s] {name}: %(message)s")
     rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None

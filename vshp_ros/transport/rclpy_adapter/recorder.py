@@ -28,8 +28,9 @@ from ...settings.base import SettingsError
 from ..schedule import tick_at_ns, trusted_run
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
-from .node import WATCH_PERIOD_S, StopSignal, parameters_of, qos_profile, spin, steady_clock
+from .node import WATCH_PERIOD_S, parameters_of, qos_profile, spin, steady_clock
 from .params import config_from_parameters
+from .stop import stop_signal
 from .sync import final_ticks
 from .trust import GraphTrust
 
@@ -98,7 +99,7 @@ class BagRecorderNode(RosNode):
 
 
 def main(argv: list[str] | None = None) -> int:
-    stop = StopSignal()  # SIGINT/SIGTERM end the spin loop, the bag is closed below
+    stop = stop_signal()  # SIGINT/SIGTERM end the spin loop, the bag is closed below
     rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
     node = None
     try:
