@@ -2,7 +2,7 @@
 workspace built and sourced; run by `colcon test`, see docs/ros2.md):
 
 - SIGINT ends every process with exit 0 and no traceback, in 20 of 20 launches, sent at
-  different moments (while the nodes import, configure, form the graph and run), to the
+  different moments (while the nodes configure, form the graph and run), to the
   launch alone (it forwards SIGINT) or to its whole process group (Ctrl-C in a terminal);
   no `vshp_launch_*` folder is left in the temporary directory;
 - the nodes are managed nodes: `ros2 lifecycle get` shows them active once the launch's
@@ -38,6 +38,7 @@ from vshp_ros.transport.rclpy_adapter.node import qos_profile  # noqa: E402
 REPO = Path(__file__).resolve().parents[2]
 WAIT_S = 180.0
 LAUNCHES = 20
+NODES = 6  # of the load-step-1pct scenario
 os.environ.setdefault("ROS_DOMAIN_ID", str(160 + os.getpid() % 40))
 os.environ.setdefault("CYCLONEDDS_URI", (REPO / "config" / "cyclonedds-loopback.xml").as_uri())
 
@@ -66,15 +67,16 @@ def test_sigint_ends_every_launch_cleanly(tmp_path):
     for i in range(LAUNCHES):
         log, tmp = tmp_path / f"launch{i}.log", tmp_path / f"tmp{i}"
         proc = _launch(log, tmp, "clock:=realtime", "duration:=60")
-        # once the launch has started every process (before, `ros2 launch` itself may still be
-        # importing) and a second more (the interpreter's own start, before the entry point
-        # has installed its handler, is Python's), at moments the nodes import, configure,
-        # form the graph, run
+        # once a node has logged its configure line (the manager configures once every node's
+        # services are up: before, a process may still be in Python's own start and setuptools'
+        # entry point lookup, which no handler of ours can cover), at moments the others
+        # configure, the graph forms, the run goes on
+        configured = 1 if i % 5 == 0 else NODES
         end = time.monotonic() + WAIT_S
-        while "vshp_lifecycle_manager-" not in log.read_text() and time.monotonic() < end:
+        while time.monotonic() < end and log.read_text().count("clock, ticks 0..") < configured:
             assert proc.poll() is None, log.read_text()
             time.sleep(0.1)
-        time.sleep(1.0 + (i % 5) * 2.0)
+        time.sleep((i % 5) * 2.0)
         assert proc.poll() is None, log.read_text()
         if i % 2:
             os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: every process of the group
