@@ -216,6 +216,8 @@ class VshpNode(DeclaringNode):
             elif self.sync:
                 self.stepper.start_waiting()
                 self._advance()
+            else:  # the ticks that passed while inactive are not missed deadlines
+                self._last_k = -1
         elif self.is_plant:
             self.phase, self._deadline = "discovery", now + self.runtime.discovery_timeout_s
         else:
