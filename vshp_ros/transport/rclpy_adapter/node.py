@@ -74,6 +74,8 @@ WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped
 SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
 LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
 INT_MAX = 2**63 - 1
+#: the recorders a plant with `runtime.expect_recorder` waits for: `ros2 bag record`'s node, ours
+RECORDER_NODES = ("rosbag2_recorder", "vshp_recorder")
 DISCOVERY_CLOCK_NS = 1  # the plant's /clock while the graph forms: started (non-zero), before tick 0
 
 
@@ -371,7 +373,9 @@ class VshpNode(DeclaringNode):
         self._vshp_pubs[CLOCK][1].publish(self._discovery_clock)
 
     def _missing_endpoints(self) -> list[str]:
-        """The plant starts the run once every node's readers and writers are matched."""
+        """The plant starts the run once every node's readers and writers are matched, and with
+        `runtime.expect_recorder` the recorder's own (by its node's name: another subscriber,
+        such as `ros2 topic echo`, does not stand in for it, so the bag holds tick 0)."""
         extra = 1 if self.runtime.expect_recorder else 0
         need_subs = {t: len(self.schedule.consumers(t)) + extra for t, _, _ in self.schedule.topics()}
         need_pubs = {t: len(self.schedule.producers(t)) for s in self.schedule.nodes for t, _, _ in s.inputs}
@@ -379,6 +383,9 @@ class VshpNode(DeclaringNode):
                    if self.count_subscribers(t) < n]
         missing += [f"{t} (publishers {self.count_publishers(t)}/{n})" for t, n in need_pubs.items()
                     if self.count_publishers(t) < n]
+        if extra and not missing:
+            missing += [f"{t} (the recorder's subscription)" for t in need_subs
+                        if not any(i.node_name in RECORDER_NODES for i in self.get_subscriptions_info_by_topic(t))]
         return missing
 
     def _start(self) -> None:
