@@ -65,9 +65,10 @@ from .sync import RealtimeStepper, SyncStepper
 from .trust import GraphTrust
 
 PLANT = "plant_simulator"
-#: history of the regular ("data") readers and writers, local to each (it does not affect
-#: matching): a reader, the recorder included, may stall this many samples (2 s of the 10 ms
-#: topics) without a loss; `ros2 bag record` gets the same depth (recording_qos)
+#: history of the regular ("data") readers, local to each (it does not affect matching; the
+#: writers offer the table's depth, docs/architecture.md §5): DDS takes samples into a reader's
+#: history while its process is busy, so a reader, the recorder included, may stall this many
+#: samples (2 s of the 10 ms topics) without a loss; `ros2 bag record` gets it too (recording_qos)
 HISTORY_DEPTH = 200
 READER_DEPTH = HISTORY_DEPTH
 WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock
@@ -91,10 +92,6 @@ def qos_profile(name: str, depth: int | None = None) -> QoSProfile:
 
 def reader_profile(name: str) -> QoSProfile:
     return qos_profile(name, READER_DEPTH if name == "data" else None)
-
-
-def writer_profile(name: str) -> QoSProfile:
-    return qos_profile(name, HISTORY_DEPTH if name == "data" else None)
 
 
 def recording_qos(topics: list[tuple[str, str, str]]) -> dict[str, dict[str, Any]]:
@@ -286,7 +283,7 @@ class VshpNode(DeclaringNode):
         # executor walks on every wake-up, two per endpoint; a ROS tool or node joining with an
         # incompatible QoS still gets the warning from its own endpoint
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
-            ros_class(p.msg_type), p.topic, writer_profile(p.qos),
+            ros_class(p.msg_type), p.topic, qos_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
         self._vshp_subs = {port.topic: self.create_subscription(
             ros_class(port.msg_type), port.topic, self._receiver(port.topic), reader_profile(port.qos), raw=True,
