@@ -17,12 +17,17 @@ Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` 
 own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
 runtime.* parameters. With clock:=realtime the nodes of dds_transport.restart.nodes
 (config/transport.yaml) get launch_ros's respawn with its delay and retry limit (issue 14).
-The plant publishes /clock; when it has run the last tick the launch
-shuts everything down (a recording is closed cleanly).
+The nodes are lifecycle nodes: vshp_lifecycle_manager configures every one, then activates
+them, the plant last. The plant publishes /clock; when it has run the last tick the launch
+shuts everything down (a recording is closed cleanly) and removes its temporary folder.
 """
 
 from __future__ import annotations
 
+import atexit
+import json
+import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -59,15 +64,18 @@ def _setup(context, *_args, **_kwargs):
     from vshp_ros.config import load_scenario
     from vshp_ros.nodes.registry import node_names
     from vshp_ros.transport.rclpy_adapter import security
+    from vshp_ros.transport.rclpy_adapter.node import recording_qos
     from vshp_ros.transport.rclpy_adapter.params import write_scenario_overrides
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     scenario = arg["scenario"]
+    secure = arg["secure"].lower() in ("true", "1", "yes")
     record = arg["record"].lower() in ("true", "1", "yes")
     config = Path(get_package_share_directory("vshp_ros")) / "config"
     files = [str(p) for p in sorted(config.glob("*.yaml"))]
-    overrides = write_scenario_overrides(scenario, Path(tempfile.mkdtemp(prefix="vshp_launch_")) / "overrides.yaml",
-                                         config)
+    scratch = Path(tempfile.mkdtemp(prefix="vshp_launch_"))
+    atexit.register(shutil.rmtree, scratch, True)  # when the launch ends (the nodes read it at start)
+    overrides = write_scenario_overrides(scenario, scratch / "overrides.yaml", config)
     runtime = {
         "use_sim_time": True,
         "runtime.scenario": scenario,
@@ -75,16 +83,18 @@ def _setup(context, *_args, **_kwargs):
         "runtime.rtf": float(arg["rtf"]),
         "runtime.duration_s": float(arg["duration"]),
         "runtime.config_dir": str(config),
+        # the lifecycle manager below drives the transitions (secure: the nodes themselves,
+        # the SROS2 policy grants no one their lifecycle services' requests)
+        "runtime.autostart": secure,
     }
     names = node_names(load_scenario(scenario))
-    secure = arg["secure"].lower() in ("true", "1", "yes")
     env: dict[str, str] = {}
+    from vshp_ros.config import resolve
+    from vshp_ros.transport.spec import build_spec
+
+    schedule = build_spec(scenario, *resolve(scenario, {})).schedule  # as each node builds it
     if secure:  # a bad domain, keystore or a missing sros2 stops the launch here, before any process
         keystore = security.check_secure(Path(arg["keystore"]) if arg["keystore"] else None)
-        from vshp_ros.config import resolve
-        from vshp_ros.transport.spec import build_spec
-
-        schedule = build_spec(scenario, *resolve(scenario, {})).schedule  # as each node builds it
         security.prepare_keystore(keystore, schedule, Path(overrides).parent / "security_policy.xml")
         env = security.secure_env(keystore)
 
@@ -115,10 +125,21 @@ def _setup(context, *_args, **_kwargs):
             actions.append(RegisterEventHandler(OnProcessExit(
                 target_action=node,
                 on_exit=[EmitEvent(event=Shutdown(reason="plant_simulator ran its last tick"))])))
+    # configure all, then activate all, the plant last (rclpy_adapter/lifecycle_manager.py)
+    order = sorted(names, key=lambda n: n == "plant_simulator")
+    if not secure:
+        actions.append(ExecuteProcess(
+            cmd=[sys.executable, "-m", "vshp_ros.transport.rclpy_adapter.lifecycle_manager", *order],
+            name="vshp_lifecycle_manager", output="screen"))
     if record:
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
+        # the recorder's readers keep the nodes' history depth: a stall of the recorder up to
+        # node.HISTORY_DEPTH samples loses nothing (JSON is YAML)
+        qos = scratch / "record_qos.yaml"
+        qos.write_text(json.dumps(recording_qos([(schedule.wire(t), typ, q) for t, typ, q in schedule.topics()])))
         actions.insert(0, ExecuteProcess(
-            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
+            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX,
+                 "--qos-profile-overrides-path", str(qos)],
             output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
             # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
             additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER)}

@@ -234,10 +234,12 @@ class Periodic:
         return False
 
 
-def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str, timer_clock: Any = None) -> Any:
+def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str,
+                 timer_clock: Any = None) -> tuple[Any, Any]:
     """rclpy: a publisher of /diagnostics on `ros_node` and a 1 Hz timer (on `timer_clock`, e.g.
     a steady clock) publishing, as CDR bytes, the array of the node behind `stepper`
-    (rclpy_adapter/sync.py) stamped with its time; the publisher."""
+    (rclpy_adapter/sync.py) stamped with its time; (publisher, timer), for the node to destroy
+    on a lifecycle cleanup."""
     node = stepper.node
     reporter = Reporter(node.name)
     pub = ros_node.create_publisher(msg_class, TOPIC, 10)
@@ -248,8 +250,7 @@ def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str, 
                   "sync_timeouts": dict(stats.timeouts), "missed_deadlines": stats.missed_deadlines}
         pub.publish(m.serialize(reporter.message(stepper.time.now_ns() * 1e-9, report, node)))
 
-    ros_node.create_timer(PERIOD_S, publish, clock=timer_clock)
-    return pub
+    return pub, ros_node.create_timer(PERIOD_S, publish, clock=timer_clock)
 
 
 # -- reading them back (bags: `vshp bag-info`, `vshp results`) ---------------------------------------

@@ -68,6 +68,9 @@ class RuntimeSettings:
     rt_priority: int = param("SCHED_FIFO priority of this node's executor thread, with mlockall (exit 2 if the "
                              "OS refuses); 0: off; with runtime.spec, the spec's unless set here", unit="-",
                              source=ADAPTER, lo=0, hi=99, default=0)
+    autostart: bool = param("configure and activate the (lifecycle) node by itself at start; false: wait for "
+                            "`ros2 lifecycle set` or the launch file's manager", unit="-", source=ADAPTER,
+                            default=True)
 
 
 @dataclasses.dataclass(frozen=True)
