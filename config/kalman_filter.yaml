@@ -1,6 +1,6 @@
 # Kalman filter of the hydraulic states x = [g, q, q_hr, h_st] (paper, Section V),
 # y = [g, h_st, h, P_m], u = [g*, omega].
-kalman_filter:
+/**/kalman_filter:
   ros__parameters:
     period_s: 0.02              # docs/architecture.md §3; also the ZOH discretisation step
     stale_after_periods: 10     # measurement older than 10 periods: predict only

@@ -1,7 +1,7 @@
 # MPC controller (docs/architecture.md §9): x = [delta_f, g, q, q_hr, h_st, omega], u = [P_g*, g*],
 # P_pb a measured disturbance held over the horizon. Per unit unless a key names a unit.
 # P_g soft limits are plant.converter.p_min/p_max; the P_g* reference is plant.rating.p_g0.
-mpc_controller:
+/**/mpc_controller:
   ros__parameters:
     period_s: 0.2               # paper
     stale_after_periods: 2      # inputs older than 0.4 s: keep the shifted plan

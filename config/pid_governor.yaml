@@ -1,5 +1,5 @@
 # The paper's comparison controller: PI guide vane governor on omega - omega*(P_g), P_g* held at P_g0.
-pid_governor:
+/**/pid_governor:
   ros__parameters:
     period_s: 0.02              # docs/architecture.md §3
     stale_after_periods: 10     # measurement older than 10 periods: hold g*

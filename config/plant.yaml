@@ -61,7 +61,7 @@
       droop: 0.01             # 1 % (k_p = 100); the 4 % case sets 0.04
       k_d_s: 10.0
 
-plant_simulator:
+/**/plant_simulator:
   ros__parameters:
     period_s: 0.01            # base tick T_b
     substeps: 2               # RK4 substeps per tick (converter lag solved exactly)

@@ -1,5 +1,5 @@
 # PLL (type-2 tracking loop on the voltage angle) and the power-balance estimator, eq. (7).
-pll_estimator:
+/**/pll_estimator:
   ros__parameters:
     period_s: 0.01              # docs/architecture.md §3
     stale_after_periods: 10     # voltage or measurement older than 10 periods: hold the estimates

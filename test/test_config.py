@@ -54,7 +54,7 @@ def test_defaults_load(cfg):
         (SHARED + ["plant", "waterway", "f_p2"], KeyError, r"plant\.waterway\.f_p2.*missing"),
         (SHARED + ["vsg", "droop"], 0.0, r"vsg\.droop.*out of range"),
         (SHARED + ["grid", "s_sys_mva"], 3000.0, r"grid\.s_sys_mva.*units' sum"),
-        (["plant_simulator", "ros__parameters", "substeps"], 2.5, r"plant_simulator\.substeps.*integer"),
+        (["/**/plant_simulator", "ros__parameters", "substeps"], 2.5, r"plant_simulator\.substeps.*integer"),
     ],
 )
 def test_bad_values_name_the_key_and_the_file(config_copy, path, value, match):

@@ -153,7 +153,7 @@ def test_scenario_overrides_file_lands_in_the_right_sections(tmp_path):
 def test_overrides_of_a_nodes_own_section_go_to_that_node():
     cfg = Config.load()
     doc = params.overrides_document(cfg, {"mpc_controller.slack.omega_min": 0.85, "vsg.k_d_s": 5.0})
-    assert doc == {"mpc_controller": {"ros__parameters": {"slack": {"omega_min": 0.85}}},
+    assert doc == {"/**/mpc_controller": {"ros__parameters": {"slack": {"omega_min": 0.85}}},
                    SHARED: {"ros__parameters": {"vsg": {"k_d_s": 5.0}}}}
     with pytest.raises(SettingsError, match="unknown"):
         params.overrides_document(Config.load(), {"vsg.drop": 0.04})
@@ -279,7 +279,7 @@ def test_every_registry_node_has_its_settings_yaml_and_module():
     cfg = Config.load()
     for name, e in registry.ENTRIES.items():
         assert (REPO / "config" / e.yaml).is_file(), e.yaml
-        assert name in yaml.safe_load((REPO / "config" / e.yaml).read_text()), e.yaml
+        assert f"/**/{name}" in yaml.safe_load((REPO / "config" / e.yaml).read_text()), e.yaml  # any namespace
         assert callable(importlib.import_module(e.module).create)
         cfg.node(name, e.settings_class())  # the YAML section builds the settings class
     assert set(registry.CONTROLLERS) == {"mpc", "pid"}

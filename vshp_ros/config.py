@@ -28,6 +28,19 @@ from .settings.plant import SharedSettings
 from .settings.scenario import MAX_EVENTS, ScenarioSettings
 
 SHARED = "/**"
+#: a node's section in a parameter file: `/**/NAME` matches the node in any namespace (rcl's
+#: wildcard), so a file keeps reaching its node when `__ns` or a launch namespace moves it
+ANY_NAMESPACE = "/**/"
+
+
+def section_key(name: str) -> str:
+    """A file's section name as the Config keys it: `/**/vsg_controller` -> `vsg_controller`."""
+    return name[len(ANY_NAMESPACE):] if name.startswith(ANY_NAMESPACE) else name
+
+
+def file_section(key: str) -> str:
+    """The section name written to a ROS 2 parameter file: `/**` as is, a node's as `/**/NAME`."""
+    return key if key == SHARED or key.startswith("/") else ANY_NAMESPACE + key
 
 
 class ConfigError(InputError):
@@ -307,7 +320,8 @@ class Config:
             if not isinstance(body, dict) or set(body) != {"ros__parameters"}:
                 raise ConfigError(f"{path}: section '{node}' must hold exactly 'ros__parameters'")
             params = body["ros__parameters"] or {}
-            section = self.sections.setdefault(str(node), {})
+            node = section_key(str(node))
+            section = self.sections.setdefault(node, {})
             for key in params:
                 if key in section:
                     raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
@@ -340,6 +354,16 @@ class Config:
             raise SettingsError(key, "is a group; set one of its parameters", origin)
         node[parts[-1]] = value
         self.origins[key] = origin
+
+    def get(self, key: str) -> Any:
+        """The value of one dotted key (SettingsError if there is none)."""
+        section, parts = self.locate(key)
+        node: Any = self.sections[section]
+        for part in parts:
+            if not isinstance(node, dict) or part not in node:
+                raise SettingsError(key, "unknown parameter")
+            node = node[part]
+        return node
 
     def origin(self, key: str) -> str:
         """The file that set `key` (or, for a group, one of its parameters)."""
@@ -395,12 +419,12 @@ class Config:
         """The ROS 2 parameter file content one node needs: its own section and `/**`."""
         out = {SHARED: {"ros__parameters": copy.deepcopy(self.sections.get(SHARED, {}))}}
         if name in self.sections:
-            out[name] = {"ros__parameters": copy.deepcopy(self.sections[name])}
+            out[file_section(name)] = {"ros__parameters": copy.deepcopy(self.sections[name])}
         return out
 
     def dump(self, path: Path) -> None:
         """Write all sections as one ROS 2 parameter file (for --params-file)."""
-        body = {k: {"ros__parameters": v} for k, v in self.sections.items()}
+        body = {file_section(k): {"ros__parameters": v} for k, v in self.sections.items()}
         path.write_text(dump_yaml(body))
 
 

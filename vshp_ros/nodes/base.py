@@ -26,6 +26,7 @@ import logging
 import math
 import re
 import time
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,6 +82,12 @@ def topic_name(topic: str, namespace: str | None = None) -> str:
     if ns == NS or not topic.startswith(NS + "/"):
         return topic
     return ns + topic[len(NS):]
+
+
+def relative_topic(topic: str) -> str:
+    """A canonical topic (/vshp/x) relative to a ROS node's namespace (x: the node in /vshp,
+    the default, or in any other namespace, resolves it there); /clock stays global."""
+    return topic[len(NS) + 1:] if topic.startswith(NS + "/") else topic
 
 
 def canonical_topic(name: str, namespace: str | None = None) -> str:
@@ -172,6 +179,10 @@ class Node:
     stale_after_s: float | None = None
     #: inputs whose staleness matters (default: all)
     required_inputs: tuple[str, ...] | None = None
+    #: the shared (`/**`) parameter groups (or sub-groups, `plant.rating`) the node's model reads
+    shared_groups: tuple[str, ...] = ()
+    #: own-section parameters a runtime may change while the node runs (`retune` applies them)
+    live_parameters: tuple[str, ...] = ()
 
     def __init__(self) -> None:
         self._latest: dict[str, Any] = {}
@@ -180,6 +191,7 @@ class Node:
         self.stale: set[str] = set()
         self.step_times_ms = Samples()
         self.clock = "lockstep"
+        self._retunes: deque[Any] = deque()
 
     @classmethod
     def declared_ports(cls, settings: Any = None, scenario: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
@@ -254,7 +266,9 @@ class Node:
         return self._latest.get(topic)
 
     def tick(self, t: float) -> dict[str, Any]:
-        """Run one step at time t with the newest valid inputs."""
+        """Run one step at time t with the newest valid inputs (after any queued retune)."""
+        while self._retunes:
+            self.apply_settings(self._retunes.popleft())
         self._update_stale(t)
         start = time.perf_counter()
         out = self.step(t, {p.topic: self._latest.get(p.topic) for p in self.inputs})
@@ -276,7 +290,17 @@ class Node:
                         self.name, topic, self.stale_after_s)
         self.stale = now_stale
 
+    def retune(self, own: Any) -> None:
+        """Queue validated own settings (one of `live_parameters` changed): applied by
+        apply_settings before the next step, so a step never sees half a change. Safe to call
+        from another thread (a ROS 2 parameter service)."""
+        self._retunes.append(own)
+
     # -- for subclasses --------------------------------------------------------------------
+    def apply_settings(self, own: Any) -> None:
+        """Take new own settings in which only `live_parameters` differ."""
+        raise NotImplementedError(f"{self.name} has no live parameters")
+
     def step(self, t: float, inputs: Mapping[str, Any]) -> dict[str, Any]:
         """Compute outputs at time t: {topic: message or list of messages}."""
         raise NotImplementedError

@@ -30,6 +30,8 @@ NAME = "kalman_filter"
 
 class KalmanFilterNode(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (the hydraulic model)
+    shared_groups = ("plant",)
     inputs = (
         Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("g", "h_st", "h", "p_m", "omega")),
         Port(SETPOINTS, m.SETPOINTS, limits=plausible("g_ref")),

@@ -33,6 +33,9 @@ def _finite(x: float) -> float:
 
 class MpcControllerNode(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (its prediction model:
+    #: plant, VSG law, grid inertia and damping)
+    shared_groups = ("plant", "vsg", "tso")
     inputs = (
         Port(KALMAN, m.HYDRAULIC_ESTIMATE,
              limits=plausible(*HYDRAULIC_STATES)),

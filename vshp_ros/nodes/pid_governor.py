@@ -38,6 +38,9 @@ log = logging.getLogger("vshp_ros")
 
 class PidGovernorNode(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (the steady state g_0,
+    #: omega*(P_g) and the servo's rate window)
+    shared_groups = ("plant",)
     inputs = (Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),)
     outputs = (Port(SETPOINTS, m.SETPOINTS),)
     required_inputs = (MEASUREMENT,)  # the MPC's topics are watched by the supervisor, with its timeout
@@ -46,6 +49,8 @@ class PidGovernorNode(Node):
     supervisor_inputs = (Port(MPC_SETPOINTS, m.SETPOINTS, limits=plausible("g_ref", "p_g_ref")),
                          Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
     supervisor_outputs = (Port(GOVERNOR_EVENTS, m.CONTROL_EVENT, qos="latched"),)
+    #: the PI law's own gains and limits: no other node's model uses them
+    live_parameters = ("k_p", "k_i_per_s", "g_ref_min", "g_ref_max", "rate_max_per_s")
 
     @classmethod
     def declared_ports(cls, settings: Any = None, scenario: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
@@ -83,6 +88,13 @@ class PidGovernorNode(Node):
         # the g* rate limit held across every switch: the servo's (Table I)
         self.guard = AppliedRateGuard(plant.servo.rate_max_per_s, plant.servo.rate_window_s)
         self._applied: tuple[float, float, float] | None = None  # (t, g*, P_g*) last applied
+
+    def apply_settings(self, own: PidGovernorSettings) -> None:
+        """New gains and limits from the next PI step on (the integral and g* are kept)."""
+        self.own = own
+        gov = self.governor
+        gov.k_p, gov.k_i = own.k_p, own.k_i_per_s
+        gov.g_min, gov.g_max, gov.rate_max = own.g_ref_min, own.g_ref_max, own.rate_max_per_s
 
     @property
     def in_control(self) -> str:

@@ -83,6 +83,8 @@ def check_finite(model: PlantModel, t: float, x: Sequence[float], p_g: float) ->
 
 class PlantSimulator(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (the plant and the grid it simulates)
+    shared_groups = ("plant", "grid", "tso")
     inputs = (
         Port(SETPOINTS, m.SETPOINTS, limits=plausible("g_ref", "p_g_ref")),
         Port(VSG_COMMAND, m.CONVERTER_COMMAND, limits=plausible("p_g_cmd")),

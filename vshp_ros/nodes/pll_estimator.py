@@ -27,6 +27,8 @@ NAME = "pll_estimator"
 
 class PllEstimator(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (f_nominal, and H_g,v and D_m of the power balance)
+    shared_groups = ("plant.rating", "tso")
     inputs = (
         Port(VOLTAGE, m.VOLTAGE_PHASOR, limits=plausible("magnitude", "angle")),
         Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("p_g")),

@@ -22,6 +22,8 @@ NAME = "vsg_controller"
 
 class VsgController(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (the VSG law, the converter's limits, P_g0)
+    shared_groups = ("vsg", "plant.converter", "plant.rating")
     inputs = (
         Port(FREQUENCY, m.FREQUENCY_ESTIMATE, limits=plausible("delta_f", "rocof")),
         Port(SETPOINTS, m.SETPOINTS, limits=plausible("p_g_ref")),

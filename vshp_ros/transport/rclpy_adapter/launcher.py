@@ -52,8 +52,10 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def command(name: str, params_file: Path | None, runtime: dict[str, Any], enclave: str | None = None) -> list[str]:
-    """The command that runs node `name` (or the recorder) with rclpy; in `enclave` (SROS2) if given."""
+def command(name: str, params_file: Path | None, runtime: dict[str, Any], enclave: str | None = None,
+            namespace: str | None = None) -> list[str]:
+    """The command that runs node `name` (or the recorder) with rclpy; in `enclave` (SROS2) if
+    given; a node in `namespace` (`__ns`: its relative topics move with it) if given."""
     # realtime: every node's ROS clock follows the plant's /clock (use_sim_time), as ROS users
     # expect. sync: the nodes step on message stamps and never read their ROS clock, and
     # use_sim_time would add one /clock delivery per node and tick (a fifth of the run's
@@ -65,6 +67,8 @@ def command(name: str, params_file: Path | None, runtime: dict[str, Any], enclav
     cmd += ["-p", f"use_sim_time:={_fmt(use_sim_time)}"]
     if enclave:
         cmd += ["--enclave", enclave]
+    if namespace:
+        cmd += ["-r", f"__ns:={namespace}"]
     for key, value in runtime.items():
         cmd += ["-p", f"runtime.{key}:={_fmt(value)}"]
     return cmd
@@ -104,7 +108,8 @@ def run_distributed(spec: Any, partial_dir: Path, progress: Callable[[int, int],
         sup.start(RECORDER, command("recorder", None, bag, enclave(security.RECORDER)), logs / f"{RECORDER}.log", env)
         for name in reversed(names):  # the plant (time master) last
             extra = {"expect_recorder": True, "progress": progress is not None} if name == PLANT else {}
-            sup.start(name, command(name, None, {**runtime, **extra}, enclave(name)), logs / f"{name}.log", env,
+            sup.start(name, command(name, None, {**runtime, **extra}, enclave(name), spec.namespace),
+                      logs / f"{name}.log", env,
                       protocol=name == PLANT)
         follow(sup, sup[PLANT], progress, run_limit_s(spec.clock, spec.duration_s, spec.rtf))
         wall = time.perf_counter() - start

@@ -1,13 +1,19 @@
 """One plain node (nodes/) as an `rclpy.node.Node` of ROS 2 Jazzy. Imports rclpy: load it only
 where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
 
-- Name: the node's own (`plant_simulator`, ...), no namespace; topics as in nodes/base.py.
+- Name: the node's own (`plant_simulator`, ...) in the namespace /vshp unless `__ns` (or a
+  launch file's namespace) gives another; topics relative to it (nodes/base.relative_topic:
+  `plant/measurement`), /clock global, so `__ns:=/x` moves the whole stack to /x/..., as the
+  dds backend's `--namespace /x` does.
 - QoS as docs/architecture.md §5 (bag.QOS_PROFILES); readers keep a deeper history than writers offer.
-- Parameters: every parameter of the node's shared and own sections is declared with a
-  ParameterDescriptor (meaning, unit, source and range from the settings classes, so `ros2
-  param describe` explains it), the config folder's value as default and `--params-file` or
+- Parameters (ros_parameters.py): the node's own section and the shared groups its model
+  reads are declared with fixed types and a ParameterDescriptor (meaning, unit, source, range
+  and whether it changes live), the config folder's value as default and `--params-file` or
   `-p` overrides winning; they are turned back into the Config by
-  params.config_from_parameters; `runtime.*` parameters drive the adapter.
+  params.config_from_parameters; `runtime.*` parameters drive the adapter. A later `ros2 param
+  set` is refused with a reason or, for the node's live parameters, validated and applied from
+  its next step. The parameter services have a callback group of their own and `main` spins a
+  two-thread executor, so they answer while a step runs.
 - Executor-driven, as the ros2/examples nodes: subscription callbacks step the node as soon as
   what it is owed has arrived, steady-clock timers watch discovery, timeouts and (realtime)
   the plant's wall clock; `main` spins a SingleThreadedExecutor until the node has finished.
@@ -35,11 +41,9 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node as RosNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -47,14 +51,15 @@ from rclpy.task import Future
 from ... import messages as m
 from ...bag import QOS_PROFILES, stamp_from_cdr
 from ...config import Config, ConfigError, load_scenario
-from ...nodes.base import CLOCK
+from ...nodes.base import CLOCK, NS, relative_topic
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
 from ...stats import summary
 from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
-from .params import ROS_OWN, Declaration, RuntimeSettings, config_from_parameters, declarations
+from .params import RuntimeSettings, config_from_parameters
+from .ros_parameters import config_dir_of, declare_parameters, given_parameters, separate_loop_group, watch_parameters
 from .sync import RealtimeStepper, SyncStepper
 
 log = logging.getLogger("vshp_ros")
@@ -64,7 +69,6 @@ READER_DEPTH = 100  # local to the reader; does not affect matching
 WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock
 SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
 LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
-INT_MAX = 2**63 - 1
 DISCOVERY_CLOCK_NS = 1  # the plant's /clock while the graph forms: started (non-zero), before tick 0
 
 
@@ -86,21 +90,6 @@ def parameters_of(node: RosNode) -> dict[str, Any]:
     return {name: p.value for name, p in node.get_parameters_by_prefix("").items()}
 
 
-def descriptor(d: Declaration) -> ParameterDescriptor:
-    """What `ros2 param describe` shows: the meaning, then unit, source and range; numeric
-    ranges are also given to ROS 2 (inclusive: an open lower bound is checked by the settings)."""
-    desc = ParameterDescriptor(name=d.name, description=d.description, additional_constraints=d.constraints,
-                               dynamic_typing=True)
-    if isinstance(d.value, float) and (d.lo is not None or d.hi is not None):
-        desc.floating_point_range = [FloatingPointRange(
-            from_value=float("-inf") if d.lo is None else float(d.lo),
-            to_value=float("inf") if d.hi is None else float(d.hi), step=0.0)]
-    elif isinstance(d.value, int) and not isinstance(d.value, bool) and (d.lo is not None or d.hi is not None):
-        desc.integer_range = [IntegerRange(from_value=-INT_MAX if d.lo is None else int(d.lo),
-                                           to_value=INT_MAX if d.hi is None else int(d.hi), step=0)]
-    return desc
-
-
 def steady_clock() -> Clock:
     return Clock(clock_type=ClockType.STEADY_TIME)
 
@@ -112,24 +101,17 @@ class DeclaringNode(RosNode):
     resolved parameters; otherwise the config folder's."""
 
     def __init__(self, name: str):
-        super().__init__(name)
+        super().__init__(name, namespace=NS)  # `__ns` (or a launch namespace) moves it
         overrides = dict(self._parameter_overrides)
         spec_path = overrides.get("runtime.spec")
         self.run_spec = RunSpec.read(spec_path.value, "runtime.spec") if spec_path and spec_path.value else None
         if self.run_spec is not None:
             base = self.run_spec.config()
         else:
-            folder = overrides.get("runtime.config_dir")
-            base = Config.load(Path(folder.value) if folder is not None and folder.value else None)
+            base = Config.load(config_dir_of(self))
         self.base_config = base
-        try:
-            for d in declarations(name, base):
-                self.declare_parameter(d.name, d.value, descriptor(d))
-        except ParameterException as err:  # out of a declared range, or of the wrong type
-            raise ConfigError(str(err)) from None
-        for pname, param in overrides.items():
-            if not self.has_parameter(pname) and pname not in ROS_OWN:
-                self.declare_parameter(pname, param.value)
+        self.declarations = declare_parameters(self, name, base)
+        separate_loop_group(self)  # the parameter services answer while the loop runs
 
 
 def node_spec(name: str, cfg: Config, runtime: RuntimeSettings, given: RunSpec | None) -> RunSpec:
@@ -153,7 +135,7 @@ class VshpNode(DeclaringNode):
 
     def __init__(self, name: str):
         super().__init__(name)
-        cfg, self.runtime = config_from_parameters(name, parameters_of(self), self.base_config)
+        cfg, self.runtime = config_from_parameters(name, given_parameters(self), self.base_config)
         if self.run_spec is not None:
             cfg = self.run_spec.config()  # the run's parameters as resolved, not read back from ROS ones
         spec = self.spec = node_spec(name, cfg, self.runtime, self.run_spec)
@@ -161,6 +143,7 @@ class VshpNode(DeclaringNode):
             raise ConfigError(f"{name} does not run in scenario '{spec.scenario_name}' "
                               f"(its nodes: {', '.join(spec.node_names)})")
         self.core = create_node(name, cfg, spec.scenario_settings())
+        self.live_parameters = watch_parameters(self, name, self.declarations, cfg, self.core)
         self.core.set_clock(spec.clock)
         self.schedule = spec.schedule
         self.n = spec.n_ticks
@@ -179,10 +162,10 @@ class VshpNode(DeclaringNode):
         # executor walks on every wake-up, two per endpoint; a ROS tool or node joining with an
         # incompatible QoS still gets the warning from its own endpoint
         self._vshp_pubs = {p.topic: (p.qos, self.create_publisher(
-            ros_class(p.msg_type), p.topic, qos_profile(p.qos),
+            ros_class(p.msg_type), relative_topic(p.topic), qos_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
         for port in self.core.inputs:
-            self.create_subscription(ros_class(port.msg_type), port.topic, self._receiver(port.topic, port.msg_type),
+            self.create_subscription(ros_class(port.msg_type), relative_topic(port.topic), self._receiver(port.topic, port.msg_type),
                                      reader_profile(port.qos), raw=True,
                                      event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._last_k = -1
@@ -266,10 +249,10 @@ class VshpNode(DeclaringNode):
         extra = 1 if self.runtime.expect_recorder else 0
         need_subs = {t: len(self.schedule.consumers(t)) + extra for t, _, _ in self.schedule.topics()}
         need_pubs = {t: len(self.schedule.producers(t)) for s in self.schedule.nodes for t, _, _ in s.inputs}
-        missing = [f"{t} (subscribers {self.count_subscribers(t)}/{n})" for t, n in need_subs.items()
-                   if self.count_subscribers(t) < n]
-        missing += [f"{t} (publishers {self.count_publishers(t)}/{n})" for t, n in need_pubs.items()
-                    if self.count_publishers(t) < n]
+        subs = {t: self.count_subscribers(relative_topic(t)) for t in need_subs}  # in this node's namespace
+        pubs = {t: self.count_publishers(relative_topic(t)) for t in need_pubs}
+        missing = [f"{t} (subscribers {subs[t]}/{n})" for t, n in need_subs.items() if subs[t] < n]
+        missing += [f"{t} (publishers {pubs[t]}/{n})" for t, n in need_pubs.items() if pubs[t] < n]
         return missing
 
     def _start(self) -> None:
@@ -397,7 +380,7 @@ def main(name: str, argv: list[str] | None = None) -> int:
     node = None
     try:
         node = VshpNode(name)
-        executor = SingleThreadedExecutor()
+        executor = MultiThreadedExecutor(num_threads=2)  # the loop's group, and the parameter services
         executor.add_node(node)
         executor.spin_until_future_complete(node.finished)
         node.interrupted = not rclpy.ok()  # rclpy's SIGINT/SIGTERM handler shut the context down

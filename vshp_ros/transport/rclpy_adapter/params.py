@@ -14,14 +14,15 @@ import array
 import copy
 import dataclasses
 import logging
+import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ...config import SHARED, Config, dump_yaml, load_scenario, read_yaml
+from ...config import SHARED, Config, dump_yaml, file_section, load_scenario, read_yaml
 from ...config import flatten as config_flatten
 from ...nodes.registry import entry
-from ...settings.base import SettingsError, build, field_meta, param
+from ...settings.base import SettingsError, build, param, walk
 from ...settings.plant import SharedSettings
 from ..timeouts import DISCOVERY_TIMEOUT_S, SYNC_INPUT_TIMEOUT_S
 
@@ -67,9 +68,23 @@ class RuntimeSettings:
                            default=False)
 
 
+#: why a live change of a shared (`/**`) parameter is refused, by group (the rest: SHARED_REASON)
+SHARED_REASONS = {
+    "vsg": "the VSG law's gains are shared: vsg_controller applies them and the MPC's prediction model "
+           "uses the same droop and k_d (plant.yaml `vsg`); a live change would split the two, so it is "
+           "refused: set it in a params file or a scenario and restart the stack",
+}
+SHARED_REASON = ("a shared (`/**`) model parameter: every node's model of the plant and grid (and the simulated "
+                 "plant) must agree on it, so it is not changed live: set it in a params file or a scenario and "
+                 "restart the stack")
+READ_ONLY = "read-only: fixed when the node starts (its period, structure or the adapter's runtime)"
+
+
 @dataclasses.dataclass(frozen=True)
 class Declaration:
-    """One ROS 2 parameter a node declares, with what `ros2 param describe` shows of it."""
+    """One ROS 2 parameter a node declares, with what `ros2 param describe` shows of it, and
+    how it may change while the node runs (`mode`): "live" (validated, applied from the next
+    step), "refused" (a set is refused with `reason`) or "read_only"."""
 
     name: str
     value: Any
@@ -80,10 +95,13 @@ class Declaration:
     hi: float | None = None
     lo_open: bool = False
     choices: tuple[str, ...] | None = None
+    mode: str = "read_only"
+    reason: str = READ_ONLY
+    kind: Any = None  # the settings field's type (float, int, bool, str, tuple[float, ...]), if known
 
     @property
     def constraints(self) -> str:
-        """The additional_constraints text: unit, source, range and choices in words."""
+        """The additional_constraints text: unit, source, range, choices and how it may change."""
         parts = [f"unit: {self.unit}"] if self.unit else []
         if self.source:
             parts.append(f"source: {self.source}")
@@ -93,32 +111,98 @@ class Declaration:
             parts.append(f"range: {'(' if self.lo_open else '['}{lo}, {hi}]")
         if self.choices:
             parts.append(f"one of: {', '.join(self.choices)}")
+        parts.append("live: validated as at start, applied from the next step" if self.mode == "live"
+                     else "not changed live: " + self.reason if self.mode == "refused" else self.reason)
         return "; ".join(parts)
+
+    def coerce(self, value: Any) -> Any:
+        """`value` in the field's type where YAML or `-p` wrote an int for a float (2 for 2.0):
+        ROS 2 parameters have fixed types, so the declared type is the settings field's."""
+        value = plain_value(value)
+        item = typing.get_args(self.kind)[0] if typing.get_origin(self.kind) in (tuple, list) else None
+        if self.kind is float and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        if item is float and isinstance(value, list) and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                                             for v in value):
+            return [float(v) for v in value]
+        return value
+
+
+def _in_groups(name: str, groups: Iterable[str]) -> bool:
+    return any(name == g or name.startswith(g + ".") for g in groups)
 
 
 def declarations(node_name: str, base: Config) -> list[Declaration]:
-    """Every parameter `node_name` declares: its shared (`/**`) and own sections' values in
-    `base` as defaults (a --params-file override wins), documented from the settings classes
-    of the node registry, then the runtime.* parameters."""
+    """Every parameter `node_name` declares: the shared (`/**`) groups its model reads (its
+    node class's `shared_groups`) and its own section, with `base`'s values as defaults (a
+    --params-file override wins), documented from the settings classes of the node registry,
+    then the runtime.* parameters. Own parameters in the node class's `live_parameters` are
+    live, shared ones are refused with a reason, the rest read-only."""
+    node_entry = entry(node_name)
+    node_class = node_entry.node_class()
     out: list[Declaration] = []
-    sections = [(SHARED, SharedSettings)]
+    sections = [(SHARED, SharedSettings, node_class.shared_groups)]
     if node_name in base.sections:
-        sections.append((node_name, entry(node_name).settings_class()))
-    for section, cls in sections:
-        meta = field_meta(cls)
+        sections.append((node_name, node_entry.settings_class(), None))
+    for section, cls, groups in sections:
+        rows = {key: (typ, meta) for key, typ, meta in walk(cls)}
         for name, value in flatten(base.sections.get(section, {})).items():
-            fm = meta.get(name) or next((v for k, v in meta.items() if name.startswith(k + ".")), {})
+            if groups is not None and not _in_groups(name, groups):
+                continue
+            typ, fm = rows.get(name) or next(((None, v[1]) for k, v in rows.items() if name.startswith(k + ".")),
+                                             (None, {}))
             numeric = isinstance(value, int | float) and not isinstance(value, bool)
-            out.append(Declaration(
-                name, value, fm.get("doc", ""), fm.get("unit", ""), fm.get("source", ""),
-                fm.get("lo") if numeric else None, fm.get("hi") if numeric else None,
-                bool(fm.get("lo_open")), fm.get("choices") if isinstance(value, str) else None))
+            if section == SHARED:
+                mode, reason = "refused", SHARED_REASONS.get(name.split(".")[0], SHARED_REASON)
+            elif name in node_class.live_parameters:
+                mode, reason = "live", ""
+            else:
+                mode, reason = "read_only", READ_ONLY
+            d = Declaration(name, value, fm.get("doc", ""), fm.get("unit", ""), fm.get("source", ""),
+                            fm.get("lo") if numeric else None, fm.get("hi") if numeric else None,
+                            bool(fm.get("lo_open")), fm.get("choices") if isinstance(value, str) else None,
+                            mode, reason, typ)
+            out.append(dataclasses.replace(d, value=d.coerce(value)))
     for f in dataclasses.fields(RuntimeSettings):
         meta = f.metadata
-        unit = meta.get("unit", "")
-        out.append(Declaration(f"{RUNTIME}.{f.name}", f.default, meta["doc"], unit,
-                               meta["source"], choices=meta.get("choices")))
+        out.append(Declaration(f"{RUNTIME}.{f.name}", f.default, meta["doc"], meta.get("unit", ""),
+                               meta["source"], choices=meta.get("choices"), kind=type(f.default)))
     return out
+
+
+class LiveParameters:
+    """The set-time rule of one running node's parameters (no rclpy here: node.py turns the
+    answer into a SetParametersResult): a refused or read-only one is refused with its reason;
+    a live one is validated by the same settings validation as at start (Config.node), then
+    queued on the node (nodes.base.Node.retune: applied before its next step) and logged."""
+
+    def __init__(self, node_name: str, decls: Iterable[Declaration], cfg: Config, core: Any,
+                 log_info: Any = log.info):
+        self.node_name, self.cfg, self.core, self.log_info = node_name, cfg, core, log_info
+        self.by_name = {d.name: d for d in decls}
+
+    def refusal(self, changes: Mapping[str, Any]) -> str | None:
+        """Why the change {name: value} is refused, or None: then it is applied from the next step."""
+        candidate = Config(sections=copy.deepcopy(self.cfg.sections), origins=dict(self.cfg.origins),
+                           source=self.cfg.source)
+        for name in changes:
+            d = self.by_name.get(name)
+            if d is None:
+                return f"{name}: not a parameter of {self.node_name}"
+            if d.mode != "live":
+                return f"{name}: {d.reason}"
+        try:
+            for name, value in changes.items():
+                candidate.set(f"{self.node_name}.{name}", self.by_name[name].coerce(value), "ros2 param set")
+            own = candidate.node(self.node_name, entry(self.node_name).settings_class())
+        except SettingsError as err:  # the same validation as at start
+            return str(err)
+        old = {name: self.cfg.get(f"{self.node_name}.{name}") for name in changes}
+        self.cfg = candidate
+        self.core.retune(own)
+        for name, value in changes.items():
+            self.log_info(f"parameter {name}: {old[name]!r} -> {plain_value(value)!r}, from the next step")
+        return None
 
 
 def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
@@ -144,10 +228,10 @@ def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
 
 
 # -- flattening --------------------------------------------------------------------------------
-def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested parameters -> {dotted name: value} (config.flatten; an empty group fails: rcl
-    has no parameter for it)."""
-    return config_flatten(tree, prefix, empty_groups=False)
+def flatten(tree: Mapping[str, Any], prefix: str = "", *, empty_groups: bool = False) -> dict[str, Any]:
+    """Nested parameters -> {dotted name: value} (config.flatten; an empty group fails unless
+    `empty_groups`: rcl has no parameter for it)."""
+    return config_flatten(tree, prefix, empty_groups=empty_groups)
 
 
 def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
@@ -233,6 +317,12 @@ def split_parameters(node_name: str, params: Mapping[str, Any], base: Config
     return shared, own, runtime
 
 
+def _not_overlapping(base: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, Any]:
+    """`base`'s names that are neither a group of a given name nor inside a given one."""
+    groups = {".".join(n.split(".")[:i]) for n in given for i in range(1, n.count(".") + 1)}
+    return {n: v for n, v in base.items() if n not in groups and not _in_groups(n, given)}
+
+
 def config_from_parameters(node_name: str, params: Mapping[str, Any], base: Config | None = None
                            ) -> tuple[Config, RuntimeSettings]:
     """The Config a node runs with, from the ROS 2 parameters it was given.
@@ -248,11 +338,10 @@ def config_from_parameters(node_name: str, params: Mapping[str, Any], base: Conf
     cfg = Config(sections=copy.deepcopy(base.sections), origins=dict(base.origins))
     for section, flat, prefix in ((SHARED, shared, ""), (node_name, own, f"{node_name}.")):
         if not flat:
-            if section in base.sections:
-                log.warning("%s: no ROS 2 parameters for section '%s'; using %s", node_name, section,
-                            "the config folder")
             continue
-        cfg.sections[section] = unflatten(flat)
+        # a node declares the shared groups its model reads: the rest of `/**` is base's
+        merged = {**_not_overlapping(flatten(base.sections.get(section, {}), empty_groups=True), flat), **flat}
+        cfg.sections[section] = unflatten(merged)
         for name in flat:
             cfg.origins[prefix + name] = ORIGIN
     return cfg, runtime_settings(runtime)
@@ -276,7 +365,7 @@ def overrides_document(cfg: Config, overrides: Mapping[str, Any]) -> dict[str, A
         if problem:
             raise SettingsError(key, problem)
         sections.setdefault(section, {})[name] = value
-    return {section: {"ros__parameters": unflatten(flat)} for section, flat in sections.items()}
+    return {file_section(section): {"ros__parameters": unflatten(flat)} for section, flat in sections.items()}
 
 
 def write_scenario_overrides(scenario: str, path: Path, folder: Path | None = None) -> Path:

@@ -20,6 +20,7 @@ from rclpy.task import Future
 
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
+from ...nodes.base import topic_name
 from ...settings.base import SettingsError
 from ..schedule import tick_at_ns
 from ..spec import RunSpec, build_spec
@@ -51,12 +52,13 @@ class BagRecorderNode(RosNode):
         self.final = {t: k for t, k in final_ticks(self.schedule, n).items() if t in data}
         self.newest: dict[str, int] = {}
         self.last_arrival: float | None = None
-        self.bag = BagWriter(Path(self.runtime.bag_path), topics,
+        ns = spec.namespace  # the wire names of the run's namespace, as the dds recorder writes them
+        self.bag = BagWriter(Path(self.runtime.bag_path), [(topic_name(t, ns), ty, q) for t, ty, q in topics],
                              custom_data={"vshp_ros.scenario": spec.scenario_name,
-                                          "vshp_ros.clock": spec.clock})
+                                          "vshp_ros.clock": spec.clock, "vshp_ros.namespace": ns})
         try:
             for topic, typename, qos in topics:
-                self.create_subscription(ros_class(typename), topic, self._writer(topic),
+                self.create_subscription(ros_class(typename), topic_name(topic, ns), self._writer(topic, ns),
                                          qos_profile(qos, DEPTH[qos]), raw=True)
         except BaseException:
             self.bag.close()
@@ -68,10 +70,12 @@ class BagRecorderNode(RosNode):
         if (self.complete or self.idle) and not self.finished.done():
             self.finished.set_result(self.complete)
 
-    def _writer(self, topic: str):
+    def _writer(self, topic: str, ns: str):
+        wire = topic_name(topic, ns)
+
         def callback(data: bytes) -> None:
             stamp = stamp_from_cdr(data)
-            self.bag.write(topic, stamp, data)
+            self.bag.write(wire, stamp, data)
             self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
             self.last_arrival = time.monotonic()
         return callback

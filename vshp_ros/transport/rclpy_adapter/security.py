@@ -61,6 +61,7 @@ class Grant:
     node: str
     publish: tuple[str, ...]
     subscribe: tuple[str, ...]
+    ns: str = "/"  # the node's namespace (a vshp node's is the run's: its ~/ services live there)
 
 
 def enclave_of(name: str, namespace: str | None = None) -> str:
@@ -78,7 +79,7 @@ def grants(schedule: Schedule) -> list[Grant]:
         pub = tuple(sorted({schedule.wire(t) for t, _, _ in node.outputs}))
         sub = tuple(sorted({schedule.wire(t) for t, _, _ in node.inputs}))
         run_topics.update(pub)
-        out.append(Grant(enclave_of(node.name, schedule.namespace), node.name, pub, sub))
+        out.append(Grant(enclave_of(node.name, schedule.namespace), node.name, pub, sub, schedule.namespace))
     everything = tuple(sorted(run_topics))
     out.append(Grant(enclave_of(RECORDER, schedule.namespace), "vshp_recorder", (), everything))
     out.append(Grant(enclave_of(OPERATOR, schedule.namespace), ROS2CLI_NODE, (), everything))
@@ -111,7 +112,7 @@ def policy_of(granted: list[Grant]) -> str:
     for g in granted:
         enclave = ET.SubElement(enclaves, "enclave", {"path": g.enclave})
         profiles = ET.SubElement(enclave, "profiles")
-        profile = ET.SubElement(profiles, "profile", {"ns": "/", "node": g.node})
+        profile = ET.SubElement(profiles, "profile", {"ns": g.ns, "node": g.node})
         _topics(profile, "publish", tuple(sorted({*g.publish, *NODE_PUBLISH})))
         _topics(profile, "subscribe", tuple(sorted({*g.subscribe, *NODE_SUBSCRIBE})))
         _services(profile, NODE_SERVICES)
