@@ -2,21 +2,18 @@
 
     ros2 launch vshp_ros vshp.launch.py scenario:=load-step-1pct
     ros2 launch vshp_ros vshp.launch.py scenario:=load-step-4pct clock:=realtime record:=true
+    ros2 launch vshp_ros vshp.launch.py namespace:=unit2 params_file:=my.yaml controller:=pid
+    ros2 launch vshp_ros vshp.launch.py --show-args     # every argument, documented
 
-Arguments:
-  scenario  name in config/scenarios (or a scenario .yaml path)     default load-step-1pct
-  clock     sync (plant is time master, lockstep numbers) | realtime  default sync
-  rtf       real-time factor of the realtime clock                    default 1.0
-  duration  simulated seconds; 0 = the scenario's                     default 0
-  record    true: also `ros2 bag record -s mcap` of /vshp/* and /clock  default false
-  bag       output folder of the recording                             default vshp_bag_<scenario>
-  secure    true: SROS2, every node (and the recording) in its own enclave, Enforce  default false
-  keystore  with secure: the keystore, created if missing   default ~/.local/share/vshp_ros/keystore-domain-<id>
+Arguments: `ros2 launch vshp_ros vshp.launch.py --show-args` prints each, with its default
+(ARGUMENTS below is their one list).
 
 Each node gets the parameter files of share/vshp_ros/config (it reads the `/**` section and its
-own), then a file with the scenario's overrides (e.g. vsg.droop), then use_sim_time and the
-runtime.* parameters. The plant publishes /clock; when it has run the last tick the launch
-shuts everything down (a recording is closed cleanly).
+own `/**/NAME` one), then a file with the scenario's overrides (e.g. vsg.droop), then
+params_file, then use_sim_time and the runtime.* parameters. A params_file section that
+matches no node of the stack (`vsg_controller:` matches only /vsg_controller, not
+/vshp/vsg_controller) stops the launch, naming it, instead of being silently dropped. The plant publishes
+/clock; when it has run the last tick the launch shuts everything down (a recording is closed cleanly).
 """
 
 from __future__ import annotations
@@ -39,14 +36,25 @@ ARGUMENTS = {
     "clock": ("sync", "sync: the plant is the time master (lockstep numbers); realtime: wall clock"),
     "rtf": ("1.0", "real-time factor of the realtime clock"),
     "duration": ("0", "simulated seconds; 0 = the scenario's duration"),
-    "record": ("false", "true: ros2 bag record -s mcap of /vshp/* and /clock"),
+    "record": ("false", "true: ros2 bag record -s mcap of /NS/* (the namespace's topics) and /clock"),
     "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
     "secure": ("false", "true: SROS2 (DDS Security): one enclave per node and one for the recording, "
                         "least-privilege permissions from the nodes' ports, Enforce"),
     "keystore": ("", "with secure:=true: the SROS2 keystore, created if missing "
                      "(default: per user and ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)"),
+    "namespace": ("vshp", "the stack's ROS namespace: nodes /NS/NAME and topics /NS/... (as the dds backend's "
+                          "--namespace NS); two stacks in two namespaces share a domain"),
+    "params_file": ("", "a ROS 2 parameter file passed after the installed config/ and the scenario's overrides, "
+                        "so it wins; its sections must be /**, /**/NAME or /NS/NAME (a bare NAME: matches no "
+                        "namespaced node, so the launch stops)"),
+    "log_level": ("info", "the nodes' ROS log level: debug, info, warn, error or fatal"),
+    "use_sim_time": ("true", "true: the nodes' ROS clock follows the plant's /clock (sim time)"),
+    "controller": ("", "mpc or pid: the turbine controller, in place of the scenario's `controller:` "
+                       "(empty: the scenario's)"),
+    "nodes": ("", "the nodes this host starts, comma-separated (e.g. plant_simulator,pll_estimator); the "
+                  "others run on other hosts of the same domain (empty: every node of the run)"),
 }
-RECORD_REGEX = r"^/vshp/.*|^/clock$"
+LOG_LEVELS = ("debug", "info", "warn", "error", "fatal")
 # on a loaded machine six Python processes need more than launch's default 5 s to exit after
 # SIGINT (interpreter teardown); they exit 0 on SIGTERM too, but say so only when it is late
 SIGTERM_TIMEOUT_S = "20"
@@ -54,51 +62,66 @@ SIGTERM_TIMEOUT_S = "20"
 
 def _setup(context, *_args, **_kwargs):
     # vshp_ros is imported here, not at the top, so the file stays loadable for inspection
-    from vshp_ros.config import load_scenario
-    from vshp_ros.nodes.registry import node_names
+    from vshp_ros.nodes.base import normalize_namespace
     from vshp_ros.transport.rclpy_adapter import security
-    from vshp_ros.transport.rclpy_adapter.params import write_scenario_overrides
+    from vshp_ros.transport.rclpy_adapter.params import (
+        check_params_file,
+        launch_nodes,
+        scenario_with,
+        write_scenario_overrides,
+    )
 
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     scenario = arg["scenario"]
-    record = arg["record"].lower() in ("true", "1", "yes")
+    record = _flag(arg, "record")
     config = Path(get_package_share_directory("vshp_ros")) / "config"
     files = [str(p) for p in sorted(config.glob("*.yaml"))]
+    namespace = normalize_namespace(arg["namespace"])
+    if arg["log_level"] not in LOG_LEVELS:
+        raise ValueError(f"log_level:={arg['log_level']}: one of {', '.join(LOG_LEVELS)}")
+    run_scenario = scenario_with(scenario, arg["controller"])  # a bad controller is named here
+    names = launch_nodes(run_scenario, arg["nodes"])
+    user = [str(Path(arg["params_file"]).resolve())] if arg["params_file"] else []
+    for path in user:  # a section that matches no node would be dropped silently by rcl
+        check_params_file(Path(path), [f"{namespace}/{n}" for n in names])
     overrides = write_scenario_overrides(scenario, Path(tempfile.mkdtemp(prefix="vshp_launch_")) / "overrides.yaml",
                                          config)
     runtime = {
-        "use_sim_time": True,
+        "use_sim_time": _flag(arg, "use_sim_time"),
         "runtime.scenario": scenario,
+        "runtime.controller": arg["controller"],
         "runtime.clock": arg["clock"],
         "runtime.rtf": float(arg["rtf"]),
         "runtime.duration_s": float(arg["duration"]),
         "runtime.config_dir": str(config),
     }
-    names = node_names(load_scenario(scenario))
-    secure = arg["secure"].lower() in ("true", "1", "yes")
+    secure = _flag(arg, "secure")
     env: dict[str, str] = {}
     if secure:  # a bad domain, keystore or a missing sros2 stops the launch here, before any process
         keystore = security.check_secure(Path(arg["keystore"]) if arg["keystore"] else None)
         from vshp_ros.config import resolve
         from vshp_ros.transport.spec import build_spec
 
-        schedule = build_spec(scenario, *resolve(scenario, {})).schedule  # as each node builds it
+        _, cfg = resolve(scenario, {})
+        schedule = build_spec(scenario, run_scenario, cfg, namespace=namespace).schedule  # as each node builds it
         security.prepare_keystore(keystore, schedule, Path(overrides).parent / "security_policy.xml")
         env = security.secure_env(keystore)
 
     def enclave(name: str) -> dict:
         if not secure:
             return {}
-        return {"ros_arguments": ["--enclave", security.enclave_of(name)], "additional_env": env}
+        return {"ros_arguments": ["--enclave", security.enclave_of(name, namespace)], "additional_env": env}
 
     actions = []
     for name in names:
         params = dict(runtime)
         if name == "plant_simulator":
             params["runtime.expect_recorder"] = record
-        node = Node(package="vshp_ros", executable=name, name=name, output="screen",
-                    parameters=[*files, str(overrides), params], sigterm_timeout=SIGTERM_TIMEOUT_S,
-                    **enclave(name))
+        extra = enclave(name)
+        ros_arguments = ["--log-level", arg["log_level"], *extra.pop("ros_arguments", [])]
+        node = Node(package="vshp_ros", executable=name, name=name, namespace=namespace, output="screen",
+                    parameters=[*files, str(overrides), *user, params],
+                    ros_arguments=ros_arguments, sigterm_timeout=SIGTERM_TIMEOUT_S, **extra)
         actions.append(node)
         if name == "plant_simulator":
             actions.append(RegisterEventHandler(OnProcessExit(
@@ -107,12 +130,20 @@ def _setup(context, *_args, **_kwargs):
     if record:
         out = arg["bag"] or f"vshp_bag_{Path(scenario).stem}"
         actions.insert(0, ExecuteProcess(
-            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex", RECORD_REGEX],
+            cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex",
+                 rf"^{namespace}/.*|^/clock$"],
             output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
             # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
-            additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER)}
+            additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER, namespace)}
             if secure else None))
     return actions
+
+
+def _flag(arg: dict[str, str], name: str) -> bool:
+    value = arg[name].lower()
+    if value not in ("true", "false", "1", "0", "yes", "no"):
+        raise ValueError(f"{name}:={arg[name]}: true or false")
+    return value in ("true", "1", "yes")
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -77,7 +77,7 @@ def _wait_for_node(name: str, proc: subprocess.Popen, log: Path) -> None:
     end = time.monotonic() + WAIT_S
     while time.monotonic() < end:
         assert proc.poll() is None, log.read_text()
-        if f"/{name}" in _ros2("node", "list", "--no-daemon", "--spin-time", "1").split():
+        if f"/vshp/{name}" in _ros2("node", "list", "--no-daemon", "--spin-time", "1").split():
             return
         time.sleep(0.5)
     raise AssertionError(f"/{name} never appeared; log:\n{log.read_text()}")
@@ -98,12 +98,12 @@ def test_ros2_run_of_each_node_alone_with_its_params_file(name, tmp_path):
     proc = _start(cmd, log)
     try:
         _wait_for_node(name, proc, log)
-        period = _ros2("param", "get", "--no-daemon", f"/{name}", "period_s")
+        period = _ros2("param", "get", "--no-daemon", f"/vshp/{name}", "period_s")
         assert re.search(r"Double value is: \d", period), period
-        described = _ros2("param", "describe", "--no-daemon", f"/{name}", "period_s")
+        described = _ros2("param", "describe", "--no-daemon", f"/vshp/{name}", "period_s")
         assert "Description: " in described and "unit: s" in described, described
         assert "Min value: 0" in described, described
-        assert "True" in _ros2("param", "get", "--no-daemon", f"/{name}", "use_sim_time")
+        assert "True" in _ros2("param", "get", "--no-daemon", f"/vshp/{name}", "use_sim_time")
         if name == "plant_simulator":
             _check_qos_table()
     finally:

@@ -50,7 +50,7 @@ from rclpy.task import Future
 
 from ... import messages as m
 from ...bag import QOS_PROFILES, stamp_from_cdr
-from ...config import Config, ConfigError, load_scenario
+from ...config import Config, ConfigError
 from ...nodes.base import CLOCK, NS, relative_topic
 from ...nodes.registry import create_node, node_names
 from ...settings.base import SettingsError
@@ -58,7 +58,7 @@ from ...stats import summary
 from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
-from .params import RuntimeSettings, config_from_parameters
+from .params import RuntimeSettings, config_from_parameters, scenario_with
 from .ros_parameters import config_dir_of, declare_parameters, given_parameters, separate_loop_group, watch_parameters
 from .sync import RealtimeStepper, SyncStepper
 
@@ -105,29 +105,27 @@ class DeclaringNode(RosNode):
         overrides = dict(self._parameter_overrides)
         spec_path = overrides.get("runtime.spec")
         self.run_spec = RunSpec.read(spec_path.value, "runtime.spec") if spec_path and spec_path.value else None
-        if self.run_spec is not None:
-            base = self.run_spec.config()
-        else:
-            base = Config.load(config_dir_of(self))
+        base = self.run_spec.config() if self.run_spec is not None else Config.load(config_dir_of(self))
         self.base_config = base
         self.declarations = declare_parameters(self, name, base)
         separate_loop_group(self)  # the parameter services answer while the loop runs
 
 
-def node_spec(name: str, cfg: Config, runtime: RuntimeSettings, given: RunSpec | None) -> RunSpec:
+def node_spec(name: str, cfg: Config, runtime: RuntimeSettings, given: RunSpec | None,
+              namespace: str | None = None) -> RunSpec:
     """The run spec a node runs by: `runtime.spec` as it is (clock, ticks, schedule, run id and
     namespace resolved once by `vshp run`), else built from the ROS 2 parameters and
     `runtime.scenario/clock/rtf/duration_s` through transport/spec.build_spec (ros2 launch,
     ros2 run). No other node is built either way."""
     if given is not None:
         return given
-    scenario = load_scenario(runtime.scenario)
+    scenario = scenario_with(runtime.scenario, runtime.controller)
     names = node_names(scenario)
     if name not in names:
         raise ConfigError(f"{name} does not run in scenario '{runtime.scenario}' "
                           f"(its nodes: {', '.join(names)}); set runtime.scenario")
     return build_spec(runtime.scenario, scenario, cfg, clock=runtime.clock, rtf=runtime.rtf,
-                      duration_s=runtime.duration_s if runtime.duration_s > 0 else None)
+                      duration_s=runtime.duration_s if runtime.duration_s > 0 else None, namespace=namespace)
 
 
 class VshpNode(DeclaringNode):
@@ -138,7 +136,7 @@ class VshpNode(DeclaringNode):
         cfg, self.runtime = config_from_parameters(name, given_parameters(self), self.base_config)
         if self.run_spec is not None:
             cfg = self.run_spec.config()  # the run's parameters as resolved, not read back from ROS ones
-        spec = self.spec = node_spec(name, cfg, self.runtime, self.run_spec)
+        spec = self.spec = node_spec(name, cfg, self.runtime, self.run_spec, self.get_namespace())
         if name not in spec.node_names:
             raise ConfigError(f"{name} does not run in scenario '{spec.scenario_name}' "
                               f"(its nodes: {', '.join(spec.node_names)})")
@@ -165,8 +163,8 @@ class VshpNode(DeclaringNode):
             ros_class(p.msg_type), relative_topic(p.topic), qos_profile(p.qos),
             event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))) for p in self.core.outputs}
         for port in self.core.inputs:
-            self.create_subscription(ros_class(port.msg_type), relative_topic(port.topic), self._receiver(port.topic, port.msg_type),
-                                     reader_profile(port.qos), raw=True,
+            self.create_subscription(ros_class(port.msg_type), relative_topic(port.topic),
+                                     self._receiver(port.topic, port.msg_type), reader_profile(port.qos), raw=True,
                                      event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._last_k = -1
         self._clock_seen: float | None = None

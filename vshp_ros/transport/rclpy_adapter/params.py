@@ -14,14 +14,15 @@ import array
 import copy
 import dataclasses
 import logging
+import re
 import typing
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ...config import SHARED, Config, dump_yaml, file_section, load_scenario, read_yaml
+from ...config import SHARED, Config, ConfigError, dump_yaml, file_section, load_scenario, read_yaml
 from ...config import flatten as config_flatten
-from ...nodes.registry import entry
+from ...nodes.registry import controller_choices, entry, node_names
 from ...settings.base import SettingsError, build, param, walk
 from ...settings.plant import SharedSettings
 from ..timeouts import DISCOVERY_TIMEOUT_S, SYNC_INPUT_TIMEOUT_S
@@ -48,6 +49,8 @@ class RuntimeSettings:
                       unit="-", source=ADAPTER, default="")
     scenario: str = param("scenario name in config/scenarios or a scenario .yaml path: events, controller, "
                           "duration", unit="-", source=ADAPTER, default="load-step-1pct")
+    controller: str = param("the turbine controller in place of the scenario's `controller:` (mpc, pid, none); "
+                            "empty: the scenario's", unit="-", source=ADAPTER, default="")
     clock: str = param("sync: every node steps once its owed inputs are in (lockstep numbers); realtime: "
                        "wall clock", unit="-", source=ADAPTER, choices=("sync", "realtime"), default="sync")
     rtf: float = param("realtime clock: real-time factor of the plant's wall timer", unit="-", source=ADAPTER,
@@ -378,3 +381,51 @@ def write_scenario_overrides(scenario: str, path: Path, folder: Path | None = No
     shared[RUNTIME] = {"scenario": scenario}
     path.write_text(dump_yaml(body))  # no aliases: read_yaml reads it back
     return path
+
+
+# -- for the launch file -------------------------------------------------------------------------
+def scenario_with(scenario: str, controller: str = "") -> Any:
+    """The scenario's settings, its `controller:` replaced by `controller` if given (checked
+    against the registry's controllers)."""
+    sc = load_scenario(scenario)
+    if not controller:
+        return sc
+    choices = controller_choices()
+    if controller not in choices:
+        raise SettingsError("controller", f"'{controller}' is not one of {', '.join(choices)}", "launch argument")
+    return dataclasses.replace(sc, controller=controller)
+
+
+def launch_nodes(scenario: Any, nodes: str = "") -> list[str]:
+    """The nodes one host starts: those named in `nodes` (comma-separated; empty: every node of
+    the run), in the run's dataflow order; a name not in the run fails, naming the run's nodes."""
+    names = node_names(scenario)
+    wanted = [n.strip() for n in nodes.split(",") if n.strip()]
+    unknown = [n for n in wanted if n not in names]
+    if unknown:
+        raise SettingsError("nodes", f"{', '.join(unknown)} not in this run; its nodes: {', '.join(names)}",
+                            "launch argument")
+    return [n for n in names if not wanted or n in wanted]
+
+
+def section_matches(section: str, fq_name: str) -> bool:
+    """Whether a parameter file's section reaches the node `fq_name` (/ns/name), as rcl
+    matches them: `/**` any node, `/*` one token, a name without a leading `/` is under `/`."""
+    pattern = section if section.startswith("/") else "/" + section
+    regex = re.escape(pattern).replace(r"/\*\*", "(/[^/]+)*").replace(r"\*", "[^/]+")
+    return re.fullmatch(regex, fq_name) is not None
+
+
+def check_params_file(path: Path, fq_names: Iterable[str]) -> None:
+    """A user's parameter file for a launch: every section must reach one of the nodes
+    `fq_names`; rcl drops one that does not without a word (ConfigError naming it)."""
+    data = read_yaml(path)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected 'node_name: ros__parameters: ...' sections")
+    names = list(fq_names)
+    for section in data:
+        if not any(section_matches(str(section), n) for n in names):
+            node = str(section).rsplit("/", 1)[-1]
+            raise ConfigError(f"{path}: section '{section}' matches no node of this launch ({', '.join(names)}); "
+                              f"write '/**/{node}' (any namespace) or the full name, e.g. "
+                              f"'{names[0].rsplit('/', 1)[0]}/{node}'")
