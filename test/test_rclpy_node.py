@@ -17,6 +17,7 @@ pytest.importorskip("vshp_msgs")
 
 from msg_samples import sample  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 
@@ -71,7 +72,7 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
         listener.create_subscription(convert.ros_class(m.CLOCK), topics.CLOCK,
                                      lambda c: clocks.append((c.clock.sec * 10**9 + c.clock.nanosec, len(got))),
                                      qos_profile("clock"))
-        assert (plant.get_name(), plant.get_namespace()) == ("plant_simulator", "/")
+        assert (plant.get_name(), plant.get_namespace()) == ("plant_simulator", "/vshp")  # its topics: /vshp/...
         assert plant.get_parameter("plant.waterway.c_s_s").value == 25.0
         assert plant.get_parameter("period_s").value == 0.01
         executor = SingleThreadedExecutor()
@@ -115,6 +116,47 @@ def test_parameters_are_declared_with_descriptors_from_the_settings(params_file)
         assert "one of: sync, realtime" in clock.additional_constraints
         assert plant.get_parameter("use_sim_time").value is False
         plant.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_a_live_parameter_is_validated_and_applied_from_the_next_step(params_file):
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file), "-p", "runtime.scenario:=gen-trip-pid"])
+    try:
+        gov = VshpNode("pid_governor")
+        ok = gov.set_parameters([Parameter("rate_max_per_s", value=0.1)])[0]
+        assert ok.successful and gov.get_parameter("rate_max_per_s").value == 0.1
+        assert gov.core.governor.rate_max == 0.2  # not within a step: from the next one
+        gov.core.tick(0.0)
+        assert gov.core.governor.rate_max == 0.1 and gov.core.own.rate_max_per_s == 0.1
+        bad = gov.set_parameters([Parameter("g_ref_min", value=1.5)])[0]  # the settings' cross-field check
+        assert not bad.successful and "must be below g_ref_max" in bad.reason
+        assert gov.get_parameter("g_ref_min").value == 0.1 and gov.core.governor.g_min == 0.1
+        assert not gov.set_parameters([Parameter("k_p", value=-1.0)])[0].successful  # out of range
+        assert not gov.set_parameters([Parameter("k_p", value="abc")])[0].successful  # fixed type
+        assert "read-only" in gov.set_parameters([Parameter("period_s", value=0.5)])[0].reason
+        gov.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
+def test_each_node_declares_its_own_parameters_and_refuses_shared_changes(params_file):
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file), "-r", "__ns:=/unit2"])
+    try:
+        vsg = VshpNode("vsg_controller")
+        names = set(vsg.get_parameters_by_prefix("").keys())
+        assert {"vsg.droop", "period_s", "plant.converter.p_max", "runtime.clock"} <= names
+        assert not any(n.startswith(("grid.", "tso.", "plant.waterway.", "noise.")) for n in names)
+        result = vsg.set_parameters([Parameter("vsg.droop", value=0.04)])[0]
+        assert not result.successful and "MPC's prediction model" in result.reason
+        assert vsg.get_parameter("vsg.droop").value == 0.01
+        (droop,) = vsg.describe_parameters(["vsg.droop"])
+        assert not droop.dynamic_typing and "not changed live" in droop.additional_constraints
+        # `__ns` moves the node and its (relative) topics: the dds backend's --namespace /unit2
+        assert vsg.get_namespace() == "/unit2"
+        published = {name for name, _ in vsg.get_publisher_names_and_types_by_node("vsg_controller", "/unit2")}
+        assert topics.topic_name(topics.VSG_COMMAND, "/unit2") in published
+        vsg.destroy_node()
     finally:
         rclpy.try_shutdown()
 
