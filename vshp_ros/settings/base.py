@@ -53,6 +53,19 @@ def param(
     return dataclasses.field(metadata=meta, default=default)
 
 
+@dataclasses.dataclass(frozen=True)
+class NodeSettings:
+    """What every node's own section declares: its period and when an input counts as stale
+    (each node's class says what it then does). The plant's period is the base tick T_b, of
+    which every other period is a whole multiple (config.Config checks it)."""
+
+    period_s: float = param("node period: a whole number of base ticks (the plant's period_s is the base tick "
+                            "T_b)", unit="s", source="docs/architecture.md §3; bounds: at most 10 s (a slower loop "
+                            "cannot follow the grid's seconds-long dynamics)", lo=0, lo_open=True, hi=10)
+    stale_after_periods: int = param("periods without a newer input before it counts as stale and the node takes "
+                                     "its safe behaviour", unit="periods", source="docs/architecture.md §4", lo=1)
+
+
 Origin = Callable[[str], str]
 
 

@@ -4,26 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import SettingsError, param
+from .base import NodeSettings, SettingsError, param
 from .protection import FallbackSettings
 
 
 @dataclass(frozen=True)
-class VsgControllerSettings:
-    """The VSG law's gains are shared (`vsg` in plant.yaml) because the MPC model uses them too."""
-
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s "
-                            "(a slower loop cannot follow the grid's seconds-long dynamics)", lo=0, lo_open=True, hi=10)
-    stale_after_periods: int = param("periods without new setpoints or frequency before they are stale "
-                                     "(the last P_g* is then held)", unit="periods", lo=1)
+class VsgControllerSettings(NodeSettings):
+    """The VSG law's gains are shared (`vsg` in plant.yaml) because the MPC model uses them too.
+    Stale setpoints or frequency: the last P_g* is held."""
 
 
 @dataclass(frozen=True)
-class PidGovernorSettings:
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s "
-                            "(a slower loop cannot follow the grid's seconds-long dynamics)", lo=0, lo_open=True, hi=10)
-    stale_after_periods: int = param("periods without a new measurement before it is stale (g* is then held)",
-                                     unit="periods", lo=1)
+class PidGovernorSettings(NodeSettings):
+    """A stale measurement: g* is held."""
+
     k_p: float = param("proportional gain: g* change per pu speed error", unit="pu/pu",
                        source="1/R_T (Kundur); bounds: R_T down to 0.001", lo=0, hi=1000)
     k_i_per_s: float = param("integral gain", unit="1/s", source="K_p/T_R (Kundur); bounds: at most 1000 1/s",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import param
+from .base import NodeSettings, param
 
 
 @dataclass(frozen=True)
@@ -24,10 +24,8 @@ class PowerBalanceSettings:
 
 
 @dataclass(frozen=True)
-class PllEstimatorSettings:
-    period_s: float = param("node period", unit="s", source="docs/architecture.md §3; bounds: at most 10 s",
-                            lo=0, lo_open=True, hi=10)
-    stale_after_periods: int = param("periods without a new voltage or measurement before it is stale",
-                                     unit="periods", lo=1)
+class PllEstimatorSettings(NodeSettings):
+    """A stale voltage or measurement is reported."""
+
     pll: PllSettings
     power_balance: PowerBalanceSettings

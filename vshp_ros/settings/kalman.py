@@ -4,15 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import SettingsError, param
+from .base import NodeSettings, SettingsError, param
 
 
 @dataclass(frozen=True)
-class KalmanFilterSettings:
-    period_s: float = param("filter period (also its discretisation step)", unit="s",
-                            source="docs/architecture.md §3; bounds: at most 10 s", lo=0, lo_open=True, hi=10)
-    stale_after_periods: int = param("periods without a new measurement before it is stale (then predict only)",
-                                     unit="periods", lo=1)
+class KalmanFilterSettings(NodeSettings):
+    """period_s is also its discretisation step; a stale measurement: predict only."""
+
     linearisation: str = param("'fixed': linearised once at the initial stationary point (the paper); "
                                "'extended': nonlinear prediction, re-linearised at the estimate (EKF)",
                                unit="-", choices=("fixed", "extended"))

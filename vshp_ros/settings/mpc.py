@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import SettingsError, param
+from .base import NodeSettings, SettingsError, param
 
 
 @dataclass(frozen=True)
@@ -132,10 +132,9 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
-class MpcSettings:
-    period_s: float = param("MPC step period (must equal horizon.dt_s)", unit="s", source="paper (0.2 s); "
-                            "bounds: at most 10 s", lo=0, lo_open=True, hi=10)
-    stale_after_periods: int = param("MPC periods after which an input counts as stale", unit="periods", lo=1)
+class MpcSettings(NodeSettings):
+    """period_s must equal horizon.dt_s (paper: 0.2 s)."""
+
     horizon: HorizonSettings
     cost: CostSettings
     slack: SlackSettings

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import param
+from .base import NodeSettings, param
 from .protection import ProtectionSettings
 
 
@@ -21,9 +21,9 @@ class NoiseSettings:
 
 
 @dataclass(frozen=True)
-class PlantSimulatorSettings:
-    period_s: float = param("simulation tick, the base tick T_b", unit="s", lo=0, lo_open=True)
+class PlantSimulatorSettings(NodeSettings):
+    """period_s is the base tick T_b (the simulation tick); stale commands are counted."""
+
     substeps: int = param("RK4 substeps per tick", unit="-", lo=1, hi=1000)
     noise: NoiseSettings
-    stale_after_periods: int = param("ticks after which commands count as stale", unit="ticks", lo=1)
     protection: ProtectionSettings  # the unit's protection relays (models/protection.py)
