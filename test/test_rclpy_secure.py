@@ -178,7 +178,7 @@ from vshp_ros import messages as m
 from vshp_ros.nodes import base
 from vshp_ros.transport.rclpy_adapter.convert import ros_class
 rclpy.init(args=["--ros-args", "--enclave", "/vshp/pll_estimator"])
-node = rclpy.create_node("pll_estimator")
+node = rclpy.create_node("pll_estimator", namespace="/vshp")  # where the real node is
 node.create_publisher(ros_class(m.FREQUENCY_ESTIMATE), base.FREQUENCY, 10)
 print("own output: allowed", flush=True)
 try:

@@ -16,7 +16,8 @@ where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
   two-thread executor, so they answer while a step runs.
 - Executor-driven, as the ros2/examples nodes: subscription callbacks step the node as soon as
   what it is owed has arrived, steady-clock timers watch discovery, timeouts and (realtime)
-  the plant's wall clock; `main` spins a SingleThreadedExecutor until the node has finished.
+  the plant's wall clock; `main` spins a two-thread executor (the loop's callback group, and
+  the parameter services') until the node has finished.
 - Messages travel as CDR bytes (raw subscriptions, `publish(bytes)`): the rosbags dataclasses
   of messages.py and the rosidl classes share the wire format, so nothing is copied by hand.
 - Clock: the plant publishes /clock and is the time master. `sync`: every node steps its due
