@@ -224,7 +224,8 @@ def test_a_dumped_config_reads_back_even_with_a_value_used_twice(tmp_path):
         ("plant.generator.h_s=1e9", ["plant.generator.h_s", "--set"]),
         ("tso.h_g_s=1e-3", ["tso.h_g_s", "--set"]),
         ("kalman_filter.r_diag=[-1,1,1,1]", ["kalman_filter.r_diag[0]", "(from --set)"]),
-        ("plant_simulator.period_s=1000", ["plant_simulator.period_s", "(from --set)", "pll_estimator.period_s"]),
+        ("plant_simulator.period_s=5", ["plant_simulator.period_s", "(from --set)", "pll_estimator.period_s"]),
+        ("plant_simulator.period_s=1000", ["plant_simulator.period_s", "(from --set)", "<= 10 s"]),  # NodeSettings
         ("pll_estimator.period_s=0.015", ["pll_estimator.period_s", "(from --set)", "base tick"]),
     ],
 )

@@ -200,3 +200,17 @@ def test_vshp_run_on_rclpy_with_the_sync_clock_equals_the_inproc_run(tmp_path):
     inproc = json.loads((tmp_path / "inproc" / "metrics.json").read_text())
     assert_same_schema(inproc, json.loads((tmp_path / "rclpy" / "metrics.json").read_text()))
     assert sum(transport["sync_timeouts"].values()) == 0
+
+
+def test_vshp_run_on_rclpy_in_a_namespace_moves_every_topic(tmp_path):
+    common = dict(scenario="load-step-1pct", duration_s=1.0, plots=False)
+    run(RunRequest(out=tmp_path / "inproc", backend="inproc", **common))
+    run(RunRequest(out=tmp_path / "rclpy", backend="rclpy", clock="sync", namespace="unit3", **common))
+    a, b = _table(tmp_path / "inproc" / "timeseries.csv"), _table(tmp_path / "rclpy" / "timeseries.csv")
+    assert len(a) == len(b) == 101
+    assert [r["omega"] for r in a] == [r["omega"] for r in b]
+    from vshp_ros.bag import message_counts
+
+    counts = message_counts(tmp_path / "rclpy" / "bag")
+    assert counts["/unit3/plant/measurement"] == 101  # the names on the wire, as the dds backend's
+    assert not any(t.startswith("/vshp/") for t in counts), counts
