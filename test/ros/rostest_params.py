@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -184,3 +185,18 @@ def test_two_stacks_in_two_namespaces_on_one_domain_run_side_by_side(tmp_path):
     assert len(common) >= 190
     # the same run, neither disturbed by the other (sync: the numbers do not depend on timing)
     assert all(series["stack_a"][k] == series["stack_b"][k] for k in common)
+
+
+def test_nodes_splits_one_stack_over_two_launches(tmp_path):
+    """`nodes:=` starts part of the run on this host (issue 15): two launches, as two hosts of
+    one domain would run them, make one loop; each ends when its nodes have."""
+    halves = {"host_a": "plant_simulator,pll_estimator,kalman_filter",
+              "host_b": "mpc_controller,pid_governor,vsg_controller"}
+    procs = {host: _launch(tmp_path / f"{host}.log", scenario="load-step-1pct", duration="2.0", nodes=nodes)
+             for host, nodes in halves.items()}
+    rcs = {host: _wait(p, 600) for host, p in procs.items()}
+    for host, nodes in halves.items():
+        log = (tmp_path / f"{host}.log").read_text()
+        assert rcs[host] == 0, log[-3000:]
+        started = set(re.findall(r"\[INFO\] \[(\w+)-\d+\]: process started", log))
+        assert started == set(nodes.split(",")), started
