@@ -22,12 +22,15 @@ from yaml.constructor import SafeConstructor
 from yaml.resolver import Resolver
 
 from .errors import InputError
+from .nodes.registry import entry
 from .paths import config_dir, scenarios_dir
 from .settings.base import SettingsError, build
 from .settings.plant import SharedSettings
 from .settings.scenario import MAX_EVENTS, ScenarioSettings
 
 SHARED = "/**"
+#: the node whose period is the base tick
+TICK_NODE = "plant_simulator"
 #: a node's section in a parameter file: `/**/NAME` matches the node in any namespace (rcl's
 #: wildcard), so a file keeps reaching its node when `__ns` or a launch namespace moves it
 ANY_NAMESPACE = "/**/"
@@ -392,6 +395,14 @@ class Config:
         settings = build(cls, self.sections[name], name, self.origin)
         self._check_period(name, settings)
         return settings
+
+    def settings_of(self, name: str) -> Any:
+        """A node's own settings, of the class the node registry names for it."""
+        return self.node(name, entry(name).settings_class())
+
+    def base_tick_s(self) -> float:
+        """The base tick T_b: the plant's period (every node period is a whole number of it)."""
+        return self.settings_of(TICK_NODE).period_s
 
     def _check_period(self, name: str, settings: Any) -> None:
         """A node's period_s is a whole number of base ticks (plant_simulator.period_s,

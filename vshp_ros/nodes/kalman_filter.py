@@ -19,7 +19,6 @@ from ..models.optimal_speed import optimal_speed
 from ..models.steady_state import hydraulic_steady_state
 from ..models.timebase import TIME_TOL_S
 from ..settings.kalman import KalmanFilterSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import KALMAN, MEASUREMENT, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
@@ -115,5 +114,5 @@ class KalmanFilterNode(Node):
 
 
 def create(cfg: Any, scenario: Any) -> KalmanFilterNode:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-    return KalmanFilterNode(cfg.shared(), cfg.node(NAME, KalmanFilterSettings), tick_s)
+    tick_s = cfg.base_tick_s()
+    return KalmanFilterNode(cfg.shared(), cfg.settings_of(NAME), tick_s)

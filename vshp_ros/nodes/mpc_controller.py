@@ -17,7 +17,6 @@ from .. import messages as m
 from ..control.mpc.controller import MpcController, MpcInputs, MpcOutput
 from ..models.layout import HYDRAULIC_STATES
 from ..settings.mpc import MpcSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, MPC_SETPOINTS, POWER_BALANCE, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
@@ -118,5 +117,5 @@ class MpcControllerNode(Node):
 
 
 def create(cfg: Any, scenario: Any) -> MpcControllerNode:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-    return MpcControllerNode(cfg.shared(), cfg.node(NAME, MpcSettings), tick_s)
+    tick_s = cfg.base_tick_s()
+    return MpcControllerNode(cfg.shared(), cfg.settings_of(NAME), tick_s)

@@ -26,7 +26,6 @@ from ..control.pid_governor import PidGovernor
 from ..models.optimal_speed import optimal_speed
 from ..models.steady_state import hydraulic_steady_state
 from ..settings.controllers import PidGovernorSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import GOVERNOR_EVENTS, MEASUREMENT, MPC_DIAGNOSTICS, MPC_SETPOINTS, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
@@ -209,10 +208,8 @@ class PidGovernorNode(Node):
 
 
 def create(cfg: Any, scenario: Any) -> PidGovernorNode:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    tick_s = cfg.base_tick_s()
     mpc_period = None
     if getattr(scenario, "controller", "pid") == "mpc":
-        from ..settings.mpc import MpcSettings
-
-        mpc_period = cfg.node("mpc_controller", MpcSettings).period_s
-    return PidGovernorNode(cfg.shared(), cfg.node(NAME, PidGovernorSettings), tick_s, mpc_period)
+        mpc_period = cfg.settings_of("mpc_controller").period_s
+    return PidGovernorNode(cfg.shared(), cfg.settings_of(NAME), tick_s, mpc_period)

@@ -313,4 +313,4 @@ class PlantSimulator(Node):
 
 
 def create(cfg: Any, scenario: Any) -> PlantSimulator:
-    return PlantSimulator(cfg.shared(), cfg.node(NAME, PlantSimulatorSettings), scenario.events)
+    return PlantSimulator(cfg.shared(), cfg.settings_of(NAME), scenario.events)

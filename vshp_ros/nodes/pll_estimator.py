@@ -16,7 +16,6 @@ from .. import messages as m
 from ..control.pll import TypeTwoPll
 from ..control.power_balance import PowerBalanceEstimator
 from ..settings.estimator import PllEstimatorSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import EVENTS, FREQUENCY, MEASUREMENT, POWER_BALANCE, VOLTAGE, Node, Port
 from .plant_simulator import period_ticks
@@ -116,5 +115,5 @@ class PllEstimator(Node):
 
 
 def create(cfg: Any, scenario: Any) -> PllEstimator:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-    return PllEstimator(cfg.shared(), cfg.node(NAME, PllEstimatorSettings), tick_s)
+    tick_s = cfg.base_tick_s()
+    return PllEstimator(cfg.shared(), cfg.settings_of(NAME), tick_s)

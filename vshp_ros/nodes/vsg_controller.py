@@ -11,7 +11,6 @@ from typing import Any
 from .. import messages as m
 from ..control.vsg import vsg_power
 from ..settings.controllers import VsgControllerSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import FREQUENCY, SETPOINTS, VSG_COMMAND, Node, Port
 from .plant_simulator import period_ticks
@@ -67,5 +66,5 @@ class VsgController(Node):
 
 
 def create(cfg: Any, scenario: Any) -> VsgController:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-    return VsgController(cfg.shared(), cfg.node(NAME, VsgControllerSettings), tick_s)
+    tick_s = cfg.base_tick_s()
+    return VsgController(cfg.shared(), cfg.settings_of(NAME), tick_s)

@@ -31,16 +31,12 @@ from .schedule import NodeSpec, Schedule, run_user_data
 RUN_SPEC = "run.json"
 #: the run spec's format; a reader refuses another
 SPEC_VERSION = 1
-#: the base tick: the plant simulator's period (the `run` section may name it: see tick_of)
-TICK_NODE = "plant_simulator"
 CLOCKS = ("sync", "realtime")
 
 
 def tick_of(cfg: Any) -> float:
     """The run's base tick T_b in seconds: the plant simulator's period_s (config/plant.yaml)."""
-    from ..nodes.registry import entry
-
-    return cfg.node(TICK_NODE, entry(TICK_NODE).settings_class()).period_s
+    return cfg.base_tick_s()
 
 
 def schedule_of(cfg: Any, scenario: Any, tick_s: float, run_id: str = "", namespace: str | None = None) -> Schedule:
