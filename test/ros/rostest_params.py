@@ -23,6 +23,7 @@ import shutil
 import signal
 import subprocess
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -94,9 +95,9 @@ def _rclpy():
 
 
 #: the PID governor's 1 % load step, at 40 s: the live change lands before it (once the loop runs)
-STEP_AT_S = 40.0
+STEP_AT_S = 60.0
 SCENARIO = f"""description: load-step-1pct-pid with the load step at {STEP_AT_S} s
-duration_s: {STEP_AT_S + 30.0}
+duration_s: {STEP_AT_S + 40.0}
 controller: pid
 parameters:
   vsg.droop: 0.01
@@ -127,18 +128,26 @@ def test_live_and_refused_parameter_changes_on_a_running_launch(tmp_path):
         gov, vsg = f"/{ns}/pid_governor", f"/{ns}/vsg_controller"
         # live: validated, applied from the governor's next step
         assert "Set parameter successful" in _param("set", gov, "rate_max_per_s", str(NEW_RATE))
+        # the rest at once (each `ros2 param` start takes seconds on a loaded machine)
+        asks = {"refused": ("set", vsg, "vsg.droop", "0.04"),
+                "invalid": ("set", gov, "g_ref_min", "1.5"),  # above g_ref_max 1.3: the settings' check
+                "read_only": ("set", vsg, "period_s", "0.5"),
+                "typed": ("set", gov, "k_p", "abc"),  # fixed types
+                "droop": ("get", vsg, "vsg.droop"), "g_ref_min": ("get", gov, "g_ref_min"),
+                "rate": ("get", gov, "rate_max_per_s"), "stale": ("get", vsg, "stale_after_periods"),
+                "list": ("list", vsg)}
+        with ThreadPoolExecutor(len(asks)) as pool:
+            said = dict(zip(asks, pool.map(lambda a: _param(*a), asks.values()), strict=True))
         # refused with the reason; the old value stays
-        refused = _param("set", vsg, "vsg.droop", "0.04")
-        assert "Setting parameter failed" in refused and "MPC's prediction model" in refused, refused
-        invalid = _param("set", gov, "g_ref_min", "1.5")  # above g_ref_max 1.3: the settings' check
-        assert "Setting parameter failed" in invalid and "g_ref_max" in invalid, invalid
-        assert "read-only" in _param("set", vsg, "period_s", "0.5")
-        assert "Wrong parameter type" in _param("set", gov, "k_p", "abc")  # fixed types
-        assert "Double value is: 0.01" in _param("get", vsg, "vsg.droop")
-        assert "Double value is: 0.1" in _param("get", gov, "g_ref_min")
-        assert f"Double value is: {NEW_RATE}" in _param("get", gov, "rate_max_per_s")
-        assert "Integer value is: 7" in _param("get", vsg, "stale_after_periods")  # the params_file's
-        listed = _param("list", vsg).split()
+        assert "Setting parameter failed" in said["refused"] and "MPC's prediction model" in said["refused"], said
+        assert "Setting parameter failed" in said["invalid"] and "g_ref_max" in said["invalid"], said
+        assert "read-only" in said["read_only"], said
+        assert "Wrong parameter type" in said["typed"], said
+        assert "Double value is: 0.01" in said["droop"], said
+        assert "Double value is: 0.1" in said["g_ref_min"], said
+        assert f"Double value is: {NEW_RATE}" in said["rate"], said
+        assert "Integer value is: 7" in said["stale"], said  # the params_file's
+        listed = said["list"].split()
         assert "vsg.droop" in listed and "period_s" in listed
         assert not any(p.startswith(("grid.", "tso.", "plant.waterway.")) for p in listed), listed
     finally:
