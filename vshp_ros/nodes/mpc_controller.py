@@ -17,7 +17,6 @@ from .. import messages as m
 from ..control.mpc.controller import MpcController, MpcInputs, MpcOutput
 from ..models.layout import HYDRAULIC_STATES
 from ..settings.mpc import MpcSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import FREQUENCY, KALMAN, MEASUREMENT, MPC_DIAGNOSTICS, MPC_SETPOINTS, POWER_BALANCE, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
@@ -35,6 +34,9 @@ def _finite(x: float) -> float:
 
 class MpcControllerNode(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (its prediction model:
+    #: plant, VSG law, grid inertia and damping)
+    shared_groups = ("plant", "vsg", "tso")
     inputs = (
         Port(KALMAN, m.HYDRAULIC_ESTIMATE,
              limits=plausible(*HYDRAULIC_STATES)),
@@ -126,5 +128,5 @@ class MpcControllerNode(Node):
 
 
 def create(cfg: Any, scenario: Any) -> MpcControllerNode:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
-    return MpcControllerNode(cfg.shared(), cfg.node(NAME, MpcSettings), tick_s)
+    tick_s = cfg.base_tick_s()
+    return MpcControllerNode(cfg.shared(), cfg.settings_of(NAME), tick_s)

@@ -26,7 +26,6 @@ from ..control.pid_governor import PidGovernor
 from ..models.optimal_speed import optimal_speed
 from ..models.steady_state import hydraulic_steady_state
 from ..settings.controllers import PidGovernorSettings
-from ..settings.nodes import PlantSimulatorSettings
 from ..settings.plant import SharedSettings
 from .base import GOVERNOR_EVENTS, MEASUREMENT, MPC_DIAGNOSTICS, MPC_SETPOINTS, SETPOINTS, Node, Port
 from .plant_simulator import period_ticks
@@ -38,6 +37,9 @@ log = logging.getLogger("vshp_ros")
 
 class PidGovernorNode(Node):
     name = NAME
+    #: the shared (`/**`) parameter groups its model reads (the steady state g_0,
+    #: omega*(P_g) and the servo's rate window)
+    shared_groups = ("plant",)
     inputs = (Port(MEASUREMENT, m.PLANT_MEASUREMENT, limits=plausible("omega", "p_g")),)
     outputs = (Port(SETPOINTS, m.SETPOINTS),)
     required_inputs = (MEASUREMENT,)  # the MPC's topics are watched by the supervisor, with its timeout
@@ -46,6 +48,8 @@ class PidGovernorNode(Node):
     supervisor_inputs = (Port(MPC_SETPOINTS, m.SETPOINTS, limits=plausible("g_ref", "p_g_ref")),
                          Port(MPC_DIAGNOSTICS, m.MPC_DIAGNOSTICS))
     supervisor_outputs = (Port(GOVERNOR_EVENTS, m.CONTROL_EVENT, qos="latched"),)
+    #: the PI law's own gains and limits: no other node's model uses them
+    live_parameters = ("k_p", "k_i_per_s", "g_ref_min", "g_ref_max", "rate_max_per_s")
 
     @classmethod
     def declared_ports(cls, settings: Any = None, scenario: Any = None) -> tuple[tuple[Port, ...], tuple[Port, ...]]:
@@ -83,6 +87,13 @@ class PidGovernorNode(Node):
         # the g* rate limit held across every switch: the servo's (Table I)
         self.guard = AppliedRateGuard(plant.servo.rate_max_per_s, plant.servo.rate_window_s)
         self._applied: tuple[float, float, float] | None = None  # (t, g*, P_g*) last applied
+
+    def apply_settings(self, own: PidGovernorSettings) -> None:
+        """New gains and limits from the next PI step on (the integral and g* are kept)."""
+        self.own = own
+        gov = self.governor
+        gov.k_p, gov.k_i = own.k_p, own.k_i_per_s
+        gov.g_min, gov.g_max, gov.rate_max = own.g_ref_min, own.g_ref_max, own.rate_max_per_s
 
     @property
     def in_control(self) -> str:
@@ -197,10 +208,8 @@ class PidGovernorNode(Node):
 
 
 def create(cfg: Any, scenario: Any) -> PidGovernorNode:
-    tick_s = cfg.node("plant_simulator", PlantSimulatorSettings).period_s
+    tick_s = cfg.base_tick_s()
     mpc_period = None
     if getattr(scenario, "controller", "pid") == "mpc":
-        from ..settings.mpc import MpcSettings
-
-        mpc_period = cfg.node("mpc_controller", MpcSettings).period_s
-    return PidGovernorNode(cfg.shared(), cfg.node(NAME, PidGovernorSettings), tick_s, mpc_period)
+        mpc_period = cfg.settings_of("mpc_controller").period_s
+    return PidGovernorNode(cfg.shared(), cfg.settings_of(NAME), tick_s, mpc_period)

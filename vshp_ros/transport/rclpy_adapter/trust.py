@@ -44,8 +44,9 @@ def run_of_enclave(enclave: str | None) -> str | None:
 class GraphTrust:
     """Per input topic: the run its matched writers announce, as `Inputs.offer` takes it."""
 
-    def __init__(self, ros_node: Any, schedule: Schedule, secure: bool):
+    def __init__(self, ros_node: Any, schedule: Schedule, secure: bool, namespace: str | None = None):
         self.ros, self.schedule = ros_node, schedule
+        self.namespace = namespace  # the producers' namespace; default: the asking node's
         self.run_id = schedule.run_id
         self.enclave = None if secure or not self.run_id else run_enclave(self.run_id)
         # topic -> (matched publisher count, monotonic time, writer run, writer description)
@@ -68,7 +69,7 @@ class GraphTrust:
     def _check(self, topic: str, wire: str, count: int) -> tuple[str | None, str]:
         infos = self.ros.get_publishers_info_by_topic(wire)
         producers = {s.name for s in self.schedule.producers(topic)}
-        namespace = self.ros.get_namespace()
+        namespace = self.namespace or self.ros.get_namespace()
         enclaves = {(ns, name): enc for name, ns, enc in self.ros.get_node_names_and_namespaces_with_enclaves()} \
             if self.enclave is not None else {}
         for info in infos:
