@@ -89,7 +89,9 @@ def test_a_killed_mpc_is_restarted_rejoins_the_run_and_takes_control_back(tmp_pa
     (dds_transport.restart) with the run's clock and run id; the governor holds the unit
     meanwhile and hands control back once the new MPC has been healthy for its time."""
     out = tmp_path / "restart"
-    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=26.0,
+    # long enough for the hand-back on a loaded machine: a new node process took up to 20 s to
+    # start and join at load 20, then 5 s healthy
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=40.0,
                                        plots=False))
     logs = out.with_name(out.name + ".partial") / "logs"
     pids = wait_for(logs / "pids.json")
