@@ -48,7 +48,7 @@ def test_each_node_may_publish_its_outputs_and_read_its_inputs_only(scenario):
     common_pub, common_sub = set(security.NODE_PUBLISH), set(security.NODE_SUBSCRIBE)
     for node in sched.nodes:
         got = policy[f"/vshp/{node.name}"]
-        assert got["publish"] == {t for t, _, _ in node.outputs} | common_pub, node.name
+        assert got["publish"] == {t for t, _, _ in node.outputs} | common_pub | {"/diagnostics"}, node.name
         assert got["subscribe"] == {t for t, _, _ in node.inputs} | common_sub, node.name
         assert "~/get_type_description" in got["reply"]  # Jazzy: node creation needs it
     # the attack of the README: only the node the schedule has writing setpoints may command the plant
@@ -61,8 +61,8 @@ def test_each_node_may_publish_its_outputs_and_read_its_inputs_only(scenario):
 def test_the_recorder_reads_every_topic_of_the_run_and_publishes_none():
     sched = schedule()
     got = rules(security.policy_xml(sched))["/vshp/recorder"]
-    assert produced(sched) <= got["subscribe"]
-    assert not (got["publish"] & produced(sched))
+    assert produced(sched) | {"/diagnostics"} <= got["subscribe"]
+    assert not (got["publish"] & (produced(sched) | {"/diagnostics"}))
     assert base.SETPOINTS in produced(sched) and base.CLOCK in produced(sched)
 
 

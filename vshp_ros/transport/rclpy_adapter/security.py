@@ -27,6 +27,7 @@ from pathlib import Path
 
 from ...errors import InputError
 from ...nodes.base import CLOCK, normalize_namespace
+from ..diagnostics import TOPIC as DIAGNOSTICS_TOPIC
 from ..schedule import Schedule
 
 #: Cyclone's governance parser rejects domain ids above this (shared/ros2-jazzy README caveat)
@@ -75,7 +76,8 @@ def grants(schedule: Schedule) -> list[Grant]:
     out = []
     run_topics: set[str] = set()
     for node in schedule.nodes:
-        pub = tuple(sorted({schedule.wire(t) for t, _, _ in node.outputs}))
+        # and its /diagnostics (transport/diagnostics.py), which the recorder and operators read
+        pub = tuple(sorted({schedule.wire(t) for t, _, _ in node.outputs} | {DIAGNOSTICS_TOPIC}))
         sub = tuple(sorted({schedule.wire(t) for t, _, _ in node.inputs}))
         run_topics.update(pub)
         out.append(Grant(enclave_of(node.name, schedule.namespace), node.name, pub, sub))
