@@ -135,8 +135,11 @@ def test_unsecured_rclpy_and_dds_processes_are_heard_without_security_and_not_at
     env = child_env()
     for var in security.SECURITY_ENV:
         env.pop(var, None)
-    # control experiment: the same spoofer against an unsecured run is heard, a dds node hears it
-    proc, listener = _spoofer(40.0, env), _dds_listener(env)
+    # control experiment: the same spoofer against an unsecured run is heard, a dds node hears it.
+    # The run's nodes (a run id) reject every message on an input while a writer outside the
+    # run is matched on it (rclpy_adapter/trust.py): their sync barrier waits out its timeouts
+    # meanwhile, so this spoofer sends 20 s only (into the run's start), and the run then goes on
+    proc, listener = _spoofer(20.0, env), _dds_listener(env)
     try:
         run(RunRequest(out=tmp_path / "open", backend="rclpy", clock="sync", **common))
     finally:
