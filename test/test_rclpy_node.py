@@ -17,6 +17,7 @@ pytest.importorskip("vshp_msgs")
 
 from msg_samples import sample  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.lifecycle import TransitionCallbackReturn  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
@@ -125,6 +126,9 @@ def test_a_live_parameter_is_validated_and_applied_from_the_next_step(params_fil
     rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file), "-p", "runtime.scenario:=gen-trip-pid"])
     try:
         gov = VshpNode("pid_governor")
+        # unconfigured (a lifecycle node): the set-time rules hold already
+        assert not gov.set_parameters([Parameter("g_ref_min", value=1.5)])[0].successful
+        assert gov.trigger_configure() == TransitionCallbackReturn.SUCCESS
         ok = gov.set_parameters([Parameter("rate_max_per_s", value=0.1)])[0]
         assert ok.successful and gov.get_parameter("rate_max_per_s").value == 0.1
         assert gov.core.governor.rate_max == 0.2  # not within a step: from the next one
@@ -148,9 +152,12 @@ def test_each_node_declares_its_own_parameters_and_refuses_shared_changes(params
         names = set(vsg.get_parameters_by_prefix("").keys())
         assert {"vsg.droop", "period_s", "plant.converter.p_max", "runtime.clock"} <= names
         assert not any(n.startswith(("grid.", "tso.", "plant.waterway.", "noise.")) for n in names)
-        result = vsg.set_parameters([Parameter("vsg.droop", value=0.04)])[0]
-        assert not result.successful and "MPC's prediction model" in result.reason
-        assert vsg.get_parameter("vsg.droop").value == 0.01
+        for _ in range(2):  # refused before configure (lifecycle: unconfigured) and after
+            result = vsg.set_parameters([Parameter("vsg.droop", value=0.04)])[0]
+            assert not result.successful and "MPC's prediction model" in result.reason
+            assert vsg.get_parameter("vsg.droop").value == 0.01
+            if vsg.phase == "unconfigured":
+                assert vsg.trigger_configure() == TransitionCallbackReturn.SUCCESS
         (droop,) = vsg.describe_parameters(["vsg.droop"])
         assert not droop.dynamic_typing and "not changed live" in droop.additional_constraints
         # `__ns` moves the node and its (relative) topics: the dds backend's --namespace /unit2

@@ -73,7 +73,6 @@ from .ros_parameters import (
     declare_parameters,
     given_parameters,
     separate_loop_group,
-    unwatch_parameters,
     watch_parameters,
 )
 from .stop import StopSignal, stop_signal
@@ -143,6 +142,9 @@ class DeclaringNode(LifecycleNode):
         base = self.run_spec.config() if self.run_spec is not None else Config.load(config_dir_of(self))
         self.base_config = base
         self.declarations = declare_parameters(self, name, base)
+        # the set-time rules hold in every lifecycle state (before configure: validated against
+        # the config as given, applied by configure)
+        self.live_parameters = watch_parameters(self, name, self.declarations, base, None)
         separate_loop_group(self)  # the parameter services answer while the loop runs
 
 
@@ -246,7 +248,8 @@ class VshpNode(DeclaringNode):
             else:
                 self.destroy_publisher(entity)
         self._io = []
-        unwatch_parameters(self, getattr(self, "live_parameters", None))
+        if getattr(self, "core", None) is not None:
+            self.live_parameters.attach(self.base_config, None)
 
     def _configure(self) -> None:
         name = self.get_name()
@@ -258,7 +261,7 @@ class VshpNode(DeclaringNode):
             raise ConfigError(f"{name} does not run in scenario '{spec.scenario_name}' "
                               f"(its nodes: {', '.join(spec.node_names)})")
         self.core = create_node(name, cfg, spec.scenario_settings())
-        self.live_parameters = watch_parameters(self, name, self.declarations, cfg, self.core)
+        self.live_parameters.attach(cfg, self.core)  # live changes from now on reach its next step
         self.core.set_clock(spec.clock)
         self.schedule = spec.schedule
         self.n = spec.n_ticks

@@ -208,10 +208,17 @@ class LiveParameters:
             return str(err)
         old = {name: self.cfg.get(f"{self.node_name}.{name}") for name in changes}
         self.cfg = candidate
+        if self.core is None:  # not configured (a lifecycle node): configure reads the new value
+            return None
         self.core.retune(own)
         for name, value in changes.items():
             self.log_info(f"parameter {name}: {old[name]!r} -> {plain_value(value)!r}, from the next step")
         return None
+
+    def attach(self, cfg: Config, core: Any) -> None:
+        """The configured node (a lifecycle configure): its Config and plain node; None, None
+        after a cleanup."""
+        self.cfg, self.core = cfg, core
 
 
 def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:

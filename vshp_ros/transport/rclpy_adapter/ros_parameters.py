@@ -94,15 +94,7 @@ def watch_parameters(node: RosNode, name: str, decls: list[Declaration], cfg: Co
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(on_set)
-    live.on_set = on_set  # for unwatch_parameters (a lifecycle cleanup)
     return live
-
-
-def unwatch_parameters(node: RosNode, live: LiveParameters | None) -> None:
-    """Undo watch_parameters (a cleanup; the next configure watches again)."""
-    if live is not None and getattr(live, "on_set", None) is not None:
-        node.remove_on_set_parameters_callback(live.on_set)
-        live.on_set = None
 
 
 def separate_loop_group(node: RosNode) -> None:
