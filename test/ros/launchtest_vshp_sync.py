@@ -1,7 +1,6 @@
 """launch_testing test of launch/vshp.launch.py with clock:=sync record:=true (20 s of the 1 %
 load step): every node in the graph, the outputs by name and type, clean exits, and a bag that
-`ros2 bag info` shows with every topic, holding every tick of the 10 ms topics. Run under the
-ROS venv's pytest (`colcon test`) or
+`ros2 bag info` shows with every topic. Run under the ROS venv's pytest (`colcon test`) or
 `launch_test test/ros/launchtest_vshp_sync.py`; see vshp_launch_checks.py.
 """
 
@@ -32,9 +31,3 @@ class TestLoopOverTopics(checks.LoopChecks):
 @launch_testing.post_shutdown_test()
 class TestAfterShutdown(checks.AfterShutdownChecks):
     bag = BAG
-
-
-@launch_testing.post_shutdown_test()
-class TestEveryTick(checks.EveryTickChecks):
-    bag = BAG
-    duration_s = 20.0

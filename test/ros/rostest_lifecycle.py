@@ -8,7 +8,9 @@ workspace built and sourced; run by `colcon test`, see docs/ros2.md):
 - the nodes are managed nodes: `ros2 lifecycle get` shows them active once the launch's
   manager has driven them; `ros2 lifecycle set /mpc_controller deactivate` mid-run stops the
   MPC's requests and the governor's fallback takes over /vshp/setpoints (source "fallback",
-  docs/architecture.md §11); activating it again hands control back.
+  docs/architecture.md §11); activating it again hands control back;
+- a sync launch with record:=true, run to its end, holds every tick of the 10 ms topics in its
+  bag (the plant's tick 0 waits for `ros2 bag record`'s own subscriptions).
 
 Not collected by the pip-side suite (no test_*.py name). Waits bound a failure; nothing is timed.
 """
@@ -31,6 +33,7 @@ if shutil.which("ros2") is None:
     pytest.skip("the ros2 command is not on PATH (source the workspace)", allow_module_level=True)
 
 from vshp_ros import messages as m  # noqa: E402
+from vshp_ros.bag import message_counts  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
 from vshp_ros.transport.rclpy_adapter.convert import ros_class  # noqa: E402
 from vshp_ros.transport.rclpy_adapter.node import qos_profile  # noqa: E402
@@ -126,3 +129,13 @@ def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
         node.destroy_node()
         rclpy.try_shutdown()
     assert code == 0, (tmp_path / "launch.log").read_text()
+
+
+def test_a_sync_launch_recording_holds_every_tick(tmp_path):
+    bag = tmp_path / "bag"
+    proc = _launch(tmp_path / "launch.log", tmp_path / "tmp", "clock:=sync", "duration:=5", "record:=true",
+                   f"bag:={bag}")
+    assert _wait(proc) == 0, (tmp_path / "launch.log").read_text()
+    counts = message_counts(bag)
+    for topic in (topics.MEASUREMENT, topics.STATE, topics.FREQUENCY, topics.POWER_BALANCE, topics.VSG_COMMAND):
+        assert counts[topic] == 501, (topic, counts)  # ticks 0..500 of 10 ms

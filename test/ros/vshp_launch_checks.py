@@ -119,18 +119,3 @@ class AfterShutdownChecks(unittest.TestCase):
             self.assertGreater(counts[topic][1], 0, topic)
         self.assertEqual(counts[topics.MEASUREMENT][0], m.PLANT_MEASUREMENT)
         self.assertEqual(counts[topics.CLOCK][0], m.CLOCK)
-
-
-class EveryTickChecks(unittest.TestCase):
-    """A sync launch recording holds every tick: the plant's tick 0 waits until `ros2 bag
-    record` has subscribed to every topic (runtime.expect_recorder), and the run's writers
-    and the recorder's readers are reliable, so nothing is lost."""
-
-    bag: Path
-    duration_s: float
-
-    def test_the_bag_holds_every_tick_of_the_10_ms_topics(self):
-        counts = bag_info_counts(self.bag)
-        ticks = round(self.duration_s / 0.01) + 1
-        for topic in (topics.MEASUREMENT, topics.STATE, topics.FREQUENCY, topics.POWER_BALANCE, topics.VSG_COMMAND):
-            self.assertEqual(counts[topic][1], ticks, topic)
