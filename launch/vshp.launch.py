@@ -8,7 +8,7 @@ Arguments:
   clock     sync (plant is time master, lockstep numbers) | realtime  default sync
   rtf       real-time factor of the realtime clock                    default 1.0
   duration  simulated seconds; 0 = the scenario's                     default 0
-  record    true: also `ros2 bag record -s mcap` of /vshp/* and /clock  default false
+  record    true: also `ros2 bag record -s mcap` of /vshp/*, /clock, /diagnostics  default false
   bag       output folder of the recording                             default vshp_bag_<scenario>
   secure    true: SROS2, every node (and the recording) in its own enclave, Enforce  default false
   keystore  with secure: the keystore, created if missing   default ~/.local/share/vshp_ros/keystore-domain-<id>
@@ -39,14 +39,14 @@ ARGUMENTS = {
     "clock": ("sync", "sync: the plant is the time master (lockstep numbers); realtime: wall clock"),
     "rtf": ("1.0", "real-time factor of the realtime clock"),
     "duration": ("0", "simulated seconds; 0 = the scenario's duration"),
-    "record": ("false", "true: ros2 bag record -s mcap of /vshp/* and /clock"),
+    "record": ("false", "true: ros2 bag record -s mcap of /vshp/*, /clock and /diagnostics"),
     "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
     "secure": ("false", "true: SROS2 (DDS Security): one enclave per node and one for the recording, "
                         "least-privilege permissions from the nodes' ports, Enforce"),
     "keystore": ("", "with secure:=true: the SROS2 keystore, created if missing "
                      "(default: per user and ROS_DOMAIN_ID under ~/.local/share/vshp_ros/)"),
 }
-RECORD_REGEX = r"^/vshp/.*|^/clock$"
+RECORD_REGEX = r"^/vshp/.*|^/clock$|^/diagnostics$"
 # on a loaded machine six Python processes need more than launch's default 5 s to exit after
 # SIGINT (interpreter teardown); they exit 0 on SIGTERM too, but say so only when it is late
 SIGTERM_TIMEOUT_S = "20"

@@ -44,7 +44,7 @@ WATCHED = {
 }
 #: every topic of an MPC run: the bag must hold each (events: the load step at t = 0)
 ALL_TOPICS = [topics.CLOCK, topics.STATE, topics.VOLTAGE, topics.EVENTS, topics.POWER_BALANCE,
-              topics.MPC_DIAGNOSTICS, topics.MPC_SETPOINTS, *WATCHED]
+              topics.MPC_DIAGNOSTICS, topics.MPC_SETPOINTS, *WATCHED, "/diagnostics"]
 
 
 def description(clock: str, duration: str, bag: Path) -> launch.LaunchDescription:
