@@ -45,7 +45,7 @@ ARGUMENTS = {
     "clock": ("sync", "sync: the plant is the time master (lockstep numbers); realtime: wall clock"),
     "rtf": ("1.0", "real-time factor of the realtime clock"),
     "duration": ("0", "simulated seconds; 0 = the scenario's duration"),
-    "record": ("false", "true: ros2 bag record -s mcap of /NS/* (the namespace's topics) and /clock"),
+    "record": ("false", "true: ros2 bag record -s mcap of /NS/* (the namespace's topics), /clock and /diagnostics"),
     "bag": ("", "output folder of the recording (default vshp_bag_<scenario>)"),
     "secure": ("false", "true: SROS2 (DDS Security): one enclave per node and one for the recording, "
                         "least-privilege permissions from the nodes' ports, Enforce"),
@@ -167,7 +167,7 @@ def _setup(context, *_args, **_kwargs):
         qos.write_text(json.dumps(recording_qos([(schedule.wire(t), typ, q) for t, typ, q in schedule.topics()])))
         actions.insert(0, ExecuteProcess(
             cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex",
-                 rf"^{namespace}/.*|^/clock$", "--qos-profile-overrides-path", str(qos)],
+                 rf"^{namespace}/.*|^/clock$|^/diagnostics$", "--qos-profile-overrides-path", str(qos)],
             output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
             # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
             additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER, namespace)}
