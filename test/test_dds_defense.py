@@ -38,14 +38,20 @@ def _events(fallback: dict) -> list[tuple[str, str]]:
     return [(e["to"], e["reason"]) for e in fallback["events"]]
 
 
-def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(tmp_path):
-    out = tmp_path / "stop"
-    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=24.0,
-                                       plots=False))
+def _launched(out: Path, clock: str, duration_s: float):
+    """A launched run in a thread (test_dds_support.start_run), past its start-up: (thread,
+    result, the nodes' pids, the wall time of tick 0)."""
+    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock=clock, duration_s=duration_s,
+                                          plots=False))
     logs = out.with_name(out.name + ".partial") / "logs"
     pids = wait_for(logs / "pids.json")
     wait_until(lambda: (logs / "running").exists(), what="run started")
-    t0 = float((logs / "running").read_text())
+    return thread, result, pids, float((logs / "running").read_text())
+
+
+def test_mpc_stopped_for_5_s_in_realtime_the_governor_takes_over_and_hands_back(tmp_path):
+    out = tmp_path / "stop"
+    thread, result, pids, t0 = _launched(out, "realtime", 24.0)
     time.sleep(3.0)
     os.kill(pids["mpc_controller"], signal.SIGSTOP)
     t_stop = time.time() - t0
@@ -91,12 +97,7 @@ def test_a_killed_mpc_is_restarted_rejoins_the_run_and_takes_control_back(tmp_pa
     out = tmp_path / "restart"
     # long enough for the hand-back on a loaded machine: a new node process took up to 20 s to
     # start and join at load 20, then 5 s healthy
-    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="realtime", duration_s=40.0,
-                                       plots=False))
-    logs = out.with_name(out.name + ".partial") / "logs"
-    pids = wait_for(logs / "pids.json")
-    wait_until(lambda: (logs / "running").exists(), what="run started")
-    t0 = float((logs / "running").read_text())
+    thread, result, pids, t0 = _launched(out, "realtime", 40.0)
     time.sleep(3.0)
     os.kill(pids["mpc_controller"], signal.SIGKILL)
     t_kill = time.time() - t0
@@ -127,18 +128,14 @@ def test_a_killed_mpc_is_restarted_rejoins_the_run_and_takes_control_back(tmp_pa
 
 def test_a_sync_run_is_not_restarted_a_node_death_fails_it(tmp_path):
     out = tmp_path / "sync-kill"
-    thread, result = start_run(RunRequest("load-step-1pct", out, backend="dds", clock="sync", duration_s=600.0,
-                                       plots=False))
-    logs = out.with_name(out.name + ".partial") / "logs"
-    pids = wait_for(logs / "pids.json")
-    wait_until(lambda: (logs / "running").exists(), what="run started")
+    thread, result, pids, _ = _launched(out, "sync", 600.0)
     time.sleep(1.0)
     os.kill(pids["mpc_controller"], signal.SIGKILL)
     thread.join(240.0)
     assert not thread.is_alive()
     err = result.get("error")
     assert err is not None and "mpc_controller died" in str(err), err
-    assert not (logs / "mpc_controller.restart1.log").exists()
+    assert not (out.with_name(out.name + ".partial") / "logs" / "mpc_controller.restart1.log").exists()
 
 
 class HandNode(NodeProcess):

@@ -110,16 +110,16 @@ def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
 
     try:
         spin_until(lambda: sum(s == "mpc" for _, s in got) >= 20, "the MPC in control")
-        assert "active [3]" in _ros2("lifecycle", "get", "/mpc_controller")
-        assert "active [3]" in _ros2("lifecycle", "get", "/plant_simulator")
-        assert "Transitioning successful" in _ros2("lifecycle", "set", "/mpc_controller", "deactivate")
+        assert "active [3]" in _ros2("lifecycle", "get", "/vshp/mpc_controller")
+        assert "active [3]" in _ros2("lifecycle", "get", "/vshp/plant_simulator")
+        assert "Transitioning successful" in _ros2("lifecycle", "set", "/vshp/mpc_controller", "deactivate")
         off = time.monotonic()
-        assert "inactive [2]" in _ros2("lifecycle", "get", "/mpc_controller")
+        assert "inactive [2]" in _ros2("lifecycle", "get", "/vshp/mpc_controller")
         spin_until(lambda: any(s == "fallback" and t > off for t, s in got), "the fallback taking over")
         taken = next(t for t, s in got if s == "fallback" and t > off)
         spin_until(lambda: sum(t > taken for t, _ in got) >= 20, "setpoints after the takeover")
         assert {s for t, s in got if t > taken} == {"fallback"}  # the governor keeps control
-        assert "Transitioning successful" in _ros2("lifecycle", "set", "/mpc_controller", "activate")
+        assert "Transitioning successful" in _ros2("lifecycle", "set", "/vshp/mpc_controller", "activate")
         on = time.monotonic()
         spin_until(lambda: any(s == "mpc" and t > on for t, s in got), "the MPC back in control")
     finally:
