@@ -11,6 +11,7 @@ import time
 import rclpy
 
 from vshp_ros import messages as m
+from vshp_ros.nodes.base import NS
 from vshp_ros.transport.rclpy_adapter.convert import ros_class
 from vshp_ros.transport.rclpy_adapter.node import qos_profile
 
@@ -19,7 +20,7 @@ def main() -> None:
     args = rclpy.utilities.remove_ros_args(sys.argv)[1:]
     name, topic, typename, stamps = args[0], args[1], args[2], [float(t) for t in args[3:]]
     rclpy.init(args=sys.argv)
-    node = rclpy.create_node(name)
+    node = rclpy.create_node(name, namespace=NS)  # where the run's nodes are (`__ns` moves it)
     pub = node.create_publisher(ros_class(typename), topic, qos_profile("data"))
     deadline = time.monotonic() + 60
     while pub.get_subscription_count() < 1 and time.monotonic() < deadline:

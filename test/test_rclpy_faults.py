@@ -141,9 +141,9 @@ def test_an_rclpy_node_of_a_run_rejects_the_writers_of_another_run(tmp_path):
         assert not node.stepper.buffer[topics.FREQUENCY]  # nothing of them was queued
         report = node.diagnostics()
         assert report["foreign"] == {topics.FREQUENCY: 4}
-        assert report["foreign_writers"][topics.FREQUENCY]["/pll_estimator (enclave /vshp_run/r0ther0run000)"] \
+        assert report["foreign_writers"][topics.FREQUENCY]["/vshp/pll_estimator (enclave /vshp_run/r0ther0run000)"] \
             == "0ther0run000"
-        assert report["foreign_writers"][topics.FREQUENCY]["/vshp_intruder (no producer of "
+        assert report["foreign_writers"][topics.FREQUENCY]["/vshp/vshp_intruder (no producer of "
                                                            f"{topics.FREQUENCY} in this run)"] is None
         assert report["run_id"] == RUN_ID
         # the producer in the run's enclave: taken and queued
