@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import atexit
 import json
+import re
 import shutil
 import sys
 import tempfile
@@ -167,7 +168,7 @@ def _setup(context, *_args, **_kwargs):
         qos.write_text(json.dumps(recording_qos([(schedule.wire(t), typ, q) for t, typ, q in schedule.topics()])))
         actions.insert(0, ExecuteProcess(
             cmd=["ros2", "bag", "record", "-s", "mcap", "--use-sim-time", "-o", out, "--regex",
-                 rf"^{namespace}/.*|^/clock$|^/diagnostics$", "--qos-profile-overrides-path", str(qos)],
+                 _record_regex(schedule), "--qos-profile-overrides-path", str(qos)],
             output="screen", sigterm_timeout=SIGTERM_TIMEOUT_S,
             # `ros2 bag record` takes no --ros-args: rcl's override variable picks its enclave
             additional_env={**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": security.enclave_of(security.RECORDER, namespace)}
@@ -181,6 +182,14 @@ def _restart(config: Path):
     from vshp_ros.settings.transport import SECTION, DdsTransportSettings
 
     return Config.load(config).node(SECTION, DdsTransportSettings).restart
+
+
+def _record_regex(schedule) -> str:
+    """The run's topics by their exact wire names, /clock and /diagnostics: not `^/NS/.*`, which
+    would take the nodes' lifecycle transition_event topics too (outside the recorder's SROS2
+    permissions, they fail its topic discovery)."""
+    names = sorted({schedule.wire(t) for t, _, _ in schedule.topics()} | {"/clock", "/diagnostics"})
+    return "|".join(f"^{re.escape(n)}$" for n in names)
 
 
 def _flag(arg: dict[str, str], name: str) -> bool:

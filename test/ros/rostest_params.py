@@ -208,4 +208,4 @@ def test_nodes_splits_one_stack_over_two_launches(tmp_path):
         log = (tmp_path / f"{host}.log").read_text()
         assert rcs[host] == 0, log[-3000:]
         started = set(re.findall(r"\[INFO\] \[(\w+)-\d+\]: process started", log))
-        assert started == set(nodes.split(",")), started
+        assert started == {*nodes.split(","), "vshp_lifecycle_manager"}, started  # and its manager

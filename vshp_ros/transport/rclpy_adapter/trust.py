@@ -69,6 +69,8 @@ class GraphTrust:
     def _check(self, topic: str, wire: str, count: int) -> tuple[str | None, str]:
         infos = self.ros.get_publishers_info_by_topic(wire)
         producers = {s.name for s in self.schedule.producers(topic)}
+        if not producers:  # a topic every node of the run publishes (/diagnostics), none of the schedule's
+            producers = {s.name for s in self.schedule.nodes}
         namespace = self.namespace or self.ros.get_namespace()
         enclaves = {(ns, name): enc for name, ns, enc in self.ros.get_node_names_and_namespaces_with_enclaves()} \
             if self.enclave is not None else {}
