@@ -16,6 +16,7 @@ from vshp_ros.nodes import base as topics
 from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.orchestrator import RunRequest, run
 from vshp_ros.transport.dds.names import dds_type
+from vshp_ros.transport.diagnostics import TOPIC as DIAGNOSTICS
 
 PROBE = "vshp_ros.transport.dds.probe"
 
@@ -104,7 +105,8 @@ def test_whole_loop_over_topics(tmp_path):
     nodes = {f"/{n.name}": n for n in create_nodes(cfg, scenario)}
     graph = seen["graph"]["nodes"]
     for name, n in nodes.items():
-        assert graph[name]["publishers"] == sorted(p.topic for p in n.outputs), name
+        # its outputs, and /diagnostics, which every node publishes (transport/diagnostics.py)
+        assert graph[name]["publishers"] == sorted({*(p.topic for p in n.outputs), DIAGNOSTICS}), name
         assert graph[name]["subscribers"] == sorted(p.topic for p in n.inputs), name
     assert "/vshp_recorder" in graph
 

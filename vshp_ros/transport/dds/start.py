@@ -1,7 +1,7 @@
 """The common start of a realtime run whose nodes were started by hand (`vshp node NAME
 --clock realtime` per node, no launcher's "GO <t0>" line; docs/architecture.md §4).
 
-The run's time master, the plant simulator (transport/spec.TICK_NODE), picks the start once its
+The run's time master, the plant simulator (config.TICK_NODE), picks the start once its
 peers are matched, t0 = now + REALTIME_START_DELAY_S (a wall-clock epoch time, the only clock
 processes share), and publishes it on START_TOPIC: RELIABLE, TRANSIENT_LOCAL, so a node that
 comes later still gets it. Every other node waits for it after its own discovery (at most its
@@ -21,8 +21,8 @@ import logging
 import time
 from typing import Any
 
+from ...config import TICK_NODE
 from ..schedule import trusted_run
-from ..spec import TICK_NODE
 from ..timeouts import REALTIME_START_DELAY_S
 
 START_TOPIC = "/_vshp/run_start"
