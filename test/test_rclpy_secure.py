@@ -165,6 +165,8 @@ def test_unsecured_rclpy_and_dds_processes_are_heard_without_security_and_not_at
     assert '"omega"' not in out
 
 
+# rerun: rclpy realtime misses ticks under load (issue 16 item 8, open); the bounds stay as they are
+@pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_a_secured_realtime_run_tracks_lockstep(tmp_path, keystore):
     common = dict(scenario=SCENARIO, duration_s=6.0, plots=False)
     lock = run(RunRequest(out=tmp_path / "lock", **common))

@@ -135,6 +135,9 @@ def test_vshp_runs_in_the_workspace_through_ros2_run(tmp_path):
     assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 101
 
 
+# rerun: `ros2 bag record` subscribes only once it has discovered a topic; on a loaded machine a fast
+# sync run may have begun before it has (it then misses the first ticks)
+@pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_vshp_results_of_a_ros2_bag_record_of_a_dds_run_equal_the_run(tmp_path):
     """rosbag2's own MCAP writer, log times of arrival: `vshp results` merges by stamp."""
     from vshp_ros.results import RESULT_TOPICS
