@@ -135,21 +135,38 @@ def test_vshp_runs_in_the_workspace_through_ros2_run(tmp_path):
     assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 101
 
 
-# rerun: `ros2 bag record` subscribes only once it has discovered a topic; on a loaded machine a fast
-# sync run may have begun before it has (it then misses the first ticks)
-@pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_vshp_results_of_a_ros2_bag_record_of_a_dds_run_equal_the_run(tmp_path):
     """rosbag2's own MCAP writer, log times of arrival: `vshp results` merges by stamp."""
     from vshp_ros.results import RESULT_TOPICS
 
     recorded = tmp_path / "ros2bag"
     log = tmp_path / "ros2bag.log"
-    rec = _start(["ros2", "bag", "record", "-s", "mcap", "-o", str(recorded), *RESULT_TOPICS], log)
+    # the recorder subscribes only to topics it has discovered, with the QoS they offer: a fast
+    # sync run may be past its first ticks before then, and a keep-last-10 reader loses a burst.
+    # So: the run's QoS with a deep history (as the launch file records), and the run's topics
+    # offered by this test's node until the recorder has subscribed to every one
+    import json
+
+    from vshp_ros.transport.rclpy_adapter.node import recording_qos
+    from vshp_ros.transport.spec import build_spec
+
+    wanted = [e for e in build_spec("load-step-1pct", *resolve("load-step-1pct", {})).schedule.topics()
+              if e[0] in RESULT_TOPICS]
+    qos_file = tmp_path / "record_qos.yaml"
+    qos_file.write_text(json.dumps(recording_qos(wanted)))
+    rec = _start(["ros2", "bag", "record", "-s", "mcap", "-o", str(recorded), "--qos-profile-overrides-path",
+                  str(qos_file), *RESULT_TOPICS], log)
+    rclpy.init()
+    advertiser = rclpy.create_node("vshp_test_advertiser")
+    for topic, typename, qos in wanted:
+        advertiser.create_publisher(ros_class(typename), topic, qos_profile(qos))
     try:
         end = time.monotonic() + WAIT_S
-        while "Listening for topics" not in log.read_text() and "Recording" not in log.read_text():
+        while "All requested topics are subscribed" not in log.read_text():
             assert rec.poll() is None and time.monotonic() < end, log.read_text()
-            time.sleep(0.2)
+            rclpy.spin_once(advertiser, timeout_sec=0.2)
+        advertiser.destroy_node()
+        rclpy.try_shutdown()
         out = tmp_path / "dds_run"
         subprocess.run([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
                         "--duration", "3", "--out", str(out), "--no-plots", "-q"], check=True, timeout=600)
