@@ -236,23 +236,29 @@ def spoof(run_id: str, seconds: float, g_ref: float = 1.3, p_g_ref: float = 1.0,
         p.close()
 
 
-def test_the_spoofer_s_runaway_trips_the_overspeed_protection_and_fails_the_run(tmp_path):
-    out = tmp_path / "spoof"
+def _spoofed_run(out: Path, flags: list[str], *spoofer: object) -> tuple[subprocess.Popen, int, str, Path]:
+    """`vshp run` (dds, realtime) in a child with `flags`, and `spoof(run_id, *spoofer)` once it
+    runs: (the finished process, messages the spoofer sent, its stderr, the partial folder)."""
     env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
-                             "--clock", "realtime", "--duration", "30", "--out", str(out), "-q", "--no-plots"],
+                             "--clock", "realtime", "--out", str(out), "-q", "--no-plots", *flags],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     try:
-        partial = out.with_name("spoof.partial")
+        partial = out.with_name(out.name + ".partial")
         wait_until(lambda: (partial / "logs" / "running").exists(), 120.0, "run started")
         run_id = json.loads((partial / "schedule.json").read_text())["run_id"]
-        sent = Background(f"{__name__}.spoof", run_id, 25.0).result(timeout_s=120.0)
+        sent = Background(f"{__name__}.spoof", run_id, *spoofer).result(timeout_s=120.0)
         _, err = proc.communicate(timeout=120.0)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
-    err = err.decode(errors="replace")
+    return proc, sent, err.decode(errors="replace"), partial
+
+
+def test_the_spoofer_s_runaway_trips_the_overspeed_protection_and_fails_the_run(tmp_path):
+    out = tmp_path / "spoof"
+    proc, sent, err, partial = _spoofed_run(out, ["--duration", "30"], 25.0)
     assert sent > 100
     assert proc.returncode == 1, err
     assert "protection trip: overspeed (omega = 1.3" in err and "plant_simulator" in err, err
@@ -284,22 +290,8 @@ def test_a_second_writer_claiming_the_run_is_detected_kept_apart_and_fails_the_r
     from vshp_ros import bag
 
     out = tmp_path / "second"
-    env = {**os.environ, **dds_env(), "PYTHONPATH": str(REPO)}
-    proc = subprocess.Popen([sys.executable, "-m", "vshp_ros.cli", "run", "load-step-1pct", "--backend", "dds",
-                             "--clock", "realtime", "--duration", "12", "--out", str(out), "-q", "--no-plots",
-                             "--set", "dds_transport.foreign_inputs=fail"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    try:
-        partial = out.with_name("second.partial")
-        wait_until(lambda: (partial / "logs" / "running").exists(), 120.0, "run started")
-        run_id = json.loads((partial / "schedule.json").read_text())["run_id"]
-        sent = Background(f"{__name__}.spoof", run_id, 3.0, 0.76, 0.8, False).result(timeout_s=120.0)
-        _, err = proc.communicate(timeout=120.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    err = err.decode(errors="replace")
+    proc, sent, err, partial = _spoofed_run(out, ["--duration", "12", "--set", "dds_transport.foreign_inputs=fail"],
+                                            3.0, 0.76, 0.8, False)
     assert sent > 50
     assert proc.returncode == 1, err
     assert "a second writer claimed this run" in err and "/vshp/setpoints (1 writer(s)" in err, err
