@@ -224,6 +224,14 @@ class RawReader:
                                self.entity.get_matched_publication_data,
                                self.run_id, self._writer_runs, self.writer_guids)
 
+    def run_writers(self) -> set[str]:
+        """The GUIDs of the writers matched now that announce this reader's run."""
+        handles = [_handle(h) for h in _matched_handles(self.entity.get_matched_publications)]
+        _matched_in_run(handles, self.entity.get_matched_publication_data, self.run_id, self._writer_runs,
+                        self.writer_guids)
+        return {self.writer_guids[h] for h in handles
+                if h in self.writer_guids and (not self.run_id or self._writer_runs.get(h) == self.run_id)}
+
 
 class RosParticipant:
     """One DDS participant holding one ROS node (`namespace`/`name`) and its endpoints."""

@@ -83,6 +83,13 @@ class BagRecorder:
         producers = {r: len(self.schedule.producers(self._canonical[r.ros_topic])) for r in self.readers}
         return {r: n for r, n in producers.items() if n}
 
+    def seed_writers(self) -> None:
+        """Each one-producer topic's own writer: the one run writer matched at the start."""
+        for r in self.readers:
+            topic = self._canonical[r.ros_topic]
+            if topic in self._single and len(own := r.run_writers()) == 1:
+                self.watch.seed(topic, next(iter(own)))
+
     def run(self) -> None:
         """Record until asked to stop; then take what is still waiting."""
         while not self.stop_event.wait(self.batch_s):  # in batches: waking per sample costs CPU
@@ -130,7 +137,7 @@ class BagRecorder:
         if topic not in self._single:
             return r.ros_topic
         guid = r.writer_guids.get(info.publication_handle, "unknown")
-        index = self.watch.classify(topic, guid, time.monotonic())
+        index = self.watch.classify(topic, guid, time.monotonic(), lambda own: own in r.run_writers())
         if index == 0:
             return r.ros_topic
         name = second_topic(r.ros_topic, index)
@@ -210,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         short = rec.participant.wait_matched(rec.expected(), args.discovery_timeout)
         if short:
             log.warning("recording without all producers after %.0f s: %s", args.discovery_timeout, "; ".join(short))
+        rec.seed_writers()
         _status("VSHP_READY " + json.dumps({"node": NAME, "unmatched": short}))
         rec.run()
     finally:

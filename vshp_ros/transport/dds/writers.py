@@ -7,15 +7,19 @@ once. Per such topic the *own* writer is the first one heard (the run's node: th
 matched with every producer before the run starts); a writer heard while the own one is alive
 (it wrote within `window_s`) is a *second writer*: counted, warned about, its messages kept in
 the bag under TOPIC/second_writer_N, never mixed into the topic itself, so the bag's topic
-and timeseries.csv hold the run's own writer only. A new writer after the own one has been
-silent for `window_s` succeeds it (a restarted node, transport/restart.py): the restart delay
-(dds_transport.restart.delay_s) plus a node's start-up is longer than the window. A spoofer that
+and timeseries.csv hold the run's own writer only. The recorder `seed`s each topic's own
+writer with the one run writer matched when the run starts, so a spoofer that writes before
+the run's node has written its first message is still the second writer. A new writer after
+the own one has been silent for `window_s` succeeds it (a restarted node, transport/restart.py):
+the restart delay (dds_transport.restart.delay_s) plus a node's start-up is longer than the
+window; an own writer that has not written yet is succeeded only once it is gone (`alive`). A spoofer that
 waits until the real node is gone cannot be told from a restart; protection (models/
 protection.py) is the last line against that.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +32,7 @@ WRITERS_KEPT = 20
 @dataclass
 class _Topic:
     own: str | None = None
-    own_last: float = 0.0
+    own_last: float | None = None  # None: seeded, not heard yet
     own_messages: int = 0
     successions: list[dict[str, Any]] = field(default_factory=list)
     second: dict[str, dict[str, Any]] = field(default_factory=dict)  # guid -> {index, messages, first_s}
@@ -41,12 +45,18 @@ class WriterWatch:
         self.window_s = window_s
         self.topics: dict[str, _Topic] = {}
 
-    def classify(self, topic: str, writer: str, now_s: float) -> int:
-        """0: the topic's own writer; N > 0: its N-th second writer."""
+    def seed(self, topic: str, writer: str) -> None:
+        """`writer` is the topic's own writer (matched at the run's start) before it writes."""
+        self.topics.setdefault(topic, _Topic()).own = writer
+
+    def classify(self, topic: str, writer: str, now_s: float, alive: Callable[[str], bool] | None = None) -> int:
+        """0: the topic's own writer; N > 0: its N-th second writer. `alive(guid)`: is that
+        writer still matched (asked only of a seeded own writer not heard yet)."""
         t = self.topics.setdefault(topic, _Topic())
-        if t.own is None or (writer != t.own and writer not in t.second and now_s - t.own_last > self.window_s):
+        if t.own is None or (writer != t.own and writer not in t.second and self._gone(t, now_s, alive)):
             if t.own is not None:
-                t.successions.append({"from": t.own, "to": writer, "silent_s": round(now_s - t.own_last, 3)})
+                silent = None if t.own_last is None else round(now_s - t.own_last, 3)
+                t.successions.append({"from": t.own, "to": writer, "silent_s": silent})
             t.own, t.own_last = writer, now_s
         if writer == t.own:
             t.own_last = now_s
@@ -60,6 +70,11 @@ class WriterWatch:
                 entry = t.second[writer] = {"index": len(t.second) + 1, "messages": 0, "first_s": now_s}
         entry["messages"] += 1
         return entry["index"]
+
+    def _gone(self, t: _Topic, now_s: float, alive: Callable[[str], bool] | None) -> bool:
+        if t.own_last is None:
+            return alive is not None and not alive(t.own)
+        return now_s - t.own_last > self.window_s
 
     def first_message(self, topic: str, writer: str) -> bool:
         e = self.topics.get(topic, _Topic()).second.get(writer)
