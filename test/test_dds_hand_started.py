@@ -51,8 +51,10 @@ def test_hand_started_realtime_nodes_close_the_loop(tmp_path):
     assert all(r["completed"] for r in reports.values())
     assert reports["mpc_controller"]["sent"]["/vshp/mpc/setpoints"] >= 20  # every 0.2 s of 6 s, nearly
     assert reports["pll_estimator"]["sent"]["/vshp/estimator/frequency"] >= 500
-    metrics = results_from_bag(tmp_path / "bag", tmp_path / "res", scenario=SCENARIO, plots=False)
+    # no --scenario: the recorder noted the run's scenario and parameters in the bag
+    metrics = results_from_bag(tmp_path / "bag", tmp_path / "res", plots=False)
     assert metrics["ticks"] > 500
+    assert metrics["scenario"] == SCENARIO and "the parameters the recorder noted" in metrics["parameters_from"]
     rt = Timeseries.read_csv(tmp_path / "res" / "timeseries.csv")
     lock = run(RunRequest(SCENARIO, tmp_path / "lock", duration_s=float(DURATION), plots=False)).timeseries
     # omega follows the load step as in lockstep: it rises (it stayed at 0.985 before the fix; the

@@ -4,7 +4,8 @@ made), in one streaming pass (results.stream_bag): memory does not grow with the
 
 What the bag does not say is taken from around it: the namespace from the bag's custom data
 or its topics (/NS/plant/state); the hard limits from the run folder the bag sits in
-(params.yaml of a distributed run, the scenario named in its metrics.json or run.json), else
+(params.yaml of a distributed run, the scenario named in its metrics.json or run.json), or
+what the recorder noted in the bag (the scenario and parameters of the run spec), else
 from config/ with --scenario (or, failing that, a scenario of the controller the topics show,
 said on stderr).
 """
@@ -73,12 +74,17 @@ def limits_for(bag: Path, produced: set[str], scenario: str | None, overrides: d
     try:
         sc, cfg = resolve(name, overrides)
         params = folder / "params.yaml"
-        if params.is_file() and scenario is None:  # the run's own parameters, as it ran
-            cfg = Config()
-            cfg.add_file(params)
+        if scenario is None and (params.is_file() or "vshp_ros.parameters" in noted):
+            # the run's own parameters, as it ran: its folder's params.yaml, else the bag's note
+            if params.is_file():
+                cfg, origin = Config(), str(params)
+                cfg.add_file(params)
+            else:
+                origin = f"{bag} (the parameters the recorder noted)"
+                cfg = Config(sections=json.loads(noted["vshp_ros.parameters"]),
+                             origins={}, source=origin)
             for key, value in overrides.items():
                 cfg.set(key, value, "--set")
-            origin = str(params)
         nodes = create_nodes(cfg, sc)
     except (ConfigError, SettingsError) as err:
         raise InputError(str(err)) from None

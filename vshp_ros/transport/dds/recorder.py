@@ -49,7 +49,8 @@ log = logging.getLogger("vshp_ros.recorder")
 
 class BagRecorder:
     def __init__(self, out: Path, schedule: Schedule, participant: RosParticipant | None = None,
-                 batch_s: float = 0.02, flush_s: float = 0.5, clock: str = "realtime"):
+                 batch_s: float = 0.02, flush_s: float = 0.5, clock: str = "realtime",
+                 noted: dict[str, str] | None = None):
 
         self.schedule = schedule
         ns = "/" if schedule.namespace == "/vshp" else schedule.namespace
@@ -65,7 +66,7 @@ class BagRecorder:
         self.participant.announce()
         self.writer = BagWriter(out, [(wire(topic), typename, qos) for topic, typename, qos in self.topics],
                                 custom_data={"vshp_ros.run_id": schedule.run_id,
-                                             "vshp_ros.namespace": schedule.namespace})
+                                             "vshp_ros.namespace": schedule.namespace, **(noted or {})})
         self.counts = {topic: 0 for topic, _, _ in self.topics}
         self.foreign = {topic: 0 for topic, _, _ in self.topics}
         self.rejected: dict[str, dict[str, int]] = {}
@@ -170,6 +171,13 @@ class BagRecorder:
             self.participant.close()
 
 
+def spec_notes(spec: Any) -> dict[str, str]:
+    """What the bag notes of its run (metadata.yaml custom_data), so that `vshp results BAG`
+    rebuilds it with the run's own scenario and parameters, wherever the bag is taken."""
+    return {"vshp_ros.scenario": spec.scenario_name,
+            "vshp_ros.parameters": json.dumps(spec.sections, separators=(",", ":"))}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m vshp_ros.transport.dds.recorder")
     p.add_argument("--out", required=True, help="bag folder to create")
@@ -193,13 +201,14 @@ def main(argv: list[str] | None = None) -> int:
 
         spec = RunSpec.read(Path(args.spec))
         schedule, clock = spec.schedule, args.clock or spec.clock
+        noted = spec_notes(spec)
     else:
-        schedule, clock = Schedule.read(Path(args.schedule)), args.clock or "realtime"
+        schedule, clock, noted = Schedule.read(Path(args.schedule)), args.clock or "realtime", {}
     logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)
     if args.nice:
         with contextlib.suppress(OSError):  # the recorder must keep up, not compete with the loop
             os.nice(args.nice)
-    rec = BagRecorder(Path(args.out), schedule, flush_s=args.flush_s, clock=clock)
+    rec = BagRecorder(Path(args.out), schedule, flush_s=args.flush_s, clock=clock, noted=noted)
 
     def stop(*_a: Any) -> None:
         rec.stop_event.set()
