@@ -131,6 +131,58 @@ def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
     assert code == 0, (tmp_path / "launch.log").read_text()
 
 
+def test_a_killed_mpc_is_respawned_and_takes_control_back(tmp_path):
+    """Issue 14 item 3 on ROS 2: in a realtime launch, launch_ros respawns a SIGKILLed
+    mpc_controller (respawn, config/transport.yaml dds_transport.restart); meanwhile the
+    governor's fallback holds the unit, and the respawned MPC, which starts itself, gets
+    control back after its healthy time."""
+    rclpy.init()
+    node = rclpy.create_node("vshp_respawn_test")
+    got: list = []  # (arrival, source)
+    node.create_subscription(ros_class(m.SETPOINTS), topics.SETPOINTS,
+                             lambda msg: got.append((time.monotonic(), msg.source)), qos_profile("data", 1000))
+    log = tmp_path / "launch.log"
+    proc = _launch(log, tmp_path / "tmp", "clock:=realtime", "duration:=120")
+
+    def spin_until(done, what: str) -> None:
+        end = time.monotonic() + WAIT_S
+        while not done() and time.monotonic() < end:
+            assert proc.poll() is None, log.read_text()
+            rclpy.spin_once(node, timeout_sec=0.1)
+        assert done(), f"{what}\n{log.read_text()[-3000:]}"
+
+    def mpc_pids() -> set[int]:
+        out = subprocess.run(["pgrep", "-g", str(proc.pid), "-f", "__node:=mpc_controller"],
+                             capture_output=True, text=True).stdout
+        return {int(p) for p in out.split()}
+
+    try:
+        spin_until(lambda: sum(s == "mpc" for _, s in got) >= 20, "the MPC in control")
+        (first,) = mpc_pids()
+        os.kill(first, signal.SIGKILL)
+        killed = time.monotonic()
+        spin_until(lambda: any(s == "fallback" and t > killed for t, s in got), "the fallback taking over")
+        taken = next(t for t, s in got if s == "fallback" and t > killed)
+        spin_until(lambda: bool(mpc_pids() - {first}), "mpc_controller respawned")
+        spin_until(lambda: any(s == "mpc" and t > taken for t, s in got), "the respawned MPC back in control")
+        back = next(t for t, s in got if s == "mpc" and t > taken)
+        # never without a governor: setpoints kept coming from the kill to the return
+        during = [t for t, _ in got if killed < t < back]
+        gaps = [b - a for a, b in zip([killed, *during], [*during, back], strict=True)]
+        assert max(gaps) < 2.0, (max(gaps), len(during))
+        print(f"fallback {taken - killed:.2f} s after the kill, MPC back after {back - killed:.2f} s, "
+              f"{len(during)} setpoints between, longest gap {max(gaps):.3f} s")
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGINT)
+        code = _wait(proc)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    text = log.read_text()
+    assert code == 0, text
+    assert "mpc_controller" in text and "respawn" in text.lower(), text[-3000:]
+
+
 def test_a_sync_launch_recording_holds_every_tick(tmp_path):
     bag = tmp_path / "bag"
     proc = _launch(tmp_path / "launch.log", tmp_path / "tmp", "clock:=sync", "duration:=5", "record:=true",
