@@ -14,6 +14,7 @@ node has inputs that cross the link. Stale spells come from each node's report
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import tempfile
@@ -36,13 +37,24 @@ def main() -> None:
     ap.add_argument("--by-hand", action="store_true",
                     help="--control none: each node on its own clock (learns the offsets), as started by hand")
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--mute-b", type=float, default=0.0, metavar="S",
+                    help="host B sends nothing for S s after the link is back (its first ACKNACKs are lost)")
+    ap.add_argument("--pin-neighbours", action="store_true",
+                    help="permanent neighbour entries on the link (no ARP when it comes back)")
+    ap.add_argument("--trace", action="store_true",
+                    help="each node's Cyclone discovery trace in RUN/trace/NODE.log (participant leases lost)")
+    ap.add_argument("--pcap", action="store_true",
+                    help="with --trace, also each node's packet capture (RUN/trace/NODE.pcap, for bench/rtps_pcap.py)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "44")))
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="vshp-partition-"))
     print(f"load: {os.getloadavg()[0]:.2f}; runs in {out}")
     worst_all = []
     for i in range(args.repeat):
-        r = run_once(out / f"run{i}", args.duration, args.cut_at, args.cut, args.domain, args.link, args.by_hand)
+        r = run_once(out / f"run{i}", args.duration, args.cut_at, args.cut, args.domain, args.link, args.by_hand,
+                     trace=out / f"run{i}" / "trace" if args.trace else None, mute_b_s=args.mute_b,
+                     pin_neighbours=args.pin_neighbours, packets=args.pcap)
+        (out / f"run{i}" / "result.json").write_text(json.dumps(r, indent=1))
         rec = r["inputs"]
         worst = max((v if v is not None else float("inf")) for v in rec.values()) if rec else 0.0
         worst_all.append(worst)
@@ -51,6 +63,10 @@ def main() -> None:
               "fresh again after the link "
               f"came back: worst {worst:.3f} s; never: {never or 'none'}; exits {set(r['exit'].values())}; "
               f"stale spells later (load): {r['later_spells'] or 'none'}")
+        if r["leases_lost"] is not None:
+            print(f"    participant leases lost during the run: {len(r['leases_lost'])}")
+            for line in r["leases_lost"][:6]:
+                print(f"      {line}")
         for k, v in sorted(rec.items()):
             print(f"    {k}: {'never' if v is None else f'{v:+.3f} s'}")
     ok = sum(w <= 1.0 for w in worst_all)

@@ -32,8 +32,44 @@ def _wait_operational(hosts, timeout_s: float = 5.0) -> None:
         time.sleep(0.005)
 
 
+def leases_lost(trace: Path, t0: float, t_end: float) -> list[str]:
+    """The Cyclone trace lines (NODE: line) where a node gave a peer participant up for lost
+    (its lease expired) between `t0` and `t_end` (wall clock)."""
+    lost = []
+    for log in sorted(trace.glob("*.log")):
+        for line in log.read_text(errors="replace").splitlines():
+            if "lease expired" in line and t0 <= float(line.split()[0]) <= t_end:
+                lost.append(f"{log.stem}: {line[:160]}")
+    return lost
+
+
+def _mute(hosts, host: str, on: bool) -> None:
+    """`host`'s end of the link drops everything it would send (a FIFO of length 0), or sends again."""
+    cmd = ["replace", "root", "pfifo", "limit", "0"] if on else ["del", "root"]
+    subprocess.run(["tc", "-n", hosts.ns[host], "qdisc", cmd[0], "dev", hosts.dev[host], *cmd[1:]], check=True,
+                   capture_output=True, text=True)
+
+
+def _pin_neighbours(hosts) -> None:
+    """Each end's neighbour entry for the other, permanent (no ARP): an experiment's knob, to
+    tell what ARP after the link comes back costs from what the DDS protocol does."""
+    for h in "AB":
+        o = hosts.other(h)
+        mac = subprocess.run(["ip", "-n", hosts.ns[o], "-o", "link", "show", "dev", hosts.dev[o]], capture_output=True,
+                             text=True, check=True).stdout.split("link/ether ")[1].split()[0]
+        subprocess.run(["ip", "-n", hosts.ns[h], "neigh", "replace", hosts.addr[o], "lladdr", mac, "dev", hosts.dev[h],
+                        "nud", "permanent"], check=True, capture_output=True, text=True)
+
+
 def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: int, link: str = "veth",
-             by_hand: bool = False) -> dict:
+             by_hand: bool = False, trace: Path | None = None, mute_b_s: float = 0.0,
+             pin_neighbours: bool = False, packets: bool = True) -> dict:
+    """One run; `trace`: a directory for each node's Cyclone trace (discovery) and packet
+    capture (NODE.log, NODE.pcap unless not `packets`), to see what the wire did after the link came back;
+    `mute_b_s`: host B sends nothing for this long after the link is back (its egress drops
+    every packet: what a late carrier or ARP on one side does), so the first requests for
+    what was lost (ACKNACKs) and B's own data after the cut are lost; `pin_neighbours`: no ARP
+    on the link (permanent neighbour entries, set again when the link is back)."""
     from netns_support import TwoHosts
 
     from vshp_ros.config import resolve
@@ -44,11 +80,20 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
     out.mkdir(parents=True, exist_ok=True)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
-    with TwoHosts(link) as hosts:
+    with TwoHosts(link, name="part") as hosts:
         try:
+            if pin_neighbours:
+                _pin_neighbours(hosts)
             for name in names:
                 host = "A" if name in HOST_A else "B"
-                env = {**os.environ, "PYTHONPATH": str(REPO), "CYCLONEDDS_URI": hosts.cyclone_xml(host),
+                xml = hosts.cyclone_xml(host)
+                if trace is not None:
+                    trace.mkdir(parents=True, exist_ok=True)
+                    pcap = f"<PacketCaptureFile>{trace}/{name}.pcap</PacketCaptureFile>" if packets else ""
+                    tracing = (f"<Tracing><Category>discovery</Category><OutputFile>{trace}/{name}.log</OutputFile>"
+                               f"{pcap}</Tracing>")
+                    xml = xml.replace("</Domain>", f"{tracing}</Domain>")
+                env = {**os.environ, "PYTHONPATH": str(REPO), "CYCLONEDDS_URI": xml,
                        "ROS_DOMAIN_ID": str(domain), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
                 logs[name] = open(out / f"{name}.log", "wb")  # noqa: SIM115
                 procs[name] = hosts.popen(host, [
@@ -73,11 +118,18 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
             time.sleep(max(0.0, t0 + cut_at - time.time()))
             hosts.partition()
             t_down = time.time() - t0
+            if mute_b_s > 0:
+                _mute(hosts, "B", True)
             time.sleep(cut_s)
             hosts.partition(down=False)
+            if pin_neighbours:  # taking a link down flushes even permanent entries on that end
+                _pin_neighbours(hosts)
             t_up_asked = time.time() - t0
             _wait_operational(hosts)
             t_up = time.time() - t0
+            if mute_b_s > 0:
+                time.sleep(mute_b_s)
+                _mute(hosts, "B", False)
             for p in procs.values():
                 p.wait(duration + 120)
         finally:
@@ -89,7 +141,8 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
                 f.close()
     # per input: how long after the link came back the stale spell of the partition ended
     # (None: never); later spells (a loaded machine's hiccups) are counted apart
-    result = {"t_down": t_down, "t_up": t_up, "t_up_asked": t_up_asked, "inputs": {}, "later_spells": {},
+    result = {"t0": t0, "leases_lost": leases_lost(trace, t0, t0 + duration) if trace is not None else None,
+              "t_down": t_down, "t_up": t_up, "t_up_asked": t_up_asked, "inputs": {}, "later_spells": {},
               "exit": {n: p.returncode for n, p in procs.items()}}
     for name in names:
         rep = json.loads((out / f"{name}.json").read_text())
