@@ -11,6 +11,9 @@
       <ParticipantIndex>auto</ParticipantIndex>
       <MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>
       <Peers><Peer address="localhost"/></Peers>
+      <!-- participant announcements once a second, well inside the 10 s lease (see
+           cyclonedds-host.xml.template; README "When a part fails") -->
+      <SPDPInterval>1 s</SPDPInterval>
     </Discovery>
   </Domain>
 </CycloneDDS>

@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+from vshp_ros.transport.dds.netcfg import SPDP_INTERVAL_XML
+
 HERE = Path(__file__).resolve().parent
 SUBNET = "10.231"  # inside the test's own namespaces only
 
@@ -49,13 +51,13 @@ class TwoHosts:
     """Hosts "A" and "B". Use as a context manager; everything is removed on exit."""
 
     def __init__(self, link: str = "veth", *, delay_ms: float = 0.0, jitter_ms: float = 0.0, loss: float = 0.0,
-                 duplicate: float = 0.0, seed: int = 1) -> None:
+                 duplicate: float = 0.0, seed: int = 1, name: str = "vshp") -> None:
         if link not in ("veth", "relay"):
             raise ValueError(f"link {link!r}: veth or relay")
         tag = f"{os.getpid() % 10000}{int(time.monotonic() * 1000) % 1000}"
         self.link = link
-        self.ns = {"A": f"vshpA{tag}", "B": f"vshpB{tag}"}
-        self.dev = {"A": f"va{tag}", "B": f"vb{tag}"}  # at most 15 characters
+        self.ns = {"A": f"{name}A{tag}", "B": f"{name}B{tag}"}  # `name`: whose namespaces they are
+        self.dev = {"A": f"{name[:4]}a{tag}", "B": f"{name[:4]}b{tag}"}  # at most 15 characters
         octet = 1 + os.getpid() % 250
         self.addr = {"A": f"{SUBNET}.{octet}.1", "B": f"{SUBNET}.{octet}.2"}
         self.impairment = {"delay_ms": delay_ms, "jitter_ms": jitter_ms, "loss": loss, "duplicate": duplicate,
@@ -123,10 +125,11 @@ class TwoHosts:
 
     def cyclone_xml(self, host: str) -> str:
         """Cyclone DDS configuration of `host`: its end of the link, unicast discovery with the
-        other host (and itself, for its own processes) as peers."""
+        other host (and itself, for its own processes) as peers, and the project's discovery
+        timing (netcfg.SPDP_INTERVAL_XML, as `--interface/--peer` build it)."""
         return (f'<CycloneDDS xmlns="https://cdds.io/config"><Domain id="any"><General><Interfaces>'
                 f'<NetworkInterface name="{self.dev[host]}"/></Interfaces><AllowMulticast>false</AllowMulticast>'
                 f'</General><Discovery><ParticipantIndex>auto</ParticipantIndex>'
                 f'<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex><Peers>'
                 f'<Peer address="{self.addr[host]}"/><Peer address="{self.addr[self.other(host)]}"/>'
-                f'</Peers></Discovery></Domain></CycloneDDS>')
+                f'</Peers>{SPDP_INTERVAL_XML}</Discovery></Domain></CycloneDDS>')

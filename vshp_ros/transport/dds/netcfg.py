@@ -26,6 +26,18 @@ from ...errors import InputError
 #: SIOCGIFADDR: an interface's IPv4 address (Linux)
 _SIOCGIFADDR = 0x8915
 
+#: Participant announcements (SPDP) once a second, well inside the 10 s participant lease
+#: (Discovery/LeaseDuration). Cyclone's default sends them every 8 s (lease - 2 s), and a
+#: participant that sends a peer no data (the PLL, the Kalman filter and the MPC to the plant:
+#: they only read its measurements) renews its lease there by little else; a 5 s partition that
+#: swallows one announcement let the lease expire, the peer dropped the reader's endpoints, and
+#: the reader stayed deaf until its next announcement, up to 8 s, or for the rest of the run
+#: (issue 14 items 3 and 6, measured with bench/partition.py --trace). Once a second, a link
+#: cut shorter than the lease (9 s) expires nothing, and after a longer one every participant
+#: is found again within a second of the link coming back. Cost: one ~300-byte packet a second
+#: per pair of participants. config/cyclonedds-*.xml carry the same element.
+SPDP_INTERVAL_XML = "<SPDPInterval>1 s</SPDPInterval>"
+
 
 def add_network_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--interface", metavar="NAME",
@@ -72,7 +84,7 @@ def cyclone_xml(interface: str | None, peers: list[str]) -> str:
     peer_xml = "".join(f"<Peer address={quoteattr(p)}/>" for p in peers)
     return (f'<CycloneDDS xmlns="https://cdds.io/config"><Domain id="any"><General>{general}</General>'
             f"<Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>64"
-            f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers></Discovery></Domain></CycloneDDS>")
+            f"</MaxAutoParticipantIndex><Peers>{peer_xml}</Peers>{SPDP_INTERVAL_XML}</Discovery></Domain></CycloneDDS>")
 
 
 def apply_network_flags(args: argparse.Namespace, env: dict[str, str] | None = None) -> bool:
