@@ -5,6 +5,11 @@ start time for all, the link cut for --cut seconds; prints per run and input how
 link came back each node's inputs were fresh again (target: every one within 1 s).
 
     sudo python bench/partition.py --repeat 10          # needs root (ip netns)
+    sudo python bench/partition.py --repeat 3 --trace --pcap --mute-b 3 --pin-neighbours
+
+--trace counts the participant leases lost (each node's Cyclone discovery trace), --pcap keeps
+each node's packets for bench/rtps_pcap.py; --mute-b and --pin-neighbours are the experiments
+that told a lost lease (README "When a part fails") from ARP and from a lost ACKNACK.
 
 Host A: plant_simulator and vsg_controller; host B: the estimators and controllers, so every
 node has inputs that cross the link. Stale spells come from each node's report
