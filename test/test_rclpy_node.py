@@ -184,9 +184,6 @@ def _table(path):
     return rows
 
 
-# rerun: a known start-up race (issue 16/18 note): a message that arrives before the ROS graph names
-# its writer is rejected as foreign (rclpy_adapter/trust.py), and the sync barrier then waits it out
-@pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_vshp_run_on_rclpy_with_the_sync_clock_equals_the_inproc_run(tmp_path):
     common = dict(scenario="load-step-1pct", duration_s=2.0, plots=False)
     run(RunRequest(out=tmp_path / "inproc", backend="inproc", **common))

@@ -317,15 +317,21 @@ class VshpNode(DeclaringNode):
 
     def _receiver(self, topic: str):
         def callback(data: bytes) -> None:
-            # trust (the run its writers announce, from the graph: trust.py), decoding, stamp
-            # admission and the ordered queue: the binding core's (a foreign, undecodable,
-            # future or stale message is rejected there, by Node.reject)
+            # trust (the run its writers announce, from the graph: trust.py; held while the
+            # graph does not name them yet), then the binding core's rules (_offer)
             if self.phase not in ("running", "ending"):
                 return  # not active (or not yet stepping): dropped, as a stopped node's input
-            self.stepper.offer(topic, data, self.trust.writer_of(topic, self._vshp_subs[topic]))
-            if self.sync:
-                self._advance()
+            self.trust.receive(topic, self._vshp_subs[topic], data, self._offer)
         return callback
+
+    def _offer(self, topic: str, data: bytes, writer: tuple[str | None, str]) -> None:
+        """Decoding, stamp admission and the ordered queue: the binding core's (a foreign,
+        undecodable, future or stale message is rejected there, by Node.reject)."""
+        if self.phase not in ("running", "ending"):
+            return  # deactivated while its message was held
+        self.stepper.offer(topic, data, writer)
+        if self.sync:
+            self._advance()
 
     def publish(self, outputs: dict[str, Any]) -> None:
         # sporadic (latched) messages first, so they are in place when the regular ones arrive
@@ -337,6 +343,7 @@ class VshpNode(DeclaringNode):
 
     # -- the watch timer: discovery, timeouts, end of run ------------------------------------
     def _on_watch(self) -> None:
+        self.trust.release()  # messages held until the graph names their writers
         now = time.monotonic()
         if self.phase == "discovery":
             self._clock_pub_zero()

@@ -81,20 +81,24 @@ class BagRecorderNode(RosNode):
         self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
 
     def _on_watch(self) -> None:
+        self.trust.release()  # messages held until the graph names their writers
         if (self.complete or self.idle) and not self.finished.done():
             self.finished.set_result(self.complete)
 
     def _writer(self, topic: str, ns: str):
         wire = topic_name(topic, ns)
 
-        def callback(data: bytes) -> None:
-            if not trusted_run(self.trust.writer_of(topic, self._subs[topic])[0], self.schedule.run_id):
+        def record(_: str, data: bytes, writer: tuple[str | None, str]) -> None:
+            if not trusted_run(writer[0], self.schedule.run_id):
                 self.rejected_foreign[topic] = self.rejected_foreign.get(topic, 0) + 1
                 return
             stamp = stamp_from_cdr(data)
             self.bag.write(wire, stamp, data)
             self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
             self.last_arrival = time.monotonic()
+
+        def callback(data: bytes) -> None:  # held while the graph does not name its writers (trust.py)
+            self.trust.receive(topic, self._subs[topic], data, record)
         return callback
 
     @property
