@@ -26,6 +26,7 @@ class Graph:
     def __init__(self):
         self.publishers: list[tuple[str, str]] = []
         self.enclaves: dict[tuple[str, str], str] = {}
+        self.more_nodes: list[tuple[str, str, str]] = []  # (name, namespace, enclave), beside those
 
     def get_publishers_info_by_topic(self, wire):
         assert wire == WIRE
@@ -35,7 +36,7 @@ class Graph:
         return NS
 
     def get_node_names_and_namespaces_with_enclaves(self):
-        return [(n, ns, enc) for (n, ns), enc in self.enclaves.items()]
+        return [(n, ns, enc) for (n, ns), enc in self.enclaves.items()] + self.more_nodes
 
 
 class Subscription:
@@ -110,6 +111,22 @@ def test_a_held_message_of_a_writer_named_foreign_is_foreign():
     assert [(d, w) for _, d, w in got] == [
         (b"m0", ("0ther0run000", "/vshp/pll_estimator (enclave /vshp_run/r0ther0run000)")),
         (b"m1", ("0ther0run000", "/vshp/pll_estimator (enclave /vshp_run/r0ther0run000)"))]
+
+
+def test_a_namesake_node_in_another_enclave_is_foreign_only_once_it_publishes():
+    """A node of the producer's name left in another process (e.g. one whose constructor
+    failed, in a process that has not ended) is no reason to reject the run's producer."""
+    _gt, graph, sub, _clock, got, receive = _trust()
+    graph.more_nodes = [("pll_estimator", NS, "/")]  # announced before the run's, no publisher
+    graph.enclaves[("pll_estimator", NS)] = run_enclave(RUN_ID)
+    graph.publishers = [("pll_estimator", NS)]
+    sub.count = 1
+    receive(b"m0")
+    assert got == [(topics.FREQUENCY, b"m0", (RUN_ID, "run"))]
+    graph.publishers.append(("pll_estimator", NS))  # now the namesake publishes too
+    sub.count = 2
+    receive(b"m1")
+    assert got[-1] == (topics.FREQUENCY, b"m1", (None, "/vshp/pll_estimator (enclave /, beside the run's)"))
 
 
 def test_a_writer_the_graph_never_names_is_foreign_after_the_hold():

@@ -136,15 +136,21 @@ class DeclaringNode(LifecycleNode):
 
     def __init__(self, name: str):
         super().__init__(name, namespace=NS)  # `__ns` (or a launch namespace) moves it
-        overrides = dict(self._parameter_overrides)
-        spec_path = overrides.get("runtime.spec")
-        self.run_spec = RunSpec.read(spec_path.value, "runtime.spec") if spec_path and spec_path.value else None
-        base = self.run_spec.config() if self.run_spec is not None else Config.load(config_dir_of(self))
-        self.base_config = base
-        self.declarations = declare_parameters(self, name, base)
-        # the set-time rules hold in every lifecycle state (before configure: validated against
-        # the config as given, applied by configure)
-        self.live_parameters = watch_parameters(self, name, self.declarations, base, None)
+        try:
+            overrides = dict(self._parameter_overrides)
+            spec_path = overrides.get("runtime.spec")
+            self.run_spec = RunSpec.read(spec_path.value, "runtime.spec") if spec_path and spec_path.value else None
+            base = self.run_spec.config() if self.run_spec is not None else Config.load(config_dir_of(self))
+            self.base_config = base
+            self.declarations = declare_parameters(self, name, base)
+            # the set-time rules hold in every lifecycle state (before configure: validated
+            # against the config as given, applied by configure)
+            self.live_parameters = watch_parameters(self, name, self.declarations, base, None)
+        except BaseException:
+            # a half-built node would stay in the graph (its participant lives as long as the
+            # node), a namesake of the run's node for every later run of this process
+            self.destroy_node()
+            raise
         separate_loop_group(self)  # the parameter services answer while the loop runs
 
 

@@ -169,9 +169,14 @@ class GraphTrust:
         if not producers:  # a topic every node of the run publishes (/diagnostics), none of the schedule's
             producers = {s.name for s in self.schedule.nodes}
         namespace = self.namespace or self.ros.get_namespace()
-        enclaves = {(ns, name): enc for name, ns, enc in self.ros.get_node_names_and_namespaces_with_enclaves()} \
-            if self.enclave is not None else {}
+        # (namespace, name) -> the enclaves of every node so named: a name may be taken twice
+        # (a node of another process, or one left over in a process that has not ended)
+        enclaves: dict[tuple[str, str], list[str]] = {}
+        if self.enclave is not None:
+            for name, ns, enc in self.ros.get_node_names_and_namespaces_with_enclaves():
+                enclaves.setdefault((ns, name), []).append(enc)
         unnamed = len(infos) < count  # matched by DDS, not (yet) in the graph
+        ours: dict[tuple[str, str], int] = {}  # publishers per node name of the run's enclave
         for info in infos:
             if info.node_name == UNKNOWN_NODE or info.node_namespace == UNKNOWN_NAMESPACE:
                 unnamed = True  # its participant has announced no node (yet)
@@ -180,9 +185,15 @@ class GraphTrust:
             if info.node_name not in producers or info.node_namespace != namespace:
                 return None, f"{who} (no producer of {topic} in this run)"
             if self.enclave is not None:
-                enclave = enclaves.get((info.node_namespace, info.node_name))
-                if enclave is None:
+                key = (info.node_namespace, info.node_name)
+                found = enclaves.get(key, [])
+                if not found:
                     unnamed = True  # the node's enclave not (yet) known
-                elif enclave != self.enclave:
-                    return run_of_enclave(enclave), f"{who} (enclave {enclave})"
+                elif self.enclave not in found:
+                    return run_of_enclave(found[0]), f"{who} (enclave {found[0]})"
+                else:
+                    ours[key] = ours.get(key, 0) + 1
+                    if ours[key] > found.count(self.enclave):  # one publisher per node: a namesake publishes
+                        other = next((e for e in found if e != self.enclave), None)
+                        return run_of_enclave(other), f"{who} (enclave {other}, beside the run's)"
         return None if unnamed else (self.run_id, "run")
