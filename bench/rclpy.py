@@ -6,8 +6,9 @@ it prints, for the same scenario and duration,
   start-up), target for rclpy >= 3x;
 - missed deadlines of the realtime clock at real-time factor 1 (target 0);
 - each run's largest difference to the in-process lockstep run, and each node's CPU time;
-- with --per-message: the CPU time rclpy's SingleThreadedExecutor spends per delivered message
-  (a raw subscription fed at 1 kHz from another process), the profile behind the figures;
+- with --per-message: the CPU time per delivered message (a raw subscription of a lifecycle
+  node fed at 1 kHz from another process) of rclpy's single- and two-thread executors and of
+  the nodes' wait-set loop (rclpy_adapter/loop.py), the profile behind the figures;
 - with --secure: the rclpy runs without and with SROS2 (`vshp run --secure`, Enforce) side by
   side, and the publish->receive latency of a 100 Hz topic between two processes, without and
   with security (the cost of DDS Security: authentication, encryption, access control).
@@ -16,6 +17,7 @@ it prints, for the same scenario and duration,
     python bench/rclpy.py                    # 20 s simulated per run, four runs
     python bench/rclpy.py --duration 60 --only sync
     python bench/rclpy.py --secure           # rclpy with and without SROS2, and the latency
+    python bench/rclpy.py --only per-message # CPU per message: rclpy's executors, the nodes' loop
 
 Each run is a `vshp run` child process, so this process loads neither rclpy nor cyclonedds
 (they must never share a process). Cyclone is kept on loopback unless CYCLONEDDS_URI is set;
@@ -38,6 +40,10 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+from vshp_ros.exitcodes import EXIT_DEGRADED  # noqa: E402  (neither rclpy nor cyclonedds)
+from vshp_ros.results import Timeseries  # noqa: E402
+from vshp_ros.tracking import compare  # noqa: E402
 
 
 def _table(path: Path) -> dict[str, np.ndarray]:
@@ -59,18 +65,21 @@ def _run(scenario: str, duration: float, out: Path, backend: str, clock: str = "
     if keystore is not None:
         cmd += ["--secure", "--keystore", str(keystore)]
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, cwd=REPO)
+    done = subprocess.run(cmd, cwd=REPO)
+    if done.returncode not in (0, EXIT_DEGRADED):  # a degraded run (stale inputs, ...) is a figure too
+        raise subprocess.CalledProcessError(done.returncode, cmd)
     return json.loads((out / "metrics.json").read_text()), time.perf_counter() - t0
 
 
 PER_MESSAGE = """
 import sys, time, rclpy
-from rclpy.executors import SingleThreadedExecutor
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 rclpy.init()
-node = rclpy.create_node("vshp_bench_" + sys.argv[1])
 if sys.argv[1] == "pub":
+    node = rclpy.create_node("vshp_bench_pub")
     pub = node.create_publisher(Header, "/vshp_bench", QoSProfile(depth=10))
     time.sleep(3.0)
     end = time.monotonic() + 8.0
@@ -78,24 +87,41 @@ if sys.argv[1] == "pub":
         pub.publish(Header())
         time.sleep(0.001)
 else:
+    # the entities of a node of the run: a lifecycle node (its services, the parameter services)
+    node = LifecycleNode("vshp_bench_sub")
     got = [0]
     node.create_subscription(Header, "/vshp_bench", lambda _: got.__setitem__(0, got[0] + 1), QoSProfile(depth=100),
                              raw=True)
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
+    if sys.argv[1] == "loop":
+        from vshp_ros.transport.rclpy_adapter.loop import WaitLoop
+        executor = WaitLoop(node, side=(node.default_callback_group,))
+    else:
+        executor = SingleThreadedExecutor() if sys.argv[1] == "single" else MultiThreadedExecutor(num_threads=2)
+        executor.add_node(node)
     cpu0, end = time.process_time(), time.monotonic() + 13.0
     while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_once(timeout_sec=0.05)
     cpu = time.process_time() - cpu0
     print(f"{got[0]} messages, {cpu:.2f} s CPU: {1e6 * cpu / max(1, got[0]):.0f} us per message")
+    if sys.argv[1] == "loop":
+        executor.shutdown()
 """
+
+#: the loops --per-message compares: rclpy's executors (the nodes spun a two-thread one before
+#: issue 16 item 8) and the nodes' wait-set loop (rclpy_adapter/loop.py)
+LOOPS = {"single": "rclpy SingleThreadedExecutor", "multi": "rclpy MultiThreadedExecutor(2)",
+         "loop": "vshp WaitLoop (the nodes')"}
 
 
 def per_message() -> None:
-    sub = subprocess.Popen([sys.executable, "-c", PER_MESSAGE, "sub"], stdout=subprocess.PIPE, text=True)
-    subprocess.run([sys.executable, "-c", PER_MESSAGE, "pub"], check=True)
-    out, _ = sub.communicate(timeout=60)
-    print(f"\n== rclpy executor, per delivered message (raw std_msgs/Header at 1 kHz): {out.strip()}")
+    print("\n== per delivered message (raw std_msgs/Header at 1 kHz to a lifecycle node, 8 s), CPU of the "
+          "receiving process")
+    for kind, label in LOOPS.items():
+        sub = subprocess.Popen([sys.executable, "-c", PER_MESSAGE, kind], stdout=subprocess.PIPE, text=True,
+                               cwd=REPO)
+        subprocess.run([sys.executable, "-c", PER_MESSAGE, "pub"], check=True)
+        out, _ = sub.communicate(timeout=60)
+        print(f"{label:32s} {out.strip()}  (load {os.getloadavg()[0]:.1f})")
 
 
 LATENCY = """
@@ -155,7 +181,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="load-step-1pct")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds of each run (default 20)")
-    ap.add_argument("--only", choices=("sync", "realtime"))
+    ap.add_argument("--only", choices=("sync", "realtime", "per-message"),
+                    help="one clock's runs, or only the --per-message figures")
     ap.add_argument("--backends", default="rclpy,dds", help="comma-separated (default rclpy,dds)")
     ap.add_argument("--out", help="keep the runs here (default: a temporary folder)")
     ap.add_argument("--per-message", action="store_true", help="also measure rclpy's CPU time per message")
@@ -167,6 +194,9 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="vshp-bench-rclpy-"))
     print(f"rclpy bench: {args.scenario}, {args.duration:g} s simulated per run, {os.cpu_count()} cores, "
           f"load average {os.getloadavg()[0]:.2f}, ROS_DOMAIN_ID {os.environ['ROS_DOMAIN_ID']}, runs in {out}")
+    if args.only == "per-message":
+        per_message()
+        return 0
     _run(args.scenario, args.duration, out / "inproc", "inproc")
     ref = _table(out / "inproc" / "timeseries.csv")
     clocks = [c for c in ("sync", "realtime") if args.only in (None, c)]
@@ -192,6 +222,11 @@ def main() -> int:
                   f"{sum(t['sync_timeouts'].values()):8d} {diff:9.2g}  {cpu_text}")
             if clock == "realtime":
                 print(f"{'':22s} missed per node: {t['missed_deadlines']}")
+                tracking = compare(Timeseries.read_csv(out / "inproc" / "timeseries.csv"),
+                                   Timeseries.read_csv(folder / "timeseries.csv"))
+                print(f"{'':22s} tracks lockstep (vshp_ros/tracking.py): "
+                      f"{'yes' if not tracking.failures() else 'no: ' + '; '.join(tracking.failures())}"
+                      f"{'  (degraded)' if (metrics.get('degraded') or {}).get('degraded') else ''}")
     if args.per_message:
         per_message()
     if args.secure:

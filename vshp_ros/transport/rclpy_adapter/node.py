@@ -12,12 +12,13 @@ where ROS 2 is sourced (rclpy_entry checks first), never next to cyclonedds.
   `-p` overrides winning; they are turned back into the Config by
   params.config_from_parameters; `runtime.*` parameters drive the adapter. A later `ros2 param
   set` is refused with a reason or, for the node's live parameters, validated and applied from
-  its next step. The parameter services have a callback group of their own and `main` spins a
-  two-thread executor, so they answer while a step runs.
-- Executor-driven, as the ros2/examples nodes: subscription callbacks step the node as soon as
+  its next step. The parameter services have a callback group of their own, answered in a
+  thread of their own (loop.SideLoop), so they answer while a step runs.
+- Callback-driven, as the ros2/examples nodes: subscription callbacks step the node as soon as
   what it is owed has arrived, steady-clock timers watch discovery, timeouts and (realtime)
-  the plant's wall clock; `main` spins a two-thread executor (the loop's callback group, and
-  the parameter services') until the node has finished.
+  the plant's wall clock; `main` spins them in a wait-set loop (loop.WaitLoop, in place of
+  rclpy's executor: a sixth of its CPU per message, bench/rclpy.py --per-message) until the
+  node has finished.
 - Messages travel as CDR bytes (raw subscriptions, `publish(bytes)`): the rosbags dataclasses
   of messages.py and the rosidl classes share the wire format, so nothing is copied by hand.
 - Clock: the plant publishes /clock and is the time master. `sync`: every node steps its due
@@ -45,7 +46,7 @@ from typing import Any
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-from rclpy.executors import Executor, ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node as RosNode
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -67,6 +68,7 @@ from ..realtime import apply_rt_priority
 from ..schedule import stamp_ns_at, tick_at_ns
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
+from .loop import WaitLoop
 from .params import RuntimeSettings, config_from_parameters, scenario_with
 from .ros_parameters import (
     config_dir_of,
@@ -151,6 +153,7 @@ class DeclaringNode(LifecycleNode):
             # node), a namesake of the run's node for every later run of this process
             self.destroy_node()
             raise
+        self.service_group = self.default_callback_group  # the parameter services'
         separate_loop_group(self)  # the parameter services answer while the loop runs
 
 
@@ -538,10 +541,11 @@ class RosLogHandler(logging.Handler):
             self.logger.debug(text)
 
 
-def spin(executor: Executor, finished: Future, stop: StopSignal) -> None:
-    """Spin until `finished` or a stop signal (checked at least every WATCH_PERIOD_S)."""
+def spin(loop: Any, finished: Future, stop: StopSignal) -> None:
+    """Spin `loop` (a WaitLoop, or an rclpy executor) until `finished` or a stop signal
+    (checked at least every WATCH_PERIOD_S)."""
     while not finished.done() and stop.caught is None:
-        executor.spin_once(timeout_sec=WATCH_PERIOD_S)
+        loop.spin_once(timeout_sec=WATCH_PERIOD_S)
 
 
 def autostart(node: VshpNode) -> None:
@@ -556,7 +560,7 @@ def main(name: str, argv: list[str] | None = None) -> int:
     stop = stop_signal()
     logging.basicConfig(level=logging.WARNING, format=f"[%(levelname)s] {name}: %(message)s")
     rclpy.init(args=sys.argv if argv is None else argv, signal_handler_options=SignalHandlerOptions.NO)
-    node = None
+    node = loop = None
     package_log = logging.getLogger("vshp_ros")
     try:
         node = VshpNode(name)
@@ -566,11 +570,12 @@ def main(name: str, argv: list[str] | None = None) -> int:
         apply_rt_priority(node.get_parameter("runtime.rt_priority").value or spec_priority, "runtime.rt_priority")
         package_log.addHandler(RosLogHandler(node))
         package_log.propagate = False  # printed once, by the ROS 2 logger
-        executor = MultiThreadedExecutor(num_threads=2)  # the loop's group, and the parameter services
-        executor.add_node(node)
+        # the wait-set loop (loop.py): the loop's callbacks in this thread, the parameter
+        # services in another
+        loop = WaitLoop(node, side=(node.service_group,))
         if node.get_parameter("runtime.autostart").value:
             autostart(node)
-        spin(executor, node.finished, stop)
+        spin(loop, node.finished, stop)
         node.interrupted = stop.caught is not None
         if node.error:
             print(f"{name}: failed: {node.error}", file=sys.stderr)
@@ -584,6 +589,8 @@ def main(name: str, argv: list[str] | None = None) -> int:
             node.interrupted = True
         return 0
     finally:
+        if loop is not None:
+            loop.shutdown()
         if node is not None:
             node.write_diagnostics()
             node.destroy_node()

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node as RosNode
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
@@ -30,6 +30,7 @@ from ..diagnostics import ENDPOINT as DIAGNOSTICS
 from ..schedule import tick_at_ns, trusted_run
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
+from .loop import WaitLoop
 from .node import WATCH_PERIOD_S, parameters_of, qos_profile, spin, steady_clock
 from .params import config_from_parameters
 from .stop import stop_signal
@@ -116,9 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     try:
         node = BagRecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin(executor, node.finished, stop)
+        spin(WaitLoop(node), node.finished, stop)  # loop.py: every callback in this thread
         if node.rejected_foreign:
             print(f"{NAME}: rejected messages of writers outside the run: {node.rejected_foreign}", file=sys.stderr)
         if not node.complete:

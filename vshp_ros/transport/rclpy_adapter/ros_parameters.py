@@ -5,7 +5,7 @@ where ROS 2 is sourced. node.py calls `declare_parameters` once the rclpy node e
 
 The parameter services stay in the node's first callback group: `separate_loop_group` gives
 every entity created afterwards (the node's subscriptions and timers) a group of its own, so
-a MultiThreadedExecutor answers `ros2 param get/set` while a step runs.
+the node's loop (loop.py) answers `ros2 param get/set` in a thread of their own while a step runs.
 """
 
 from __future__ import annotations
