@@ -63,7 +63,6 @@
 
 /**/plant_simulator:
   ros__parameters:
-    period_s: 0.01            # base tick T_b
     substeps: 2               # RK4 substeps per tick (converter lag solved exactly)
     noise:                    # seeded Gaussian sensor noise, standard deviations
       enabled: false

@@ -21,7 +21,7 @@ import yaml
 from msg_samples import sample
 
 from vshp_ros import messages as m
-from vshp_ros.config import SHARED, Config, resolve
+from vshp_ros.config import SHARED, Config, flatten, resolve
 from vshp_ros.nodes import registry
 from vshp_ros.nodes.registry import ALL_NODES, create_node
 from vshp_ros.paths import config_dir
@@ -55,10 +55,10 @@ def test_flatten_and_unflatten_round_trip_every_config_file():
     for path in CONFIG_FILES:
         for section, body in yaml.safe_load(path.read_text()).items():
             tree = body["ros__parameters"]
-            flat = params.flatten(tree)
+            flat = flatten(tree, empty_groups=False)
             assert all("." not in k or k.split(".")[0] in tree for k in flat)
             assert params.unflatten(flat) == tree, (path.name, section)
-    flat = params.flatten(Config.load().sections[SHARED])
+    flat = flatten(Config.load().sections[SHARED], empty_groups=False)
     assert flat["plant.waterway.c_s_s"] == 25.0
     assert flat["grid.units.G2.h_s"] == 6.5
     assert flat["plant.optimal_speed.knots_p_g"] == [0.73, 0.85]
@@ -68,7 +68,7 @@ def test_every_config_value_can_be_a_ros2_parameter():
     problems = {}
     for path in CONFIG_FILES:
         for section, body in yaml.safe_load(path.read_text()).items():
-            for name, value in params.flatten(body["ros__parameters"]).items():
+            for name, value in flatten(body["ros__parameters"], empty_groups=False).items():
                 problem = params.ros_parameter_problem(value)
                 if problem:
                     problems[f"{path.name}:{section}.{name}"] = problem
@@ -118,7 +118,7 @@ def test_unknown_or_mistyped_parameters_fail_with_their_name():
         params.config_from_parameters("vsg_controller", {**flat, "priod_s": 0.01})
     with pytest.raises(SettingsError, match=r"runtime\.clock"):
         params.config_from_parameters("vsg_controller", {**flat, "runtime.clock": "fast"})
-    with pytest.raises(SettingsError, match=r"runtime\.rtf.*expected a float"):
+    with pytest.raises(SettingsError, match=r"runtime\.rtf.*expected a number"):
         params.config_from_parameters("vsg_controller", {**flat, "runtime.rtf": "quick"})
     with pytest.raises(SettingsError, match=r"runtime\.bogus"):
         params.config_from_parameters("vsg_controller", {**flat, "runtime.bogus": 1})

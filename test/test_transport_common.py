@@ -69,7 +69,7 @@ def test_the_node_side_defaults_are_one_value_for_both_transports():
     runtime = RuntimeSettings()
     assert args.discovery_timeout == runtime.discovery_timeout_s == timeouts.DISCOVERY_TIMEOUT_S
     transport = yaml.safe_load((REPO / "config" / "transport.yaml").read_text())
-    sync_s = transport["dds_transport"]["ros__parameters"]["sync_timeout_s"]
+    sync_s = transport["run"]["ros__parameters"]["dds_transport"]["sync_timeout_s"]
     assert runtime.timeout_s == sync_s == timeouts.SYNC_INPUT_TIMEOUT_S
     # a node gives up on discovery (and says so) before the launcher fails the run for it
     assert timeouts.DISCOVERY_TIMEOUT_S < timeouts.READY_TIMEOUT_S

@@ -24,13 +24,21 @@ from yaml.resolver import Resolver
 from .errors import InputError
 from .nodes.registry import entry
 from .paths import config_dir, scenarios_dir
-from .settings.base import SettingsError, build
+from .settings.base import SettingsError, build, build_field
 from .settings.plant import SharedSettings
+from .settings.run import BASE_TICK, RunSettings
+from .settings.run import SECTION as RUN
 from .settings.scenario import MAX_EVENTS, ScenarioSettings
+from .settings.transport import SECTION as TRANSPORT
 
 SHARED = "/**"
 #: the node whose period is the base tick
 TICK_NODE = "plant_simulator"
+#: the base tick's home, and its old name (the plant's period, which mirrors it)
+TICK_KEY = f"{RUN}.{BASE_TICK}"
+TICK_ALIAS = f"{TICK_NODE}.period_s"
+#: old section names, now groups of the run section: `dds_transport.x` is `run.dds_transport.x`
+SECTION_ALIASES = {TRANSPORT: RUN}
 #: a node's section in a parameter file: `/**/NAME` matches the node in any namespace (rcl's
 #: wildcard), so a file keeps reaching its node when `__ns` or a launch namespace moves it
 ANY_NAMESPACE = "/**/"
@@ -295,6 +303,10 @@ class Config:
     origins: dict[str, str] = field(default_factory=dict)
     #: where a key that no file sets would have come from (named for a missing parameter)
     source: str = "config/"
+    #: the base tick's key as an override named it (run.base_tick_s or its alias), for messages
+    tick_said: str = TICK_KEY
+    #: which of the two the loader filled from the other (a later file may still set it)
+    tick_mirrored: str = ""
 
     @classmethod
     def load(cls, folder: Path | None = None) -> Config:
@@ -324,18 +336,46 @@ class Config:
                 raise ConfigError(f"{path}: section '{node}' must hold exactly 'ros__parameters'")
             params = body["ros__parameters"] or {}
             node = section_key(str(node))
+            if node in SECTION_ALIASES:  # an old section: a group of the run section now
+                params, node = {node: params}, SECTION_ALIASES[node]
             section = self.sections.setdefault(node, {})
+            mirrored = self.tick_mirrored.split(".")
+            if mirrored[0] == node and mirrored[-1] in params:  # set now: compared in _settle_tick
+                del section[mirrored[-1]]
+                self.tick_mirrored = ""
             for key in params:
                 if key in section:
                     raise ConfigError(f"{path}: '{node}.{key}' is also set in another file")
             section.update(copy.deepcopy(params))
             flat = flatten(params, "" if node == SHARED else str(node))
             self.origins.update(dict.fromkeys(flat, origin or str(path)))
+        self._settle_tick(path)
+
+    def _settle_tick(self, path: Path) -> None:
+        """The base tick is run.base_tick_s; the plant's period_s mirrors it. A file that sets
+        only plant_simulator.period_s (its old place) sets the base tick; both, differing: an error."""
+        run, plant = self.sections.get(RUN, {}), self.sections.get(TICK_NODE)
+        tick, period = run.get(BASE_TICK), (plant or {}).get("period_s")
+        if tick is None and period is not None:
+            self.sections.setdefault(RUN, {})[BASE_TICK] = period
+            self.origins[TICK_KEY] = self.origins.get(TICK_ALIAS, str(path))
+            self.tick_mirrored = TICK_KEY
+        elif tick is not None and plant is not None and period is None:
+            plant["period_s"] = tick
+            self.origins[TICK_ALIAS] = self.origins.get(TICK_KEY, str(path))
+            self.tick_mirrored = TICK_ALIAS
+        elif tick is not None and period is not None and tick != period:
+            raise ConfigError(f"{path}: the base tick is set twice, {TICK_KEY} = {quote(tick)} (from "
+                              f"{self.origin(TICK_KEY)}) and its alias {TICK_ALIAS} = {quote(period)} (from "
+                              f"{self.origin(TICK_ALIAS)}); set {TICK_KEY} only")
 
     def locate(self, key: str) -> tuple[str, list[str]]:
         """(section, the key's parts inside it) of a dotted key such as `vsg.droop` (shared)
-        or `mpc_controller.solver.name` (the node's own): the one lookup of the package."""
+        or `mpc_controller.solver.name` (the node's own): the one lookup of the package. An old
+        section name is its group in the run section (`dds_transport.x`: `run.dds_transport.x`)."""
         parts = key.split(".")
+        if parts[0] in SECTION_ALIASES and parts[0] not in self.sections:
+            parts = [SECTION_ALIASES[parts[0]], *parts]
         if parts[0] in self.sections.get(SHARED, {}):
             return SHARED, parts
         if parts[0] in self.sections and len(parts) > 1:
@@ -356,7 +396,15 @@ class Config:
         if isinstance(node[parts[-1]], dict):
             raise SettingsError(key, "is a group; set one of its parameters", origin)
         node[parts[-1]] = value
-        self.origins[key] = origin
+        full = ".".join(parts if section == SHARED else [section, *parts])
+        self.origins[full] = origin
+        if full in (TICK_KEY, TICK_ALIAS):  # the base tick and its mirror, the plant's period
+            self.tick_said = key
+            for name in (TICK_KEY, TICK_ALIAS):
+                sec, *path = name.split(".")
+                if sec in self.sections:
+                    self.sections[sec][path[0]] = value
+                    self.origins[name] = origin
 
     def get(self, key: str) -> Any:
         """The value of one dotted key (SettingsError if there is none)."""
@@ -389,10 +437,37 @@ class Config:
             raise SettingsError(err.key, err.problem, self.origin(err.key)) from None
         return shared
 
+    def has_section(self, name: str) -> bool:
+        """Whether the section `name` (or the run section's group of that old name) is set."""
+        if name in SECTION_ALIASES and name not in self.sections:
+            return name in self.sections.get(SECTION_ALIASES[name], {})
+        return name in self.sections
+
+    def run(self) -> RunSettings:
+        """The run section: the base tick and the transport settings, validated."""
+        if RUN not in self.sections:
+            raise SettingsError(RUN, f"no ros__parameters section 'run' (base tick, transport) in {self.source}")
+        try:
+            return build(RunSettings, self.sections[RUN], RUN, self.origin)
+        except SettingsError as err:
+            raise self._tick_said(err) from None
+
+    def _tick_said(self, err: SettingsError) -> SettingsError:
+        """`err` about the base tick names it as the user wrote it (its alias, maybe)."""
+        if err.key in (TICK_KEY, TICK_ALIAS) and err.key != self.tick_said:
+            return SettingsError(self.tick_said, err.problem, self.origin(self.tick_said))
+        return err
+
     def node(self, name: str, cls: type) -> Any:
+        if name in SECTION_ALIASES and name not in self.sections:  # dds_transport: run.dds_transport
+            group = SECTION_ALIASES[name]
+            return build(cls, self.sections.get(group, {}).get(name, {}), f"{group}.{name}", self.origin)
         if name not in self.sections:
             raise SettingsError(name, f"no ros__parameters section for this node in {self.source}")
-        settings = build(cls, self.sections[name], name, self.origin)
+        try:
+            settings = build(cls, self.sections[name], name, self.origin)
+        except SettingsError as err:
+            raise self._tick_said(err) from None
         self._check_period(name, settings)
         return settings
 
@@ -401,13 +476,16 @@ class Config:
         return self.node(name, entry(name).settings_class())
 
     def base_tick_s(self) -> float:
-        """The base tick T_b: the plant's period (every node period is a whole number of it)."""
-        return self.settings_of(TICK_NODE).period_s
+        """The base tick T_b, run.base_tick_s (every node period is a whole number of it)."""
+        try:
+            return build_field(RunSettings, BASE_TICK, self.sections.get(RUN, {}), RUN, self.origin)
+        except SettingsError as err:
+            raise self._tick_said(err) from None
 
     def _check_period(self, name: str, settings: Any) -> None:
-        """A node's period_s is a whole number of base ticks (plant_simulator.period_s,
+        """A node's period_s is a whole number of base ticks (run.base_tick_s,
         docs/architecture.md §2): SettingsError naming the key and where it was set."""
-        tick = self.sections.get("plant_simulator", {}).get("period_s")
+        tick = self.sections.get(RUN, {}).get(BASE_TICK)
         period = getattr(settings, "period_s", None)
         if not isinstance(period, float) or isinstance(tick, bool) or not isinstance(tick, int | float):
             return
@@ -415,16 +493,17 @@ class Config:
             return  # plant_simulator's own settings name it
         n = round(period / tick)
         if n < 1 or abs(n * tick - period) > 1e-9:
-            tick_from = self.origin("plant_simulator.period_s")
+            tick_key = self.tick_said
+            tick_from = self.origin(tick_key)
             overridden = tick_from.startswith(("--set", "scenario ")) and \
                 not self.origin(f"{name}.period_s").startswith(("--set", "scenario "))
-            key = "plant_simulator.period_s" if overridden else f"{name}.period_s"
+            key = tick_key if overridden else f"{name}.period_s"
             if overridden:
                 raise SettingsError(key, f"a base tick of {tick} s does not divide {name}.period_s = {period} s "
                                     f"(from {self.origin(f'{name}.period_s')}): every node period is a whole "
                                     "number of base ticks", tick_from)
             raise SettingsError(key, f"{period} s is not a whole multiple of the base tick "
-                                f"plant_simulator.period_s = {tick} s (from {tick_from})", self.origin(key))
+                                f"{tick_key} = {tick} s (from {tick_from})", self.origin(key))
 
     def node_params(self, name: str) -> dict[str, Any]:
         """The ROS 2 parameter file content one node needs: its own section and `/**`."""
@@ -501,4 +580,5 @@ def resolve(scenario_name: str, overrides: dict[str, Any] | None = None,
     for key, value in (overrides or {}).items():
         cfg.set(key, value, "--set")
     check_events(scenario, cfg.shared(), f"scenario {scenario_path(scenario_name)}")
+    cfg.run()  # the base tick and the transport settings
     return scenario, cfg

@@ -150,6 +150,16 @@ def build(cls: type, data: Mapping[str, Any], prefix: str = "", origin: Origin =
         raise SettingsError(full, err.problem, origin(full)) from None
 
 
+def build_field(cls: type, name: str, data: Mapping[str, Any], prefix: str = "",
+                origin: Origin = lambda _: "") -> Any:
+    """One field `name` of settings class `cls` from a parameter mapping, checked as build checks it."""
+    key = f"{prefix}.{name}" if prefix else name
+    (f,) = [f for f in dataclasses.fields(cls) if f.name == name]
+    if name not in data:
+        raise SettingsError(key, "missing (every parameter must be set in config/)", origin(prefix))
+    return _convert(key, typing.get_type_hints(cls)[name], data[name], f.metadata, origin)
+
+
 def walk(cls: type, prefix: str = "") -> list[tuple[str, Any, Mapping[str, Any]]]:
     """(dotted key, type, param() metadata) of every parameter of `cls`, nested groups
     flattened (entries of dict-typed fields have no metadata of their own)."""

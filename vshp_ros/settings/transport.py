@@ -1,4 +1,5 @@
-"""Settings of the distributed (dds) runs: the `dds_transport` section of config/transport.yaml."""
+"""Settings of the distributed (dds) runs: `run.dds_transport` of config/transport.yaml (alias:
+`dds_transport`, its old section)."""
 
 from __future__ import annotations
 

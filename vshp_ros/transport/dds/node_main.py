@@ -123,12 +123,12 @@ def _load(args: argparse.Namespace) -> tuple[Any, Any]:
 
 
 def _transport_settings(cfg: Any) -> Any:
-    """The dds_transport section of the parameter file, else of config/."""
+    """The transport settings (run.dds_transport) of the parameter file, else of config/."""
     from ...config import Config
     from ...settings.base import SettingsError
     from ...settings.transport import SECTION, DdsTransportSettings
 
-    if SECTION in cfg.sections:
+    if cfg.has_section(SECTION):
         return cfg.node(SECTION, DdsTransportSettings)
     try:
         return Config.load().node(SECTION, DdsTransportSettings)

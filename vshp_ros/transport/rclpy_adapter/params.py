@@ -20,8 +20,19 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ...config import SHARED, Config, ConfigError, dump_yaml, file_section, load_scenario, read_yaml
-from ...config import flatten as config_flatten
+from ...config import (
+    SHARED,
+    TICK_ALIAS,
+    TICK_KEY,
+    TICK_NODE,
+    Config,
+    ConfigError,
+    dump_yaml,
+    file_section,
+    flatten,
+    load_scenario,
+    read_yaml,
+)
 from ...nodes.registry import controller_choices, entry, node_names
 from ...settings.base import SettingsError, build, param, walk
 from ...settings.plant import SharedSettings
@@ -155,7 +166,7 @@ def declarations(node_name: str, base: Config) -> list[Declaration]:
         sections.append((node_name, node_entry.settings_class(), None))
     for section, cls, groups in sections:
         rows = {key: (typ, meta) for key, typ, meta in walk(cls)}
-        for name, value in flatten(base.sections.get(section, {})).items():
+        for name, value in flatten(base.sections.get(section, {}), empty_groups=False).items():
             if groups is not None and not _in_groups(name, groups):
                 continue
             typ, fm = rows.get(name) or next(((None, v[1]) for k, v in rows.items() if name.startswith(k + ".")),
@@ -222,36 +233,14 @@ class LiveParameters:
 
 
 def runtime_settings(values: Mapping[str, Any]) -> RuntimeSettings:
-    """RuntimeSettings from `runtime.*` parameter values (names without the prefix)."""
-    fields = {f.name: f for f in dataclasses.fields(RuntimeSettings)}
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        if name not in fields:
-            raise SettingsError(f"{RUNTIME}.{name}", f"unknown parameter; known: {', '.join(fields)}", ORIGIN)
-        default = fields[name].default
-        if isinstance(default, bool):
-            ok = isinstance(value, bool)
-        elif isinstance(default, int):
-            ok = isinstance(value, int)
-        elif isinstance(default, float):
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-            value = float(value) if ok else value
-        else:
-            ok = isinstance(value, str)
-        if not ok:
-            raise SettingsError(f"{RUNTIME}.{name}", f"expected a {type(default).__name__}, got {value!r}", ORIGIN)
-        out[name] = value
-    full = {f.name: out.get(f.name, f.default) for f in fields.values()}
-    return build(RuntimeSettings, full, RUNTIME, lambda _key: ORIGIN)  # ranges and choices, as every setting
+    """RuntimeSettings from `runtime.*` parameter values (names without the prefix): the
+    defaults of its param() declarations, then `values`, checked by settings.base.build as every
+    setting is (an unknown name, a wrong type, a range or a choice fails naming runtime.NAME)."""
+    defaults = {f.name: f.default for f in dataclasses.fields(RuntimeSettings)}
+    return build(RuntimeSettings, {**defaults, **values}, RUNTIME, lambda _key: ORIGIN)
 
 
-# -- flattening --------------------------------------------------------------------------------
-def flatten(tree: Mapping[str, Any], prefix: str = "", *, empty_groups: bool = False) -> dict[str, Any]:
-    """Nested parameters -> {dotted name: value} (config.flatten; an empty group fails unless
-    `empty_groups`: rcl has no parameter for it)."""
-    return config_flatten(tree, prefix, empty_groups=empty_groups)
-
-
+# -- flattening (its inverse: config.flatten) --------------------------------------------------
 def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
     """{dotted name: value} -> nested parameters (the inverse of flatten)."""
     tree: dict[str, Any] = {}
@@ -306,7 +295,7 @@ def parameters_from_files(files: Iterable[Path | str], node_name: str) -> dict[s
         data = read_yaml(Path(path)) or {}  # the package's one YAML reader (YAML 1.2, limits)
         for section, body in data.items():
             if _matches(str(section), node_name):
-                params.update(flatten((body or {}).get("ros__parameters") or {}))
+                params.update(flatten((body or {}).get("ros__parameters") or {}, empty_groups=False))
     return params
 
 
@@ -362,23 +351,21 @@ def config_from_parameters(node_name: str, params: Mapping[str, Any], base: Conf
         cfg.sections[section] = unflatten(merged)
         for name in flat:
             cfg.origins[prefix + name] = ORIGIN
+    if node_name == TICK_NODE:  # the plant's period mirrors the base tick; a period_s parameter sets it
+        given = "period_s" in own
+        cfg.set(TICK_ALIAS, own["period_s"] if given else cfg.get(TICK_KEY), ORIGIN if given else cfg.origin(TICK_KEY))
     return cfg, runtime_settings(runtime)
 
 
 # -- the other way: files for ros2 launch and ros2 run ---------------------------------------------
-def section_of(cfg: Config, key: str) -> tuple[str, str]:
-    """(section, parameter name in it) of a dotted override key (Config.locate)."""
-    section, parts = cfg.locate(key)
-    return section, ".".join(parts)
-
-
 def overrides_document(cfg: Config, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """A ROS 2 parameter file body setting `overrides` (dotted keys, as in a scenario's
     `parameters:` or `vshp run --set`) in the sections they belong to."""
     sections: dict[str, dict[str, Any]] = {}
     for key, value in overrides.items():
         cfg.set(key, value, "override")  # the key must exist: a typo fails here, not in a node
-        section, name = section_of(cfg, key)
+        section, parts = cfg.locate(key)
+        name = ".".join(parts)
         problem = ros_parameter_problem(value)
         if problem:
             raise SettingsError(key, problem)
