@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from vshp_ros import plots, results
+from vshp_ros.config import Config
 from vshp_ros.models import hydraulics
 from vshp_ros.models.layout import (
     ESTIMATE_COLUMN_ORDER,
@@ -94,3 +95,19 @@ def test_the_kalman_figure_draws_a_fifth_state(tmp_path, monkeypatch):
     cols = {"t": t, **{s: t * 0 + 1 for s in five}, **{f"{s}_hat": t * 0 + 1.01 for s in five}}
     path = plots.plot_kalman(results.Timeseries(cols), tmp_path / "kalman.png")
     assert path is not None and path.stat().st_size > 10_000
+
+
+def test_the_mpc_inputs_and_the_kf_tuning_follow_the_layout():
+    from types import SimpleNamespace
+
+    from vshp_ros.control.mpc.controller import MpcInputs
+    from vshp_ros.settings.base import SettingsError
+
+    est = SimpleNamespace(**{s: 0.1 * (i + 1) for i, s in enumerate(HYDRAULIC_STATES)})
+    inp = MpcInputs.of(est, delta_f=0.01, rocof=0.0, omega=0.98, p_g=0.8, p_pb=-0.8, h_grid=0.0)
+    assert inp.hydraulic == tuple(getattr(est, s) for s in HYDRAULIC_STATES)
+    assert inp.x0().tolist() == [0.01, *inp.hydraulic, 0.98] and inp.state("h_st") == est.h_st
+    cfg = Config.load()  # its own: the session's Config stays as loaded
+    cfg.set("kalman_filter.p0_diag", [1e-4] * (len(HYDRAULIC_STATES) + 1), "--set")
+    with pytest.raises(SettingsError, match=rf"p0_diag.*needs {len(HYDRAULIC_STATES)} values"):
+        cfg.settings_of("kalman_filter")

@@ -32,7 +32,7 @@ def ctl(request, shared, settings):
 def stationary_inputs(shared, p_g=0.8, **changes):
     w = optimal_speed(p_g, shared.plant.optimal_speed)
     hp = hydraulic_steady_state(p_g, w, shared.plant)
-    inp = MpcInputs(delta_f=0.0, rocof=0.0, g=hp.g, q=hp.q, q_hr=hp.q_hr, h_st=hp.h_st, omega=w, p_g=p_g,
+    inp = MpcInputs.of(delta_f=0.0, rocof=0.0, g=hp.g, q=hp.q, q_hr=hp.q_hr, h_st=hp.h_st, omega=w, p_g=p_g,
                     p_pb=-p_g, h_grid=shared.h_grid_v)
     return dataclasses.replace(inp, **changes)
 
@@ -56,20 +56,20 @@ def test_steady_state_holds_the_operating_point(ctl, shared):
         out = ctl.step(inp)
         assert out.status == "solved" and out.source == "mpc"
         assert out.p_g_ref == pytest.approx(shared.plant.rating.p_g0, abs=1e-5)
-        assert out.g_ref == pytest.approx(inp.g, abs=1e-5)
+        assert out.g_ref == pytest.approx(inp.state("g"), abs=1e-5)
     assert out.omega_ref == pytest.approx(0.985)
     assert out.predicted_omega.shape == (41,) and np.allclose(out.predicted_omega, 0.985, atol=1e-5)
     assert max(out.slacks.values()) < 1e-6
 
 
 def test_transient_respects_hard_limits(ctl, shared, settings):
-    prev = stationary_inputs(shared).g
+    prev = stationary_inputs(shared).state("g")
     for k in range(8):
         out = ctl.step(load_drop_inputs(shared, k))
         assert out.status.startswith("solved")
         assert_within_hard_limits(out, prev, settings)
         prev = out.g_ref
-    assert prev < stationary_inputs(shared).g - 0.1  # the vane closes after the load drop
+    assert prev < stationary_inputs(shared).state("g") - 0.1  # the vane closes after the load drop
 
 
 @pytest.mark.parametrize("status", ["failed", "infeasible", "late"])
@@ -124,7 +124,7 @@ def test_projection_onto_hard_limits(shared, settings):
 def test_no_stationary_point_gives_finite_feasible_result(ctl, shared, settings, p_pb):
     """−P_pb outside [0, 1] (a large unit loss, a large load loss)."""
     inp = stationary_inputs(shared, p_pb=p_pb, delta_f=-0.002 if p_pb < 0 else 0.002)
-    prev = inp.g
+    prev = inp.state("g")
     for _ in range(3):
         out = ctl.step(inp)
         assert out.status == "solved", out.status
@@ -141,7 +141,7 @@ def test_saturated_vsg_does_not_wind_down_p_g_ref(shared, settings):
     out = ctl.step(inp)
     assert ctl.model.p_g_saturated == shared.plant.converter.p_max
     assert out.p_g_ref > 0.75
-    assert out.g_ref == pytest.approx(inp.g + settings.limits.delta_g_ref_max)
+    assert out.g_ref == pytest.approx(inp.state("g") + settings.limits.delta_g_ref_max)
     assert ctl.counts["vsg_saturated"] == 1
 
 
@@ -167,4 +167,4 @@ def test_vsg_saturated_at_zero_power(shared, settings):
     out = ctl.step(inp)
     assert ctl.model.p_g_saturated == shared.plant.converter.p_min
     assert out.status == "solved"
-    assert out.g_ref == pytest.approx(inp.g - settings.limits.delta_g_ref_max)
+    assert out.g_ref == pytest.approx(inp.state("g") - settings.limits.delta_g_ref_max)

@@ -28,7 +28,7 @@ def perturbed_case(shared, settings):
     plan that closes the guide vane at the rate limit while raising P_g* a little."""
     ctl = MpcController(shared, settings)
     x0 = np.array([0.0015, 0.72, 0.75, 0.78, 0.965, 1.0])
-    inp = MpcInputs(delta_f=x0[DF], rocof=0.0, g=x0[G], q=x0[Q], q_hr=x0[Q_HR], h_st=x0[H_ST], omega=x0[W],
+    inp = MpcInputs.of(delta_f=x0[DF], rocof=0.0, g=x0[G], q=x0[Q], q_hr=x0[Q_HR], h_st=x0[H_ST], omega=x0[W],
                     p_g=0.65, p_pb=-0.6, h_grid=shared.h_grid_v)
     ctl.u_applied = np.array([0.8, 0.72])
     data = ctl.linearise(inp, 0.95)

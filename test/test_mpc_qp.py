@@ -38,7 +38,7 @@ def step_data(shared, settings, case):
     df, rocof, g, q, q_hr, h_st, w, p_g, p_pb, p_ref, g_ref = case
     ctl = MpcController(shared, settings)
     ctl.u_applied = np.array([p_ref, g_ref])
-    inp = MpcInputs(delta_f=df, rocof=rocof, g=g, q=q, q_hr=q_hr, h_st=h_st, omega=w, p_g=p_g, p_pb=p_pb,
+    inp = MpcInputs.of(delta_f=df, rocof=rocof, g=g, q=q, q_hr=q_hr, h_st=h_st, omega=w, p_g=p_g, p_pb=p_pb,
                     h_grid=shared.h_grid_v)
     return ctl, ctl.linearise(inp, 0.95 if p_g < 0.8 else 1.05)
 

@@ -41,10 +41,8 @@ class HydraulicPoint:
     p_m: float
 
     def state(self) -> np.ndarray:
-        """The hydraulic state in the layout of models.hydraulics ([g, q, q_hr, h_st])."""
-        x = np.empty(hyd.N_STATES)
-        x[hyd.G], x[hyd.Q], x[hyd.Q_HR], x[hyd.H_ST] = self.g, self.q, self.q_hr, self.h_st
-        return x
+        """The hydraulic state in the layout of models.hydraulics (models/layout.py HYDRAULIC_STATES)."""
+        return np.array([getattr(self, name) for name in hyd.STATES], dtype=float)
 
 
 def _relations(q: float, omega: float, p: PlantSettings) -> tuple[float, float, float, float]:

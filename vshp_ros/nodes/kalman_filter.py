@@ -1,4 +1,4 @@
-"""kalman_filter: estimates of the hydraulic states [g, q, q_hr, h_st] for the MPC.
+"""kalman_filter: estimates of the hydraulic states (models/layout.py HYDRAULIC_STATES) for the MPC.
 
 The filter's time base is the stamps of the measurements it uses: each update predicts over
 the time since the previous measurement used (never an assumed period). A step without a newer
@@ -15,6 +15,7 @@ import numpy as np
 
 from .. import messages as m
 from ..control.kalman import HydraulicKalmanFilter, KalmanOptions
+from ..models.layout import HYDRAULIC_STATES
 from ..models.optimal_speed import optimal_speed
 from ..models.steady_state import hydraulic_steady_state
 from ..models.timebase import TIME_TOL_S
@@ -49,8 +50,7 @@ class KalmanFilterNode(Node):
         opts = KalmanOptions(period_s=own.period_s, linearisation=own.linearisation, gain=own.gain,
                              q_diag_per_s=own.q_diag_per_s, r_diag=own.r_diag, p0_diag=own.p0_diag,
                              substeps=own.substeps)
-        self.filter = HydraulicKalmanFilter(plant, opts, np.array([hp.g, hp.q, hp.q_hr, hp.h_st]),
-                                            np.array([hp.g, omega_0]))
+        self.filter = HydraulicKalmanFilter(plant, opts, hp.state(), np.array([hp.g, omega_0]))
         self.setpoint_delay_s = own.setpoint_delay_s
         self._last_meas_ns: int | None = None
         self._t_prev: float | None = None
@@ -102,7 +102,7 @@ class KalmanFilterNode(Node):
             self.predicted_steps += 1
         else:
             x, cov = self.filter.x, self.filter.covariance
-        return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, g=x[0], q=x[1], q_hr=x[2], h_st=x[3],
+        return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, **dict(zip(HYDRAULIC_STATES, x, strict=True)),
                                covariance=cov.reshape(-1))}
 
     def diagnostics(self) -> dict[str, Any]:

@@ -86,8 +86,8 @@ class MpcControllerNode(Node):
             elapsed = t - self._t_last if self._t_last is not None else self.period_s
             out = ctl.stale_step(max(1, round(elapsed / self.period_s)))
         else:
-            out = ctl.step(MpcInputs(delta_f=fr.delta_f, rocof=fr.rocof, g=kf.g, q=kf.q, q_hr=kf.q_hr, h_st=kf.h_st,
-                                     omega=meas.omega, p_g=meas.p_g, p_pb=pb.p_pb, h_grid=pb.h_grid))
+            out = ctl.step(MpcInputs.of(kf, delta_f=fr.delta_f, rocof=fr.rocof, omega=meas.omega, p_g=meas.p_g,
+                                        p_pb=pb.p_pb, h_grid=pb.h_grid))
         self._t_last = t
         self.last_status = out.status
         slack = max(out.slacks.values(), default=0.0)

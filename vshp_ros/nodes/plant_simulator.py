@@ -26,8 +26,9 @@ import numpy as np
 from .. import messages as m
 from ..errors import InputError, NumericalInstability
 from ..models.converter import clip_command
+from ..models.layout import HYDRAULIC_STATES, N_HYDRAULIC
 from ..models.optimal_speed import optimal_speed
-from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, Q_HR, STATE_NAMES, G, PlantModel, Q
+from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, STATE_NAMES, G, PlantModel, Q
 from ..models.protection import ProtectionTrip, Trip, check_physical, check_trip, closing_reference
 from ..models.servo import ServoReferenceGuard
 from ..models.timebase import TIME_TOL_S
@@ -300,11 +301,12 @@ class PlantSimulator(Node):
             VOLTAGE: m.make(m.VOLTAGE_PHASOR, t, magnitude=1.0,
                             angle=math.remainder(x[ANGLE], 2 * math.pi)),
             STATE: m.make(
-                m.PLANT_STATE, t, delta_f=x[DELTA_F], rocof=out.rocof, q=x[Q], q_hr=x[Q_HR],
-                g_ref=self.g_ref, omega_ref=optimal_speed(self.p_g, p.optimal_speed),
-                p_g_cmd=self.p_g_cmd, p_g_ref=self.p_g_ref,
+                m.PLANT_STATE, t, **dict(zip(HYDRAULIC_STATES, x[:N_HYDRAULIC], strict=True)),  # x's first
+                delta_f=x[DELTA_F], rocof=out.rocof, g_ref=self.g_ref,
+                omega_ref=optimal_speed(self.p_g, p.optimal_speed), p_g_cmd=self.p_g_cmd, p_g_ref=self.p_g_ref,
                 p_load=net.dp_load * s_sys / s_v, p_units=out.dp_units * s_sys / s_v,
-                h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], **truth,
+                h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], h=out.h, p_m=out.p_m, omega=x[OMEGA],
+                p_g=self.p_g,
             ),
         }
         if fired:

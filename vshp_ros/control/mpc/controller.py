@@ -8,9 +8,11 @@ import logging
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from ...models.layout import HYDRAULIC_STATES
 from ...models.optimal_speed import optimal_speed
 from ...settings.mpc import MpcSettings
 from ...settings.plant import SharedSettings
@@ -25,22 +27,32 @@ log = logging.getLogger("vshp_ros")
 
 @dataclass(frozen=True)
 class MpcInputs:
-    """Estimates at the start of a step: Δf and dΔf/dt (PLL), g, q, q_hr, h_st (KF), ω and P_g
-    (measured), P_pb and H_g,v (power balance estimator; h_grid ≤ 0: the configured H_g)."""
+    """Estimates at the start of a step: Δf and dΔf/dt (PLL), the hydraulic state (KF, in the
+    order of models/layout.py HYDRAULIC_STATES), ω and P_g (measured), P_pb and H_g,v (power
+    balance estimator; h_grid ≤ 0: the configured H_g)."""
 
     delta_f: float
     rocof: float
-    g: float
-    q: float
-    q_hr: float
-    h_st: float
+    hydraulic: tuple[float, ...]
     omega: float
     p_g: float
     p_pb: float
     h_grid: float
 
+    @classmethod
+    def of(cls, estimate: Any = None, **values: float) -> MpcInputs:
+        """The inputs with the hydraulic state by name: from `estimate` (a HydraulicEstimate, its
+        fields) or as keywords (g=..., q=..., ...), the others as keywords."""
+        hydraulic = tuple(getattr(estimate, s) if estimate is not None else values.pop(s)
+                          for s in HYDRAULIC_STATES)
+        return cls(hydraulic=hydraulic, **values)
+
+    def state(self, name: str) -> float:
+        """One hydraulic state by its name."""
+        return self.hydraulic[HYDRAULIC_STATES.index(name)]
+
     def x0(self) -> np.ndarray:
-        return np.array([self.delta_f, self.g, self.q, self.q_hr, self.h_st, self.omega])
+        return np.array([self.delta_f, *self.hydraulic, self.omega])
 
 
 @dataclass
@@ -109,7 +121,7 @@ class MpcController:
     def step(self, inp: MpcInputs) -> MpcOutput:
         t0 = time.perf_counter()
         if self.u_applied is None:
-            self.u_applied = np.array([self.layout.p_g0, inp.g])
+            self.u_applied = np.array([self.layout.p_g0, inp.state("g")])
         omega_ref = optimal_speed(inp.p_g, self.shared.plant.optimal_speed)
         try:
             data = self.last_data = self.linearise(inp, omega_ref)

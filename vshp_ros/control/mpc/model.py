@@ -96,8 +96,7 @@ class MpcModel:
         p_g = self.p_g(df, p_ref, d)
         out = np.empty(NX)
         out[DF] = self.rocof(df, p_ref, d)
-        out[HYD] = hyd.derivatives(float(xh[hyd.G]), float(xh[hyd.Q]), float(xh[hyd.Q_HR]), float(xh[hyd.H_ST]),
-                                   g_ref, w, s)
+        out[HYD] = hyd.derivatives(*(float(v) for v in xh), g_ref, w, s)
         out[W] = speed_rate(w, p_m, p_g, omega_ref, s.generator.h_s, s.generator.d)
         return out
 
