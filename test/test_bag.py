@@ -16,6 +16,7 @@ from rosbags.typesys import get_types_from_msg
 
 from vshp_ros import bag
 from vshp_ros import messages as m
+from vshp_ros.models.layout import N_HYDRAULIC
 from vshp_ros.nodes import base as topics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -233,7 +234,7 @@ def test_message_definition_of_our_type_has_the_hash_of_its_definition():
     assert set(types) == {m.HYDRAULIC_ESTIMATE, "std_msgs/msg/Header", "builtin_interfaces/msg/Time"}
     assert rihs01 == m.typestore().hash_rihs01(m.HYDRAULIC_ESTIMATE)
     assert rihs01.startswith("RIHS01_") and len(rihs01) == 7 + 64
-    assert "float64[16] covariance" in text
+    assert f"float64[{N_HYDRAULIC**2}] covariance" in text  # n x n of the layout (models/layout.py)
 
 
 def test_stamp_from_cdr_reads_the_leading_time():

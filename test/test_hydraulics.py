@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from layout_support import hyd_vector
 from scipy.signal import cont2discrete
 
 from vshp_ros.control import kalman_model as km
@@ -18,9 +19,9 @@ from vshp_ros.models.optimal_speed import optimal_speed
 from vshp_ros.models.steady_state import hydraulic_steady_state
 
 POINTS = [  # (x, u): stationary-like, flow into the tank at a small opening, flow out of it
-    (np.array([0.76, 0.78, 0.78, 0.96]), np.array([0.76, 0.985])),
-    (np.array([0.30, 0.35, 0.50, 1.05]), np.array([0.25, 1.04])),
-    (np.array([1.20, 1.10, 0.95, 0.85]), np.array([1.25, 1.09])),
+    (hyd_vector(g=0.76, q=0.78, q_hr=0.78, h_st=0.96), np.array([0.76, 0.985])),
+    (hyd_vector(g=0.30, q=0.35, q_hr=0.50, h_st=1.05), np.array([0.25, 1.04])),
+    (hyd_vector(g=1.20, q=1.10, q_hr=0.95, h_st=0.85), np.array([1.25, 1.09])),
 ]
 
 
@@ -64,7 +65,7 @@ def test_integrate_holds_the_stationary_point_and_follows_a_step(shared):
     p = shared.plant
     omega = optimal_speed(0.8, p.optimal_speed)
     hp = hydraulic_steady_state(0.8, omega, p)
-    x0 = np.array([hp.g, hp.q, hp.q_hr, hp.h_st])
+    x0 = hp.state()
     np.testing.assert_allclose(hyd.integrate(x0, [hp.g, omega], 1.0, 50, p), x0, atol=1e-13)
     coarse = hyd.integrate(x0, [hp.g - 0.05, omega], 1.0, 20, p)
     fine = hyd.integrate(x0, [hp.g - 0.05, omega], 1.0, 200, p)
@@ -76,7 +77,7 @@ def test_integrate_holds_the_stationary_point_and_follows_a_step(shared):
 def test_stationary_point_newton_from_a_neighbour_equals_the_bracketing_search(shared, p_m, omega):
     p = shared.plant
     ref = hydraulic_steady_state(p_m, omega, p)
-    x = np.array([ref.g, ref.q, ref.q_hr, ref.h_st])
+    x = ref.state()
     assert np.abs(hyd.rates(x, [ref.g, omega], p)).max() < 1e-12
     assert hyd.power(x, omega, p) == pytest.approx(p_m, abs=1e-12)
     for start in (ref.q * 0.9, ref.q * 1.05):
@@ -116,19 +117,20 @@ def test_zoh_matches_scipy_cont2discrete_with_and_without_the_affine_term(shared
     x, u = POINTS[1]
     jac = hyd.jacobians(x, u, shared.plant)
     a, b = jac.a, jac.b
-    c = np.array([1e-3, -2e-3, 3e-3, 5e-4])
+    n = len(x)
+    c = hyd_vector(g=1e-3, q=-2e-3, q_hr=3e-3, h_st=5e-4)
     ad, bd, cd = zoh(a, b, None, 0.2)
     assert cd is None
-    ref_a, ref_b, *_ = cont2discrete((a, b, np.eye(4), np.zeros((4, 2))), 0.2, method="zoh")
+    ref_a, ref_b, *_ = cont2discrete((a, b, np.eye(n), np.zeros((n, 2))), 0.2, method="zoh")
     np.testing.assert_allclose(ad, ref_a, atol=1e-14)
     np.testing.assert_allclose(bd, ref_b, atol=1e-14)
     # the affine term is one more input held at 1
     ad2, bd2, cd2 = zoh(a, b, c, 0.2)
-    _, ref_bc, *_ = cont2discrete((a, np.column_stack((b, c)), np.eye(4), np.zeros((4, 3))), 0.2, method="zoh")
+    _, ref_bc, *_ = cont2discrete((a, np.column_stack((b, c)), np.eye(n), np.zeros((n, 3))), 0.2, method="zoh")
     np.testing.assert_allclose(ad2, ref_a, atol=1e-14)
     np.testing.assert_allclose(bd2, ref_bc[:, :2], atol=1e-14)
     np.testing.assert_allclose(cd2, ref_bc[:, 2], atol=1e-14)
     ae, be, ce = euler(a, b, c, 0.2)
-    np.testing.assert_allclose(ae, np.eye(4) + 0.2 * a)
+    np.testing.assert_allclose(ae, np.eye(n) + 0.2 * a)
     np.testing.assert_allclose(ce, 0.2 * c)
     assert euler(a, b, None, 0.2)[2] is None and np.allclose(be, 0.2 * b)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from layout_support import hyd_vector
 from scipy.signal import cont2discrete
 
 from vshp_ros import messages as m
@@ -14,7 +15,7 @@ from vshp_ros.control.discretise import zoh
 from vshp_ros.control.kalman import HydraulicKalmanFilter, KalmanOptions, steady_state_gain
 from vshp_ros.models import hydraulics as hyd
 from vshp_ros.models.optimal_speed import optimal_speed
-from vshp_ros.models.plant import H_ST, OMEGA, Q_HR, G, PlantModel, Q
+from vshp_ros.models.plant import H_ST, OMEGA, G, PlantModel
 from vshp_ros.models.steady_state import hydraulic_steady_state
 from vshp_ros.nodes import kalman_filter
 from vshp_ros.nodes.base import KALMAN, MEASUREMENT, SETPOINTS
@@ -28,7 +29,7 @@ def point(shared):
     p = shared.plant
     omega = optimal_speed(p.rating.p_g0, p.optimal_speed)
     hp = hydraulic_steady_state(p.rating.p_g0, omega, p)
-    return np.array([hp.g, hp.q, hp.q_hr, hp.h_st]), np.array([hp.g, omega])
+    return hp.state(), np.array([hp.g, omega])
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +46,8 @@ def options(kfs, **changes) -> KalmanOptions:
 
 def finite_differences(x, u, plant, eps=1e-6):
     jac = {}
-    for name, fun, arg, n in (("a", hyd.rates, 0, 4), ("b", hyd.rates, 1, 2), ("c", km.outputs, 0, 4),
+    n_x = hyd.N_STATES
+    for name, fun, arg, n in (("a", hyd.rates, 0, n_x), ("b", hyd.rates, 1, 2), ("c", km.outputs, 0, n_x),
                               ("d", km.outputs, 1, 2)):
         cols = []
         for i in range(n):
@@ -63,21 +65,22 @@ def test_stationary_point_is_stationary_and_outputs_match(shared, point):
     assert np.abs(hyd.rates(x0, u0, shared.plant)).max() < 1e-12
     y0 = km.outputs(x0, u0, shared.plant)
     assert y0[3] == pytest.approx(shared.plant.rating.p_g0, abs=1e-12)  # P_m = P_g0 (D = 0)
-    assert y0[0] == x0[0] and y0[1] == x0[3]
+    assert y0[0] == x0[hyd.G] and y0[1] == x0[hyd.H_ST]
 
 
 @pytest.mark.parametrize("where", ["stationary", "off"])
 def test_jacobians_match_finite_differences_of_the_nonlinear_model(shared, point, where):
     x, u = point
     if where == "off":  # far from stationary: throttle flow into the tank, low opening, overspeed
-        x, u = np.array([0.3, 0.35, 0.5, 1.05]), np.array([0.25, 1.04])
+        x, u = hyd_vector(g=0.3, q=0.35, q_hr=0.5, h_st=1.05), np.array([0.25, 1.04])
     lin = km.jacobians(x, u, shared.plant)
     fd = finite_differences(x, u, shared.plant)
     for name in "abcd":
         ref = fd[name]
         assert getattr(lin, name) == pytest.approx(ref, abs=1e-7 * max(1.0, np.abs(ref).max())), name
     # structure the paper's matrices must have: measured g and h_st are states, only P_m sees omega
-    assert lin.c[0].tolist() == [1, 0, 0, 0] and lin.c[1].tolist() == [0, 0, 0, 1]
+    eye = np.eye(hyd.N_STATES)
+    assert lin.c[0].tolist() == eye[hyd.G].tolist() and lin.c[1].tolist() == eye[hyd.H_ST].tolist()
     assert np.count_nonzero(lin.d) == 1 and lin.d[3, 1] != 0
 
 
@@ -95,7 +98,7 @@ def test_linear_model_predicts_a_small_step_of_the_nonlinear_model(shared, point
     lin = km.jacobians(x0, u0, shared.plant)
     f, g, _ = zoh(lin.a, lin.b, None, PERIOD)
     du = np.array([-0.01, 0.002])
-    x_nl, dx = x0.copy(), np.zeros(4)
+    x_nl, dx = x0.copy(), np.zeros(hyd.N_STATES)
     for _ in range(50):
         x_nl = hyd.integrate(x_nl, u0 + du, PERIOD, 4, shared.plant)
         dx = f @ dx + g @ du
@@ -114,7 +117,7 @@ def simulate(shared, g_ref_of_t, seconds, x_offset=None):
         _, out = model.rates(x, p_g, g_ref)
         if k % 2 == 0:
             g_ref = g_ref_of_t(t)
-            yield (t, np.array([x[G], x[Q], x[Q_HR], x[H_ST]]), np.array([x[G], x[H_ST], out.h, out.p_m]),
+            yield (t, np.array(x[:hyd.N_STATES]), np.array([x[G], x[H_ST], out.h, out.p_m]),
                    np.array([g_ref, x[OMEGA]]))
         x, p_g = model.advance(x, p_g, g_ref, out.p_m, 0.01, 2)
 
@@ -133,7 +136,7 @@ def g_steps(t: float) -> float:
     return 0.76 - 0.06 * (t >= 2.0) + 0.1 * (t >= 12.0)
 
 
-START_ERROR = np.array([0.03, -0.08, 0.08, 0.02])
+START_ERROR = hyd_vector(g=0.03, q=-0.08, q_hr=0.08, h_st=0.02)
 
 
 @pytest.mark.parametrize("linearisation", ["fixed", "extended"])
@@ -159,7 +162,7 @@ def test_extended_filter_stays_unbiased_far_from_the_linearisation_point(shared,
 
     late = {}
     for lin in ("fixed", "extended"):
-        rows = run_filter(shared, point, options(kfs, linearisation=lin), close, 30.0, np.zeros(4))
+        rows = run_filter(shared, point, options(kfs, linearisation=lin), close, 30.0, np.zeros(hyd.N_STATES))
         late[lin] = np.abs(rows[rows[:, 0] >= 20.0, 1:]).max(axis=0)
     assert late["extended"].max() < 1e-4
     assert late["fixed"][1:3].max() > 3e-3  # q or q_hr: the bias the extended filter removes
@@ -184,8 +187,8 @@ def test_node_starts_at_the_stationary_point_and_publishes_the_covariance(point)
     meas = m.make(m.PLANT_MEASUREMENT, 0.0, g=y0[0], h_st=y0[1], h=y0[2], p_m=y0[3], omega=u0[1], p_g=0.8)
     node.receive(MEASUREMENT, meas)
     est = node.tick(0.0)[KALMAN]  # no setpoints yet: g* = the stationary g
-    assert [est.g, est.q, est.q_hr, est.h_st] == pytest.approx(x0.tolist(), abs=1e-12)
-    cov = np.asarray(est.covariance).reshape(4, 4)
+    assert [getattr(est, s) for s in hyd.STATES] == pytest.approx(x0.tolist(), abs=1e-12)
+    cov = np.asarray(est.covariance).reshape(hyd.N_STATES, hyd.N_STATES)
     assert cov == pytest.approx(cov.T, abs=1e-15)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
@@ -194,7 +197,7 @@ def test_node_predicts_only_when_the_measurement_is_not_new(point):
     scenario, cfg = resolve("steady")
     node = kalman_filter.create(cfg, scenario)
     x0, u0 = point
-    node.receive(MEASUREMENT, m.make(m.PLANT_MEASUREMENT, 0.0, g=x0[0], h_st=x0[3], h=0.95, p_m=0.8,
+    node.receive(MEASUREMENT, m.make(m.PLANT_MEASUREMENT, 0.0, g=x0[hyd.G], h_st=x0[hyd.H_ST], h=0.95, p_m=0.8,
                                      omega=u0[1], p_g=0.8))
     node.receive(SETPOINTS, m.make(m.SETPOINTS, 0.0, p_g_ref=0.8, g_ref=x0[0] - 0.1, source="pid"))
     node.tick(0.0)
@@ -205,7 +208,7 @@ def test_node_predicts_only_when_the_measurement_is_not_new(point):
 
 
 @pytest.mark.parametrize(("key", "value", "problem"), [
-    ("kalman_filter.q_diag_per_s", [1e-6, 1e-4, 1e-4], "needs 4 values"),
+    ("kalman_filter.q_diag_per_s", [1e-6, 1e-4, 1e-4], f"needs {hyd.N_STATES} values"),
     ("kalman_filter.linearisation", "nonlinear", "not one of"),
     ("kalman_filter.r_diag", [1e-6, 0.0, 1e-5, 1e-5], "out of range"),
 ])

@@ -63,15 +63,20 @@ def test_the_estimate_covariance_is_n_by_n_of_the_layout():
 
 
 def test_timeseries_columns_keep_the_user_contract():
-    assert results.STATE_COLUMNS == TIMESERIES_STATE_COLUMNS == (
+    assert TIMESERIES_STATE_COLUMNS == (
         "delta_f", "p_g", "p_g_ref", "g_ref", "g", "q", "q_hr", "h_st", "h", "omega", "omega_ref", "p_m",
         "p_load", "p_g_cmd", "rocof", "p_units", "h_grid")
-    assert tuple(results.ESTIMATE_COLUMNS) == ESTIMATE_COLUMN_ORDER
+    # the contract's columns first, in their order; a field added since comes after them
+    assert results.STATE_COLUMNS[:len(TIMESERIES_STATE_COLUMNS)] == TIMESERIES_STATE_COLUMNS
+    assert set(results.STATE_COLUMNS) == {f.name for f in PLANT_STATE.fields if f.column}
+    assert tuple(results.ESTIMATE_COLUMNS)[:len(ESTIMATE_COLUMN_ORDER)] == ESTIMATE_COLUMN_ORDER
+    assert {f"{s}_hat" for s in HYDRAULIC_STATES} <= set(results.ESTIMATE_COLUMNS)
     assert results.ESTIMATE_COLUMNS["q_hr_hat"] == ("/vshp/kalman/estimate", "q_hr")
 
 
 def test_the_kf_mpc_and_plausibility_follow_the_layout():
-    assert hydraulics.STATES == results.KF_STATES == HYDRAULIC_STATES == ("g", "q", "q_hr", "h_st")
+    assert hydraulics.STATES == results.KF_STATES == HYDRAULIC_STATES
+    assert HYDRAULIC_STATES[:4] == ("g", "q", "q_hr", "h_st")  # x of eqs. (1)-(3); a new state comes after
     (kalman_port,) = [p for p in MpcControllerNode.inputs if p.msg_type == KALMAN_ESTIMATE.msg_type]
     assert kalman_port.limits == {s: KALMAN_ESTIMATE[s].limits for s in HYDRAULIC_STATES}
     for f in PLANT_STATE.fields:
@@ -82,15 +87,16 @@ def test_the_kf_mpc_and_plausibility_follow_the_layout():
 def test_a_field_added_later_is_a_new_column_at_the_end():
     extra = Layout(PLANT_STATE.msg_type, (*PLANT_STATE.fields, Field("x_new", "pu", "a new state", (0.0, 1.0))))
     cols = contract_order((f.name for f in extra.fields if f.column), TIMESERIES_STATE_COLUMNS)
-    assert cols == (*TIMESERIES_STATE_COLUMNS, "x_new")
+    assert cols[:len(TIMESERIES_STATE_COLUMNS)] == TIMESERIES_STATE_COLUMNS and cols[-1] == "x_new"
     assert "angle" not in cols
 
 
 def test_the_kalman_figure_draws_a_fifth_state(tmp_path, monkeypatch):
-    five = (*HYDRAULIC_STATES, "q_x")
+    five = (*HYDRAULIC_STATES, "q_extra")
     monkeypatch.setattr(plots, "KF_STATES", five)
     monkeypatch.setattr(plots, "KALMAN_ESTIMATE",
-                        Layout(KALMAN_ESTIMATE.msg_type, (*KALMAN_ESTIMATE.fields, Field("q_x", "pu", "test", None))))
+                        Layout(KALMAN_ESTIMATE.msg_type,
+                               (*KALMAN_ESTIMATE.fields, Field("q_extra", "pu", "test", None))))
     t = np.linspace(0, 1, 11)
     cols = {"t": t, **{s: t * 0 + 1 for s in five}, **{f"{s}_hat": t * 0 + 1.01 for s in five}}
     path = plots.plot_kalman(results.Timeseries(cols), tmp_path / "kalman.png")

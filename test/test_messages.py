@@ -44,5 +44,7 @@ def test_make_rejects_unknown_fields():
 
 
 def test_fixed_size_covariance():
+    from vshp_ros.models.layout import N_HYDRAULIC
+
     msg = m.make(m.HYDRAULIC_ESTIMATE, 0.0)
-    assert msg.covariance.shape == (16,)
+    assert msg.covariance.shape == (N_HYDRAULIC**2,)

@@ -32,8 +32,7 @@ def ctl(request, shared, settings):
 def stationary_inputs(shared, p_g=0.8, **changes):
     w = optimal_speed(p_g, shared.plant.optimal_speed)
     hp = hydraulic_steady_state(p_g, w, shared.plant)
-    inp = MpcInputs.of(delta_f=0.0, rocof=0.0, g=hp.g, q=hp.q, q_hr=hp.q_hr, h_st=hp.h_st, omega=w, p_g=p_g,
-                    p_pb=-p_g, h_grid=shared.h_grid_v)
+    inp = MpcInputs.of(hp, delta_f=0.0, rocof=0.0, omega=w, p_g=p_g, p_pb=-p_g, h_grid=shared.h_grid_v)
     return dataclasses.replace(inp, **changes)
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from layout_support import mpc_x
 
 from vshp_ros.control.discretise import euler, zoh
-from vshp_ros.control.mpc.model import DF, NX, MpcModel
+from vshp_ros.control.mpc.model import DF, HYD, NX, MpcModel
 from vshp_ros.models.grid import frequency_rate
 from vshp_ros.models.steady_state import hydraulic_steady_state
 from vshp_ros.settings.mpc import MpcSettings
@@ -33,9 +34,9 @@ def fd_jacobians(model, x, u, d, w_ref, eps=1e-7):
 
 
 POINTS = [  # (x, u, P_pb, omega*) away from any stationary point; q_hr > q and q_hr < q
-    (np.array([0.002, 0.70, 0.74, 0.80, 0.99, 1.02]), np.array([0.75, 0.68]), -0.55, 0.95),
-    (np.array([-0.004, 0.35, 0.40, 0.31, 1.08, 0.91]), np.array([0.90, 0.39]), -0.95, 1.03),
-    (np.array([0.0, 1.20, 1.10, 1.15, 0.85, 1.10]), np.array([0.20, 1.25]), -1.40, 1.09),
+    (mpc_x(0.002, 1.02, g=0.70, q=0.74, q_hr=0.80, h_st=0.99), np.array([0.75, 0.68]), -0.55, 0.95),
+    (mpc_x(-0.004, 0.91, g=0.35, q=0.40, q_hr=0.31, h_st=1.08), np.array([0.90, 0.39]), -0.95, 1.03),
+    (mpc_x(0.0, 1.10, g=1.20, q=1.10, q_hr=1.15, h_st=0.85), np.array([0.20, 1.25]), -1.40, 1.09),
 ]
 
 
@@ -84,10 +85,10 @@ def test_stationary_point(model, shared):
         assert op.p_g == pytest.approx(-p_pb, abs=1e-12)
         np.testing.assert_allclose(model.rhs(op.x, op.u, op.d, w), 0.0, atol=1e-11)
         hp = hydraulic_steady_state(-p_pb, w, shared.plant)
-        np.testing.assert_allclose(op.x[1:5], [hp.g, hp.q, hp.q_hr, hp.h_st], atol=1e-10)
+        np.testing.assert_allclose(op.x[HYD], hp.state(), atol=1e-10)
     # the default operating point is the plant's initial state (docs/architecture.md §8)
     op = model.operating_point(-0.8, 0.8, 0.985, 0.0)
-    np.testing.assert_allclose(op.x[1:], [0.7597, 0.7767, 0.7767, 0.9578, 0.985], atol=1e-3)
+    np.testing.assert_allclose(op.x, mpc_x(0.0, 0.985, g=0.7597, q=0.7767, q_hr=0.7767, h_st=0.9578), atol=1e-3)
 
 
 @pytest.mark.parametrize("p_pb", [-1.8, 0.3])
@@ -115,7 +116,7 @@ def test_saturated_vsg_gives_constant_power(model, shared):
 def test_zoh_exact_for_affine_system_and_euler_first_order(model):
     x, u, d, w_ref = POINTS[0]
     a, b = model.jacobians(x, u, d, w_ref)
-    c = np.arange(1.0, 7.0) * 1e-3
+    c = np.arange(1.0, NX + 1.0) * 1e-3
     ad, bd, cd = zoh(a, b, c, 0.2)
     # integrate ẋ = A x + B u + c finely from x0 with u held
     x0, uu = np.linspace(-0.01, 0.01, NX), np.array([0.02, -0.01])

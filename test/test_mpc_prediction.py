@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from layout_support import mpc_x
 
 from vshp_ros.control.mpc.condensed import CondensedQp, input_powers
 from vshp_ros.control.mpc.controller import MpcController, MpcInputs
-from vshp_ros.control.mpc.model import DF, H_ST, NX, Q_HR, G, Q, W
+from vshp_ros.control.mpc.model import DF, HYD, NX, Q_HR, G, Q, W
 from vshp_ros.control.mpc.qp import expand
 from vshp_ros.control.mpc.sparse import SparseQp
 from vshp_ros.models import plant as pm
@@ -27,9 +28,9 @@ def perturbed_case(shared, settings):
     """A point after a load drop: states off the stationary point of P_pb = −0.6, and an input
     plan that closes the guide vane at the rate limit while raising P_g* a little."""
     ctl = MpcController(shared, settings)
-    x0 = np.array([0.0015, 0.72, 0.75, 0.78, 0.965, 1.0])
-    inp = MpcInputs.of(delta_f=x0[DF], rocof=0.0, g=x0[G], q=x0[Q], q_hr=x0[Q_HR], h_st=x0[H_ST], omega=x0[W],
-                    p_g=0.65, p_pb=-0.6, h_grid=shared.h_grid_v)
+    x0 = mpc_x(0.0015, 1.0, g=0.72, q=0.75, q_hr=0.78, h_st=0.965)
+    inp = MpcInputs(delta_f=x0[DF], rocof=0.0, hydraulic=tuple(x0[HYD]), omega=x0[W], p_g=0.65, p_pb=-0.6,
+                    h_grid=shared.h_grid_v)
     ctl.u_applied = np.array([0.8, 0.72])
     data = ctl.linearise(inp, 0.95)
     nb = ctl.layout.n_blocks
@@ -78,8 +79,8 @@ def test_linear_prediction_tracks_plant(shared, settings):
     ctl, data, z = perturbed_case(shared, settings)
     plant = PlantModel(shared)
     xp, p_g = plant.stationary_state()
-    xp[pm.G], xp[pm.Q], xp[pm.Q_HR], xp[pm.H_ST], xp[pm.OMEGA], xp[pm.DELTA_F] = (
-        data.x0[G], data.x0[Q], data.x0[Q_HR], data.x0[H_ST], data.x0[W], data.x0[DF])
+    n_hyd = len(data.x0[HYD])  # the plant's state begins with the hydraulic block, as the MPC's after Δf
+    xp[:n_hyd], xp[pm.OMEGA], xp[pm.DELTA_F] = data.x0[HYD].tolist(), data.x0[W], data.x0[DF]
     plant.network.add_load(-80.0)
     u = expand(ctl.layout, z)
     p_g = ctl.model.p_g(data.x0[DF], u[0, 0], data.d)
@@ -93,7 +94,7 @@ def test_linear_prediction_tracks_plant(shared, settings):
             _, out = plant.rates(xp, p_g, u[t, 1])
             cmd = u[t, 0] - shared.vsg.k_p * xp[pm.DELTA_F] - shared.vsg.k_d_s * out.rocof
             xp, p_g = plant.advance(xp, p_g, u[t, 1], cmd, 0.01, 2)
-        got.append([xp[pm.DELTA_F], xp[pm.G], xp[pm.Q], xp[pm.Q_HR], xp[pm.H_ST], xp[pm.OMEGA]])
+        got.append([xp[pm.DELTA_F], *xp[:n_hyd], xp[pm.OMEGA]])
     err = np.abs(lin - np.array(got)).max(axis=0)
     assert np.all(err < [1e-3, 1e-3, 1.5e-2, 5e-3, 5e-4, 1e-2]), err
 

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from layout_support import hyd_vector
 
 from vshp_ros.control.mpc.condensed import CondensedQp
 from vshp_ros.control.mpc.controller import MpcController, MpcInputs
@@ -38,8 +39,8 @@ def step_data(shared, settings, case):
     df, rocof, g, q, q_hr, h_st, w, p_g, p_pb, p_ref, g_ref = case
     ctl = MpcController(shared, settings)
     ctl.u_applied = np.array([p_ref, g_ref])
-    inp = MpcInputs.of(delta_f=df, rocof=rocof, g=g, q=q, q_hr=q_hr, h_st=h_st, omega=w, p_g=p_g, p_pb=p_pb,
-                    h_grid=shared.h_grid_v)
+    inp = MpcInputs(delta_f=df, rocof=rocof, hydraulic=tuple(hyd_vector(g=g, q=q, q_hr=q_hr, h_st=h_st)), omega=w,
+                    p_g=p_g, p_pb=p_pb, h_grid=shared.h_grid_v)
     return ctl, ctl.linearise(inp, 0.95 if p_g < 0.8 else 1.05)
 
 

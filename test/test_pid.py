@@ -117,19 +117,20 @@ def test_node_holds_g_ref_when_the_measurement_is_stale():
 
 def closed_loop_eigenvalues(plant, p_g: float, omega: float, k_p: float, k_i: float) -> np.ndarray:
     """Small-signal speed loop at a stationary point with P_g held: hydraulics (1)-(3), rotor
-    (4) and the PI law, x = [g, q, q_hr, h_st, omega, integral]."""
+    (4) and the PI law, x = [the hydraulic state (g, q, q_hr, h_st, ...), omega, integral]."""
     from vshp_ros.control import kalman_model as km
 
     hp = hydraulic_steady_state(p_g, omega, plant)
-    lin = km.jacobians(np.array([hp.g, hp.q, hp.q_hr, hp.h_st]), np.array([hp.g, omega]), plant)
+    lin = km.jacobians(hp.state(), np.array([hp.g, omega]), plant)
     two_h_w = 2 * plant.generator.h_s * omega
-    a = np.zeros((6, 6))
-    a[:4, :4] = lin.a
-    a[:4, 4] = lin.b[:, 1] - k_p * lin.b[:, 0]  # g* = g0 - K_p dw - K_i integral
-    a[:4, 5] = -k_i * lin.b[:, 0]
-    a[4, :4] = lin.c[3] / two_h_w  # 2 H w dw/dt = P_m - P_g
-    a[4, 4] = lin.d[3, 1] / two_h_w
-    a[5, 4] = 1.0
+    n = len(hp.state())  # the hydraulic block, then omega and the integral
+    a = np.zeros((n + 2, n + 2))
+    a[:n, :n] = lin.a
+    a[:n, n] = lin.b[:, 1] - k_p * lin.b[:, 0]  # g* = g0 - K_p dw - K_i integral
+    a[:n, n + 1] = -k_i * lin.b[:, 0]
+    a[n, :n] = lin.c[3] / two_h_w  # 2 H w dw/dt = P_m - P_g
+    a[n, n] = lin.d[3, 1] / two_h_w
+    a[n + 1, n] = 1.0
     return np.linalg.eigvals(a)
 
 
