@@ -6,9 +6,14 @@ fault of its sender, nodes/plausibility.py). From these follow the timeseries.cs
 (results.py), the Kalman filter's and the MPC's state vector (models/hydraulics.STATES), the
 estimate columns and the Kalman figure (plots.py), and the input limits of the MPC; a test
 (test/test_layout.py) checks msg_defs/msg/PlantState.msg and HydraulicEstimate.msg against
-them. Adding a hydraulic state means: its Field here, its line in both .msg files, and its
-equation in models/ (hydraulics.py and the component model), plus its initial value in the
-plant's steady state and settings.
+them. Adding a hydraulic state touches 7 files (measured with a dummy state, issue 18 item 5):
+its Field here, its line in PlantState.msg and HydraulicEstimate.msg (and the covariance's
+n*n), its equation in models/hydraulics.py and in the plant's inlined right-hand side
+(models/plant.py), its stationary value in models/steady_state.py (HydraulicPoint), and its
+process and initial noise in config/kalman_filter.yaml. The results' columns, the KF, the MPC's
+state and inputs, plausibility and the plots follow. Two tests name each state on purpose: the
+fast-path references of test/test_model_fast_paths.py and the per-state tolerances of
+test/test_mpc_prediction.py.
 
 timeseries.csv is a user contract: its first columns keep the names and the order they have
 always had (TIMESERIES_STATE_COLUMNS, ESTIMATE_COLUMN_ORDER); a field added later becomes a new
