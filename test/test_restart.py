@@ -74,7 +74,7 @@ def test_no_restart_where_the_policy_says_none(tmp_path, clock, name, policy):
 
 
 def test_the_restart_policy_is_validated():
-    section = dict(Config.load().sections[SECTION])
+    section = dict(Config.load().get(SECTION))  # run.dds_transport (its old name resolves)
     for nodes, problem in ((["plant_simulator"], "the unit itself"), (["nobody"], "unknown node")):
         bad = {**section, "restart": {**section["restart"], "nodes": nodes}}
         with pytest.raises(SettingsError, match=problem):
