@@ -9,7 +9,7 @@ and stale inputs. Nodes never see how messages travel.
 Input acceptance (the same rules on every transport; docs/architecture.md §4): a message is
 rejected, counted per topic and per reason (REJECT_REASONS) and logged at most once a second
 when it is
-- "invalid": a NaN/Inf field or one outside the port's limits (`receive`);
+- "invalid": a NaN/Inf field or one outside the port's limits (`receive`, input_checks.py);
 - "foreign": from a writer outside this node's run (the transport detects it, `reject`);
 - "future": stamped more than the allowed lead (one tick) ahead of the node's time, or
 - "stale": stamped before the node's time minus the staleness window (`admit_stamp`);
@@ -23,7 +23,6 @@ default namespace /vshp; `--namespace NS` (or rclpy's `__ns`) puts them under /N
 from __future__ import annotations
 
 import logging
-import math
 import re
 import time
 from collections import deque
@@ -34,6 +33,7 @@ from typing import Any
 from .. import messages as m
 from ..errors import InputError
 from ..stats import Samples
+from .input_checks import message_check
 
 log = logging.getLogger("vshp_ros")
 
@@ -129,35 +129,6 @@ def _numeric_fields(msg: Any) -> list[tuple[str, Any]]:
     return [(k, v) for k, v in vars(msg).items() if k != "header" and not isinstance(v, str | bool)]
 
 
-def check_message(msg: Any, limits: Mapping[str, tuple[float, float]]) -> str | None:
-    """Why `msg` is unusable (a NaN or Inf field, or one outside `limits`), or None."""
-    for name, value in vars(msg).items():
-        if type(value) is float:  # the common case, without the general path's lists
-            if not math.isfinite(value):
-                return f"{name} = {value}"
-        elif name == "header" or isinstance(value, str | bool):
-            continue
-        else:
-            problem = _non_finite(name, value)
-            if problem is not None:
-                return problem
-        if name in limits:
-            lo, hi = limits[name]
-            if not lo <= value <= hi:
-                return f"{name} = {value} outside [{lo}, {hi}]"
-    return None
-
-
-def _non_finite(name: str, value: Any) -> str | None:
-    """check_message's NaN/Inf test of a field that is not a plain float (arrays, ints)."""
-    values = value.tolist() if hasattr(value, "tolist") else [value]
-    values = values if isinstance(values, list) else [values]
-    for v in values:
-        if isinstance(v, float) and not math.isfinite(v):
-            return f"{name} = {v}"
-    return None
-
-
 @dataclass
 class InputStats:
     received: int = 0
@@ -193,6 +164,8 @@ class Node:
         self._latest: dict[str, Any] = {}
         self.stats: dict[str, InputStats] = {p.topic: InputStats() for p in self.inputs}
         self._ports = {p.topic: p for p in self.inputs}
+        #: per input, its check (input_checks.message_check) per message class, made on first use
+        self._checks: dict[str, dict[type, Any]] = {p.topic: {} for p in self.inputs}
         self.stale: set[str] = set()
         #: per input, its producer's clock minus this node's (ns), where they differ: realtime
         #: nodes without a common start (transport/binding.py learns it); staleness applies it
@@ -228,7 +201,11 @@ class Node:
         if port is None:
             return False
         stats = self.stats[topic]
-        problem = check_message(msg, port.limits)
+        checks = self._checks[topic]
+        check = checks.get(type(msg))
+        if check is None:
+            check = checks[type(msg)] = message_check(type(msg), port.limits)
+        problem = check(msg)
         if problem is not None:
             self.reject(topic, "invalid", problem)
             return False

@@ -1,6 +1,6 @@
 """Plausibility ranges of the numeric fields nodes accept on their inputs, per unit unless named.
 
-A message with a field outside its range is rejected and counted (nodes/base.py
+A message with a field outside its range is rejected and counted (nodes/input_checks.py
 `check_message`), as a plant controller rejects a reading outside its sensor's span: it is a
 fault of the sender, never a state to act on. The ranges are wide on purpose, well beyond any
 state the plant can reach (docs/architecture.md §7: g* end stops 0.1–1.3, converter 0–1), so

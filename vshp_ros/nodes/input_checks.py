@@ -1,0 +1,94 @@
+"""The input check of nodes/base.py (`check_message`): why a message is unusable (a NaN or
+Inf field, or one outside a port's limits), or None.
+
+`check_message` walks the message's fields; `message_check(cls, limits)` is the same check
+generated once per message class and port (the fields and limits known in advance), so that a
+message costs one call without a loop or a dict lookup per field (the lockstep runtime checks
+some 1 200 messages a simulated second). test/test_input_checks.py checks the two agree.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import keyword
+import math
+from collections.abc import Callable, Mapping
+from functools import lru_cache
+from typing import Any
+
+Limits = Mapping[str, tuple[float, float]]
+
+
+def check_field(name: str, value: Any, limits: Limits) -> str | None:
+    """The problem with one field (NaN/Inf, or outside its limits), or None; the header and
+    text fields have none."""
+    if type(value) is float:  # the common case, without the general path's lists
+        if not math.isfinite(value):
+            return f"{name} = {value}"
+    elif name == "header" or isinstance(value, str | bool):
+        return None
+    else:
+        problem = _non_finite(name, value)
+        if problem is not None:
+            return problem
+    if name in limits:
+        lo, hi = limits[name]
+        if not lo <= value <= hi:
+            return f"{name} = {value} outside [{lo}, {hi}]"
+    return None
+
+
+def check_message(msg: Any, limits: Limits) -> str | None:
+    """Why `msg` is unusable (a NaN or Inf field, or one outside `limits`), or None: the
+    first field, in definition order, with a problem."""
+    for name, value in vars(msg).items():
+        problem = check_field(name, value, limits)
+        if problem is not None:
+            return problem
+    return None
+
+
+def _non_finite(name: str, value: Any) -> str | None:
+    """check_field's NaN/Inf test of a field that is not a plain float (arrays, ints)."""
+    values = value.tolist() if hasattr(value, "tolist") else [value]
+    values = values if isinstance(values, list) else [values]
+    for v in values:
+        if isinstance(v, float) and not math.isfinite(v):
+            return f"{name} = {v}"
+    return None
+
+
+def message_check(cls: type, limits: Limits) -> Callable[[Any], str | None]:
+    """check_message(msg, limits) for messages of the dataclass `cls`, generated once."""
+    return _generated(cls, tuple(sorted(limits.items())))
+
+
+@lru_cache(maxsize=256)
+def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -> Callable[[Any], str | None]:
+    bounds = dict(limits)
+    names = [f.name for f in dataclasses.fields(cls)] if dataclasses.is_dataclass(cls) else []
+    if not names or any(not n.isidentifier() or keyword.iskeyword(n) for n in names):
+        return lambda msg: check_message(msg, bounds)
+    env: dict[str, Any] = {"_isfinite": math.isfinite, "_field": check_field, "_limits": bounds,
+                           "_plain": check_message, "_n": len(names)}
+    lines = ["def check(msg):",
+             "    if len(msg.__dict__) != _n:",  # not the class's own fields: the general walk
+             "        return _plain(msg, _limits)"]
+    for i, name in enumerate(names):
+        lines += [f"    v = msg.{name}",
+                  "    if type(v) is float:",
+                  "        if not _isfinite(v):",
+                  f"            return f'{name} = {{v}}'"]
+        if name in bounds:
+            env[f"_lo{i}"], env[f"_hi{i}"] = bounds[name]
+            lines += [f"        if not _lo{i} <= v <= _hi{i}:",
+                      f"            return f'{name} = {{v}} outside [{{_lo{i}}}, {{_hi{i}}}]'"]
+        if name == "header":  # check_field: a header that is not a float has no problem
+            continue
+        lines += ["    elif type(v) is not str:" if name == "__msgtype__" else "    else:",
+                  f"        p = _field({name!r}, v, _limits)",
+                  "        if p is not None:",
+                  "            return p"]
+    lines.append("    return None")
+    exec(compile("\n".join(lines) + "\n", f"<check {cls.__name__}>", "exec"), env)  # field names only
+    return env["check"]
