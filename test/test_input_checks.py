@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 import pytest
-
 from msg_samples import sample
+
 from vshp_ros import messages as m
 from vshp_ros.nodes.input_checks import check_message, message_check
 from vshp_ros.nodes.plausibility import PLAUSIBLE

@@ -75,9 +75,26 @@ def header(t: float, frame_id: str = "") -> Any:
     return header_cls(stamp=time_cls(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame_id)
 
 
+#: make()'s newest header, (t, header), replaced whole (so a thread never sees half of it): the
+#: messages made at one time share one header object (nothing changes a header after make())
+_newest_header: list[tuple[float, Any]] = [(float("nan"), None)]
+
+
+def _header_at(t: float) -> Any:
+    """header(t), the same object as the previous call's when t is the same."""
+    newest_t, hdr = _newest_header[0]
+    if newest_t != t:
+        hdr = header(t)
+        _newest_header[0] = (t, hdr)
+    return hdr
+
+
 def stamp_ns(msg: Any) -> int:
     """Nanoseconds of a message's header stamp (or of a Clock message's clock)."""
-    t = msg.header.stamp if hasattr(msg, "header") else msg.clock
+    try:
+        t = msg.header.stamp
+    except AttributeError:
+        t = msg.clock
     return t.sec * 1_000_000_000 + t.nanosec
 
 
@@ -138,7 +155,7 @@ def _maker(typename: str) -> Callable[..., Any]:
     lockstep runtime builds some 700 a simulated second)."""
     specs = _field_specs(typename)
     names = [name for name, _, _ in specs]
-    env: dict[str, Any] = {"_cls": msg_class(typename), "_header": header}
+    env: dict[str, Any] = {"_cls": msg_class(typename), "_header": _header_at}
     args, lines = [], []
     for name, base, size in specs:
         if size is None:

@@ -27,6 +27,7 @@ from . import messages as m
 from .diskspace import DiskFull, atomic_write_text, is_enospc
 from .models.layout import ESTIMATE_COLUMN_ORDER, HYDRAULIC_STATES, contract_order, state_columns
 from .models.timebase import REL_TOL, TIME_TOL_S
+from .msg_scalars import scalars
 from .nodes import base as topics
 from .stats import Samples, summary
 
@@ -55,8 +56,7 @@ SLACKS = ("q", "h_st", "omega")
 SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 
 
-def _scalars(msg: Any) -> dict[str, Any]:
-    return {k: v for k, v in vars(msg).items() if isinstance(v, int | float | str | bool)}
+_scalars = scalars  # a message's int, float, str and bool fields (msg_scalars.py)
 
 
 class Recorder:
@@ -317,7 +317,7 @@ class ResultStream:
             return
         if self._csv is not None:
             try:
-                self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
+                self._csv.writerows(map(_cells, rows))
                 self._file.flush()
                 self._good_bytes = self._file.tell()
                 self._t_csv = rows[-1][0]
@@ -485,6 +485,11 @@ def compute_metrics(rec: Recorder, limits: Mapping[str, float], csv_path: Path |
 
 def _fmt_cell(v: Any) -> str:
     return "" if v is None else _fmt(v)
+
+
+def _cells(row: Sequence[Any]) -> list[str]:
+    """[_fmt_cell(v) for v in row], with a float (nearly every cell) formatted in line."""
+    return [(repr(v) if v == v else "") if type(v) is float else _fmt_cell(v) for v in row]
 
 
 class _Violations:
