@@ -15,6 +15,7 @@ import heapq
 import json
 import logging
 import math
+import operator
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -170,6 +171,7 @@ def _fmt(v: Any) -> str:
 CHUNK_ROWS = 2000
 log = logging.getLogger("vshp_ros.results")
 _NUMERIC_STATE = STATE_COLUMNS
+_state_values = operator.itemgetter(*STATE_COLUMNS)  # a PlantState's fields dict -> its row values
 
 
 class _Extreme:
@@ -253,8 +255,9 @@ class ResultStream:
 
     # -- in ------------------------------------------------------------------------------------
     def __call__(self, topic: str, msg: Any) -> None:
-        """A runtime's recorder callback: one message as published."""
-        if topic != topics.CLOCK:
+        """A runtime's recorder callback: one message as published. Only the topics the table
+        and the metrics read (RESULT_TOPICS, as from a bag) are taken apart."""
+        if topic in _RESULT_TOPIC_SET:
             self.message(topic, m.stamp_ns(msg), _scalars(msg))
 
     def message(self, topic: str, stamp: int, fields: dict[str, Any]) -> None:
@@ -303,9 +306,10 @@ class ResultStream:
             return
         stamp, state = self._pending
         self._pending = None
-        row: list[Any] = [stamp * 1e-9, *(state[c] for c in STATE_COLUMNS)]
+        row: list[Any] = [stamp * 1e-9, *_state_values(state)]
+        latest = self._latest
         for topic, field in self.estimates.values():
-            f = self._latest.get(topic)
+            f = latest.get(topic)
             row.append(f[field] if f is not None else None)
         self._rows.append(row)
         if len(self._rows) >= CHUNK_ROWS:
@@ -429,6 +433,7 @@ REORDER_WINDOW_S = 2.0
 #: and MPC diagnostics)
 RESULT_TOPICS = tuple(dict.fromkeys((topics.STATE, topics.EVENTS, topics.MPC_DIAGNOSTICS,
                                      *(t for t, _ in ESTIMATE_COLUMNS.values()))))
+_RESULT_TOPIC_SET = frozenset(RESULT_TOPICS)
 
 
 def merge_by_stamp(stream: Iterable[tuple[str, Any]], window_s: float = REORDER_WINDOW_S,

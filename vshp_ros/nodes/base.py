@@ -255,8 +255,9 @@ class Node:
         while self._retunes:
             self.apply_settings(self._retunes.popleft())
         self._update_stale(t)
+        latest = self._latest
         start = time.perf_counter()
-        out = self.step(t, {p.topic: self._latest.get(p.topic) for p in self.inputs})
+        out = self.step(t, {p.topic: latest.get(p.topic) for p in self.inputs})
         self.step_times_ms.append((time.perf_counter() - start) * 1e3)
         return out
 
@@ -265,14 +266,18 @@ class Node:
             return
         watched = self.required_inputs if self.required_inputs is not None else tuple(self._ports)
         now_stale = set()
+        latest, offsets, limit = self._latest, self.stamp_offsets_ns, self.stale_after_s + 1e-9
         for topic in watched:
-            msg = self._latest.get(topic)
+            msg = latest.get(topic)
             if msg is None:
                 continue
-            age = t + self.stamp_offsets_ns.get(topic, 0) * 1e-9 - m.stamp_ns(msg) * 1e-9
-            if age > self.stale_after_s + 1e-9:
+            age = t + offsets.get(topic, 0) * 1e-9 - m.stamp_ns(msg) * 1e-9
+            if age > limit:
                 now_stale.add(topic)
                 self.stats[topic].stale_steps += 1
+        if not now_stale and not self.stale:  # the common case: nothing was or is stale
+            self.stale = now_stale
+            return
         for topic in now_stale - self.stale:
             log.warning("%s: input %s is stale (older than %.3g s); taking safe behaviour",
                         self.name, topic, self.stale_after_s)

@@ -33,13 +33,23 @@ class LockstepRuntime:
             self.recorder(topic, msg)
 
     def run(self, n_ticks: int, progress: Callable[[int, int], None] | None = None) -> None:
-        """Run ticks 0..n_ticks (inclusive: the last outputs are at n_ticks * tick_s)."""
+        """Run ticks 0..n_ticks (inclusive: the last outputs are at n_ticks * tick_s).
+
+        What `publish` does for every output, with each node's `tick` and its subscribers'
+        `receive` looked up once for the run rather than once a message."""
+        schedule = [(node.period_ticks, node.tick) for node in self.nodes]
+        receivers = {topic: tuple(n.receive for n in subs) for topic, subs in self._subscribers.items()}
+        recorder, tick_s = self.recorder, self.tick_s
         for k in range(n_ticks + 1):
-            t = k * self.tick_s
-            for node in self.nodes:
-                if k % node.period_ticks == 0:
-                    for topic, out in node.tick(t).items():
+            t = k * tick_s
+            for period, tick in schedule:
+                if k % period == 0:
+                    for topic, out in tick(t).items():
+                        to = receivers.get(topic, ())
                         for msg in out if isinstance(out, list) else (out,):
-                            self.publish(topic, msg)
+                            for receive in to:
+                                receive(topic, msg)
+                            if recorder is not None:
+                                recorder(topic, msg)
             if progress is not None:
                 progress(k, n_ticks)
