@@ -36,10 +36,6 @@ def scalars(msg: Any) -> dict[str, Any]:
     return fn(msg)
 
 
-def _is_scalar(v: Any) -> bool:
-    return isinstance(v, _SCALAR)
-
-
 def _extractor(cls: type) -> Callable[[Any], dict[str, Any]]:
     typename = getattr(cls, "__msgtype__", None)
     if not dataclasses.is_dataclass(cls) or typename not in m.typestore().fielddefs:
@@ -54,19 +50,15 @@ def _extractor(cls: type) -> Callable[[Any], dict[str, Any]]:
     taken = [n for n in names if n in base or n == "__msgtype__"]
     others = [n for n in names if n not in taken]
     display = ", ".join(f"{n!r}: d[{n!r}]" for n in taken)
-    rest = "".join(f"d[{n!r}], " for n in others)
+    rest = "".join(f" and not isinstance(d[{n!r}], _S)" for n in others)  # a scalar elsewhere: the walk
     src = ("def extract(msg):\n"
            "    d = msg.__dict__\n"
            "    try:\n"
            f"        out = {{{display}}}\n"
-           f"        rest = ({rest})\n"
+           f"        fits = len(d) == _n and _plain_types.issuperset(map(type, out.values())){rest}\n"
            "    except KeyError:\n"
            "        return _plain(msg)\n"
-           "    if len(d) == _n and _plain_types.issuperset(map(type, out.values())) \\\n"
-           "            and not any(map(_is_scalar, rest)):\n"
-           "        return out\n"
-           "    return _plain(msg)\n")
-    env: dict[str, Any] = {"_plain": scalars_plain, "_plain_types": _PLAIN_TYPES, "_is_scalar": _is_scalar,
-                           "_n": len(names)}
+           "    return out if fits else _plain(msg)\n")
+    env: dict[str, Any] = {"_plain": scalars_plain, "_plain_types": _PLAIN_TYPES, "_S": _SCALAR, "_n": len(names)}
     exec(compile(src, f"<scalars {typename}>", "exec"), env)  # the source holds only field names
     return env["extract"]

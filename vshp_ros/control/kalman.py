@@ -143,7 +143,7 @@ class HydraulicKalmanFilter:
                 kf.predict(u=du, B=g, F=f, Q=q)
             return
         x = self._safe(self.x)
-        lin = km.jacobians(x, u, self.plant)
+        lin = hyd.jacobians(x, u, self.plant)  # A and B (km.jacobians' C and D are not needed here)
         f, _, _ = zoh(lin.a, lin.b, None, h)
         x_next = hyd.integrate(x, u, h, opts.substeps, self.plant)
         if self.steady:

@@ -85,7 +85,8 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
                       f"            return f'{name} = {{v}} outside [{{_lo{i}}}, {{_hi{i}}}]'"]
         if name == "header":  # check_field: a header that is not a float has no problem
             continue
-        lines += ["    elif type(v) is not str:" if name == "__msgtype__" else "    else:",
+        # check_field: a str or a bool has no problem (others, subclasses too, go through it)
+        lines += ["    elif type(v) is not str and type(v) is not bool:",
                   f"        p = _field({name!r}, v, _limits)",
                   "        if p is not None:",
                   "            return p"]

@@ -74,6 +74,8 @@ def state_name(model: PlantModel, i: int) -> str:
 def check_finite(model: PlantModel, t: float, x: Sequence[float], p_g: float) -> None:
     """Stop a numerically unstable run at the first non-finite state (both transports call it
     through PlantSimulator.step): raises NumericalInstability naming the state and the time."""
+    if all(map(math.isfinite, x)) and math.isfinite(p_g):  # the common case, without a loop in Python
+        return
     for i, v in enumerate(x):
         if not math.isfinite(v):
             raise NumericalInstability(state_name(model, i), t, v)
