@@ -6,7 +6,8 @@
    kept in memory) and `vshp run --no-plots` (timeseries.csv and metrics.json written), as wall
    time and as this process's CPU time, each the median of R runs. On a shared machine the CPU
    time is the steadier figure (it leaves out the time other processes hold the cores), the
-   wall time is what a user waits; both are printed with the load average.
+   wall time is what a user waits; both are printed with the load average, and the best CPU
+   time of the R runs of `vshp run` as the in-process real-time factor.
 2. `--profile SECONDS`: the top functions of a cProfile of one lockstep run that long.
 3. The coarse sweep of `vshp study governor-tradeoff` (its designs and the MPC point) at
    --jobs 1, --jobs 2 and on a two-worker Dask LocalCluster (`--no-cluster` leaves it out),
@@ -68,12 +69,18 @@ def speed(repeat: int) -> None:
             "vshp run --no-plots (CSV)": lambda: quiet(vshp, ["run", SCENARIO, "--out", str(Path(tmp) / "run"),
                                                               "--overwrite", "--no-plots", "-q"]),
         })
+        best: dict[str, float] = {}
         for name, fn in cases.items():
             walls, cpus = zip(*(timed(fn) for _ in range(repeat)), strict=True)
             wall, cpu = statistics.median(walls), statistics.median(cpus)
             print(f"  {name:30s} wall {wall:6.2f} s = {DURATION_S / wall:5.1f}x real time   "
-                  f"cpu {cpu:6.2f} s = {DURATION_S / cpu:5.1f}x   (walls {', '.join(f'{w:.2f}' for w in walls)})")
+                  f"cpu {cpu:6.2f} s = {DURATION_S / cpu:5.1f}x   (walls {', '.join(f'{w:.2f}' for w in walls)}; "
+                  f"best cpu {min(cpus):.2f} s = {DURATION_S / min(cpus):.1f}x)")
+            best[name] = min(cpus)
     print(f"  ({load()})")
+    run = best["vshp run --no-plots (CSV)"]
+    print(f"in-process real-time factor of {SCENARIO}: {DURATION_S / run:.1f}x (vshp run, the best CPU time of "
+          f"{repeat}; on a shared machine the best is the nearest to an idle one)")
 
 
 def profile(seconds: float, top: int = 15) -> None:

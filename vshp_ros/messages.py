@@ -185,8 +185,13 @@ def make(typename: str, t: float, **fields: Any) -> Any:
         raise
 
 
+@cache
+def _clock_class() -> type:
+    return msg_class(CLOCK)
+
+
 def clock(t: float) -> Any:
-    return msg_class(CLOCK)(clock=stamp(t))
+    return _clock_class()(clock=stamp(t))
 
 
 def serialize(msg: Any) -> bytes:

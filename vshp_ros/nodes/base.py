@@ -209,7 +209,11 @@ class Node:
         if problem is not None:
             self.reject(topic, "invalid", problem)
             return False
-        stamp = m.stamp_ns(msg)
+        try:  # m.stamp_ns, in line
+            hdr = msg.header.stamp
+            stamp = hdr.sec * 1_000_000_000 + hdr.nanosec
+        except AttributeError:
+            stamp = m.stamp_ns(msg)
         if stats.newest_ns is not None and stamp < stats.newest_ns:
             self.reject(topic, "out_of_order",
                         f"stamp {stamp * 1e-9:.3f} s before the newest accepted, {stats.newest_ns * 1e-9:.3f} s")
