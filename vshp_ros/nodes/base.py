@@ -164,8 +164,10 @@ class Node:
         self._latest: dict[str, Any] = {}
         self.stats: dict[str, InputStats] = {p.topic: InputStats() for p in self.inputs}
         self._ports = {p.topic: p for p in self.inputs}
-        #: per input, its check (input_checks.message_check) per message class, made on first use
-        self._checks: dict[str, dict[type, Any]] = {p.topic: {} for p in self.inputs}
+        #: per input: its port, its stats and its check (input_checks.message_check) per
+        #: message class, made on first use: what `receive` needs, in one lookup
+        self._inbox: dict[str, tuple[Port, InputStats, dict[type, Any]]] = {
+            p.topic: (p, self.stats[p.topic], {}) for p in self.inputs}
         self.stale: set[str] = set()
         #: per input, its producer's clock minus this node's (ns), where they differ: realtime
         #: nodes without a common start (transport/binding.py learns it); staleness applies it
@@ -197,11 +199,10 @@ class Node:
         """Accept a message for input `topic`; reject (count, log at most once a second, keep
         the last good one) a message with NaN/Inf or out-of-range fields, or one older than
         the newest accepted on that topic."""
-        port = self._ports.get(topic)
-        if port is None:
+        entry = self._inbox.get(topic)
+        if entry is None:
             return False
-        stats = self.stats[topic]
-        checks = self._checks[topic]
+        port, stats, checks = entry
         check = checks.get(type(msg))
         if check is None:
             check = checks[type(msg)] = message_check(type(msg), port.limits)
