@@ -99,7 +99,9 @@ class PlantModel:
             dq = q_hr - q
             h_j = h_st + f_0 * dq * abs(dq)  # eq. (2)
             h = h_j - f_p1 * q * abs(q)
-            a1 = asin(max(-1.0, min(1.0, q_r * g * sin_r)))  # eq. (3)
+            s1 = q_r * g * sin_r  # eq. (3); clipped to [-1, 1] as max(-1, min(1, s1)) does, NaN to 1
+            s1 = s1 if s1 < 1.0 else 1.0
+            a1 = asin(s1 if s1 > -1.0 else -1.0)
             p_m = q_r * q * omega * (xi * (q / g) * (tan_r * sin(a1) + cos(a1)) - psi * omega)
             if p_g <= x_first:  # eq. (8)
                 omega_ref = y_first + slope_below * (p_g - x_first)
