@@ -15,6 +15,7 @@ import heapq
 import json
 import logging
 import math
+import operator
 import os
 from collections import defaultdict
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -27,6 +28,7 @@ from . import messages as m
 from .diskspace import DiskFull, atomic_write_text, is_enospc
 from .models.layout import ESTIMATE_COLUMN_ORDER, HYDRAULIC_STATES, contract_order, state_columns
 from .models.timebase import REL_TOL, TIME_TOL_S
+from .msg_scalars import scalars
 from .nodes import base as topics
 from .stats import Samples, summary
 
@@ -55,8 +57,7 @@ SLACKS = ("q", "h_st", "omega")
 SLACK_USED = 1e-6  # a planned slack above this counts as used (metrics.json mpc.slack_steps)
 
 
-def _scalars(msg: Any) -> dict[str, Any]:
-    return {k: v for k, v in vars(msg).items() if isinstance(v, int | float | str | bool)}
+_scalars = scalars  # a message's int, float, str and bool fields (msg_scalars.py)
 
 
 class Recorder:
@@ -170,6 +171,7 @@ def _fmt(v: Any) -> str:
 CHUNK_ROWS = 2000
 log = logging.getLogger("vshp_ros.results")
 _NUMERIC_STATE = STATE_COLUMNS
+_state_values = operator.itemgetter(*STATE_COLUMNS)  # a PlantState's fields dict -> its row values
 
 
 class _Extreme:
@@ -253,8 +255,9 @@ class ResultStream:
 
     # -- in ------------------------------------------------------------------------------------
     def __call__(self, topic: str, msg: Any) -> None:
-        """A runtime's recorder callback: one message as published."""
-        if topic != topics.CLOCK:
+        """A runtime's recorder callback: one message as published. Only the topics the table
+        and the metrics read (RESULT_TOPICS, as from a bag) are taken apart."""
+        if topic in _RESULT_TOPIC_SET:
             self.message(topic, m.stamp_ns(msg), _scalars(msg))
 
     def message(self, topic: str, stamp: int, fields: dict[str, Any]) -> None:
@@ -303,9 +306,10 @@ class ResultStream:
             return
         stamp, state = self._pending
         self._pending = None
-        row: list[Any] = [stamp * 1e-9, *(state[c] for c in STATE_COLUMNS)]
+        row: list[Any] = [stamp * 1e-9, *_state_values(state)]
+        latest = self._latest
         for topic, field in self.estimates.values():
-            f = self._latest.get(topic)
+            f = latest.get(topic)
             row.append(f[field] if f is not None else None)
         self._rows.append(row)
         if len(self._rows) >= CHUNK_ROWS:
@@ -317,7 +321,7 @@ class ResultStream:
             return
         if self._csv is not None:
             try:
-                self._csv.writerows([_fmt_cell(v) for v in r] for r in rows)
+                self._csv.writerows(map(_cells, rows))
                 self._file.flush()
                 self._good_bytes = self._file.tell()
                 self._t_csv = rows[-1][0]
@@ -429,6 +433,7 @@ REORDER_WINDOW_S = 2.0
 #: and MPC diagnostics)
 RESULT_TOPICS = tuple(dict.fromkeys((topics.STATE, topics.EVENTS, topics.MPC_DIAGNOSTICS,
                                      *(t for t, _ in ESTIMATE_COLUMNS.values()))))
+_RESULT_TOPIC_SET = frozenset(RESULT_TOPICS)
 
 
 def merge_by_stamp(stream: Iterable[tuple[str, Any]], window_s: float = REORDER_WINDOW_S,
@@ -485,6 +490,11 @@ def compute_metrics(rec: Recorder, limits: Mapping[str, float], csv_path: Path |
 
 def _fmt_cell(v: Any) -> str:
     return "" if v is None else _fmt(v)
+
+
+def _cells(row: Sequence[Any]) -> list[str]:
+    """[_fmt_cell(v) for v in row], with a float (nearly every cell) formatted in line."""
+    return [(repr(v) if v == v else "") if type(v) is float else _fmt_cell(v) for v in row]
 
 
 class _Violations:

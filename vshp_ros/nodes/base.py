@@ -9,7 +9,7 @@ and stale inputs. Nodes never see how messages travel.
 Input acceptance (the same rules on every transport; docs/architecture.md §4): a message is
 rejected, counted per topic and per reason (REJECT_REASONS) and logged at most once a second
 when it is
-- "invalid": a NaN/Inf field or one outside the port's limits (`receive`);
+- "invalid": a NaN/Inf field or one outside the port's limits (`receive`, input_checks.py);
 - "foreign": from a writer outside this node's run (the transport detects it, `reject`);
 - "future": stamped more than the allowed lead (one tick) ahead of the node's time, or
 - "stale": stamped before the node's time minus the staleness window (`admit_stamp`);
@@ -23,7 +23,6 @@ default namespace /vshp; `--namespace NS` (or rclpy's `__ns`) puts them under /N
 from __future__ import annotations
 
 import logging
-import math
 import re
 import time
 from collections import deque
@@ -34,6 +33,7 @@ from typing import Any
 from .. import messages as m
 from ..errors import InputError
 from ..stats import Samples
+from .input_checks import message_check
 
 log = logging.getLogger("vshp_ros")
 
@@ -129,35 +129,6 @@ def _numeric_fields(msg: Any) -> list[tuple[str, Any]]:
     return [(k, v) for k, v in vars(msg).items() if k != "header" and not isinstance(v, str | bool)]
 
 
-def check_message(msg: Any, limits: Mapping[str, tuple[float, float]]) -> str | None:
-    """Why `msg` is unusable (a NaN or Inf field, or one outside `limits`), or None."""
-    for name, value in vars(msg).items():
-        if type(value) is float:  # the common case, without the general path's lists
-            if not math.isfinite(value):
-                return f"{name} = {value}"
-        elif name == "header" or isinstance(value, str | bool):
-            continue
-        else:
-            problem = _non_finite(name, value)
-            if problem is not None:
-                return problem
-        if name in limits:
-            lo, hi = limits[name]
-            if not lo <= value <= hi:
-                return f"{name} = {value} outside [{lo}, {hi}]"
-    return None
-
-
-def _non_finite(name: str, value: Any) -> str | None:
-    """check_message's NaN/Inf test of a field that is not a plain float (arrays, ints)."""
-    values = value.tolist() if hasattr(value, "tolist") else [value]
-    values = values if isinstance(values, list) else [values]
-    for v in values:
-        if isinstance(v, float) and not math.isfinite(v):
-            return f"{name} = {v}"
-    return None
-
-
 @dataclass
 class InputStats:
     received: int = 0
@@ -193,6 +164,10 @@ class Node:
         self._latest: dict[str, Any] = {}
         self.stats: dict[str, InputStats] = {p.topic: InputStats() for p in self.inputs}
         self._ports = {p.topic: p for p in self.inputs}
+        #: per input: its port, its stats and its check (input_checks.message_check) per
+        #: message class, made on first use: what `receive` needs, in one lookup
+        self._inbox: dict[str, tuple[Port, InputStats, dict[type, Any]]] = {
+            p.topic: (p, self.stats[p.topic], {}) for p in self.inputs}
         self.stale: set[str] = set()
         #: per input, its producer's clock minus this node's (ns), where they differ: realtime
         #: nodes without a common start (transport/binding.py learns it); staleness applies it
@@ -224,15 +199,22 @@ class Node:
         """Accept a message for input `topic`; reject (count, log at most once a second, keep
         the last good one) a message with NaN/Inf or out-of-range fields, or one older than
         the newest accepted on that topic."""
-        port = self._ports.get(topic)
-        if port is None:
+        entry = self._inbox.get(topic)
+        if entry is None:
             return False
-        stats = self.stats[topic]
-        problem = check_message(msg, port.limits)
+        port, stats, checks = entry
+        check = checks.get(type(msg))
+        if check is None:
+            check = checks[type(msg)] = message_check(type(msg), port.limits)
+        problem = check(msg)
         if problem is not None:
             self.reject(topic, "invalid", problem)
             return False
-        stamp = m.stamp_ns(msg)
+        try:  # m.stamp_ns, in line
+            hdr = msg.header.stamp
+            stamp = hdr.sec * 1_000_000_000 + hdr.nanosec
+        except AttributeError:
+            stamp = m.stamp_ns(msg)
         if stats.newest_ns is not None and stamp < stats.newest_ns:
             self.reject(topic, "out_of_order",
                         f"stamp {stamp * 1e-9:.3f} s before the newest accepted, {stats.newest_ns * 1e-9:.3f} s")
@@ -278,8 +260,9 @@ class Node:
         while self._retunes:
             self.apply_settings(self._retunes.popleft())
         self._update_stale(t)
+        latest = self._latest
         start = time.perf_counter()
-        out = self.step(t, {p.topic: self._latest.get(p.topic) for p in self.inputs})
+        out = self.step(t, {p.topic: latest.get(p.topic) for p in self.inputs})
         self.step_times_ms.append((time.perf_counter() - start) * 1e3)
         return out
 
@@ -288,14 +271,18 @@ class Node:
             return
         watched = self.required_inputs if self.required_inputs is not None else tuple(self._ports)
         now_stale = set()
+        latest, offsets, limit = self._latest, self.stamp_offsets_ns, self.stale_after_s + 1e-9
         for topic in watched:
-            msg = self._latest.get(topic)
+            msg = latest.get(topic)
             if msg is None:
                 continue
-            age = t + self.stamp_offsets_ns.get(topic, 0) * 1e-9 - m.stamp_ns(msg) * 1e-9
-            if age > self.stale_after_s + 1e-9:
+            age = t + offsets.get(topic, 0) * 1e-9 - m.stamp_ns(msg) * 1e-9
+            if age > limit:
                 now_stale.add(topic)
                 self.stats[topic].stale_steps += 1
+        if not now_stale and not self.stale:  # the common case: nothing was or is stale
+            self.stale = now_stale
+            return
         for topic in now_stale - self.stale:
             log.warning("%s: input %s is stale (older than %.3g s); taking safe behaviour",
                         self.name, topic, self.stale_after_s)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node as RosNode
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
@@ -30,6 +30,7 @@ from ..diagnostics import ENDPOINT as DIAGNOSTICS
 from ..schedule import tick_at_ns, trusted_run
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
+from .loop import WaitLoop
 from .node import WATCH_PERIOD_S, parameters_of, qos_profile, spin, steady_clock
 from .params import config_from_parameters
 from .stop import stop_signal
@@ -81,20 +82,24 @@ class BagRecorderNode(RosNode):
         self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
 
     def _on_watch(self) -> None:
+        self.trust.release()  # messages held until the graph names their writers
         if (self.complete or self.idle) and not self.finished.done():
             self.finished.set_result(self.complete)
 
     def _writer(self, topic: str, ns: str):
         wire = topic_name(topic, ns)
 
-        def callback(data: bytes) -> None:
-            if not trusted_run(self.trust.writer_of(topic, self._subs[topic])[0], self.schedule.run_id):
+        def record(_: str, data: bytes, writer: tuple[str | None, str]) -> None:
+            if not trusted_run(writer[0], self.schedule.run_id):
                 self.rejected_foreign[topic] = self.rejected_foreign.get(topic, 0) + 1
                 return
             stamp = stamp_from_cdr(data)
             self.bag.write(wire, stamp, data)
             self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
             self.last_arrival = time.monotonic()
+
+        def callback(data: bytes) -> None:  # held while the graph does not name its writers (trust.py)
+            self.trust.receive(topic, self._subs[topic], data, record)
         return callback
 
     @property
@@ -112,9 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     node = None
     try:
         node = BagRecorderNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spin(executor, node.finished, stop)
+        spin(WaitLoop(node), node.finished, stop)  # loop.py: every callback in this thread
         if node.rejected_foreign:
             print(f"{NAME}: rejected messages of writers outside the run: {node.rejected_foreign}", file=sys.stderr)
         if not node.complete:
