@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -93,42 +94,60 @@ def test_sigint_ends_every_launch_cleanly(tmp_path):
         assert not list(tmp.glob("vshp_launch_*")), f"launch {i} left its temporary folder"
 
 
-def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
-    rclpy.init()
-    node = rclpy.create_node("vshp_lifecycle_test")
-    got: list = []  # (arrival, source)
-    node.create_subscription(ros_class(m.SETPOINTS), topics.SETPOINTS,
-                             lambda msg: got.append((time.monotonic(), msg.source)), qos_profile("data", 1000))
-    proc = _launch(tmp_path / "launch.log", tmp_path / "tmp", "clock:=realtime", "duration:=120")
+class WatchedLaunch:
+    """A realtime launch with an rclpy subscriber on /vshp/setpoints: `got` holds (arrival,
+    source) of every setpoint; `spin_until` spins until a condition holds (the launch alive)."""
 
-    def spin_until(done, what: str) -> None:
+    def __init__(self, tmp_path: Path, node_name: str):
+        rclpy.init()
+        self.node = rclpy.create_node(node_name)
+        self.got: list = []
+        self.node.create_subscription(ros_class(m.SETPOINTS), topics.SETPOINTS,
+                                      lambda msg: self.got.append((time.monotonic(), msg.source)),
+                                      qos_profile("data", 1000))
+        self.log = tmp_path / "launch.log"
+        self.proc = _launch(self.log, tmp_path / "tmp", "clock:=realtime", "duration:=120")
+
+    def spin_until(self, done, what: str) -> None:
         end = time.monotonic() + WAIT_S
         while not done() and time.monotonic() < end:
-            assert proc.poll() is None, (tmp_path / "launch.log").read_text()
-            rclpy.spin_once(node, timeout_sec=0.1)
-        assert done(), what
+            assert self.proc.poll() is None, self.log.read_text()
+            rclpy.spin_once(self.node, timeout_sec=0.1)
+        assert done(), f"{what}\n{self.log.read_text()[-3000:]}"
 
+    def first(self, source: str, after: float) -> float:
+        return next(t for t, s in self.got if s == source and t > after)
+
+    def stop(self) -> int:
+        """SIGINT to the launch; its exit code."""
+        with contextlib.suppress(ProcessLookupError):
+            self.proc.send_signal(signal.SIGINT)
+        try:
+            return _wait(self.proc)
+        finally:
+            self.node.destroy_node()
+            rclpy.try_shutdown()
+
+
+def test_deactivating_the_mpc_hands_control_to_the_governors_fallback(tmp_path):
+    w = WatchedLaunch(tmp_path, "vshp_lifecycle_test")
     try:
-        spin_until(lambda: sum(s == "mpc" for _, s in got) >= 20, "the MPC in control")
+        w.spin_until(lambda: sum(s == "mpc" for _, s in w.got) >= 20, "the MPC in control")
         assert "active [3]" in _ros2("lifecycle", "get", "/vshp/mpc_controller")
         assert "active [3]" in _ros2("lifecycle", "get", "/vshp/plant_simulator")
         assert "Transitioning successful" in _ros2("lifecycle", "set", "/vshp/mpc_controller", "deactivate")
         off = time.monotonic()
         assert "inactive [2]" in _ros2("lifecycle", "get", "/vshp/mpc_controller")
-        spin_until(lambda: any(s == "fallback" and t > off for t, s in got), "the fallback taking over")
-        taken = next(t for t, s in got if s == "fallback" and t > off)
-        spin_until(lambda: sum(t > taken for t, _ in got) >= 20, "setpoints after the takeover")
-        assert {s for t, s in got if t > taken} == {"fallback"}  # the governor keeps control
+        w.spin_until(lambda: any(s == "fallback" and t > off for t, s in w.got), "the fallback taking over")
+        taken = w.first("fallback", off)
+        w.spin_until(lambda: sum(t > taken for t, _ in w.got) >= 20, "setpoints after the takeover")
+        assert {s for t, s in w.got if t > taken} == {"fallback"}  # the governor keeps control
         assert "Transitioning successful" in _ros2("lifecycle", "set", "/vshp/mpc_controller", "activate")
         on = time.monotonic()
-        spin_until(lambda: any(s == "mpc" and t > on for t, s in got), "the MPC back in control")
+        w.spin_until(lambda: any(s == "mpc" and t > on for t, s in w.got), "the MPC back in control")
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(signal.SIGINT)
-        code = _wait(proc)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    assert code == 0, (tmp_path / "launch.log").read_text()
+        code = w.stop()
+    assert code == 0, w.log.read_text()
 
 
 def test_a_killed_mpc_is_respawned_and_takes_control_back(tmp_path):
@@ -136,51 +155,35 @@ def test_a_killed_mpc_is_respawned_and_takes_control_back(tmp_path):
     mpc_controller (respawn, config/transport.yaml dds_transport.restart); meanwhile the
     governor's fallback holds the unit, and the respawned MPC, which starts itself, gets
     control back after its healthy time."""
-    rclpy.init()
-    node = rclpy.create_node("vshp_respawn_test")
-    got: list = []  # (arrival, source)
-    node.create_subscription(ros_class(m.SETPOINTS), topics.SETPOINTS,
-                             lambda msg: got.append((time.monotonic(), msg.source)), qos_profile("data", 1000))
-    log = tmp_path / "launch.log"
-    proc = _launch(log, tmp_path / "tmp", "clock:=realtime", "duration:=120")
-
-    def spin_until(done, what: str) -> None:
-        end = time.monotonic() + WAIT_S
-        while not done() and time.monotonic() < end:
-            assert proc.poll() is None, log.read_text()
-            rclpy.spin_once(node, timeout_sec=0.1)
-        assert done(), f"{what}\n{log.read_text()[-3000:]}"
+    w = WatchedLaunch(tmp_path, "vshp_respawn_test")
 
     def mpc_pids() -> set[int]:
-        out = subprocess.run(["pgrep", "-g", str(proc.pid), "-f", "__node:=mpc_controller"],
+        out = subprocess.run(["pgrep", "-g", str(w.proc.pid), "-f", "__node:=mpc_controller"],
                              capture_output=True, text=True).stdout
         return {int(p) for p in out.split()}
 
     try:
-        spin_until(lambda: sum(s == "mpc" for _, s in got) >= 20, "the MPC in control")
+        w.spin_until(lambda: sum(s == "mpc" for _, s in w.got) >= 20, "the MPC in control")
         (first,) = mpc_pids()
         os.kill(first, signal.SIGKILL)
         killed = time.monotonic()
-        spin_until(lambda: any(s == "fallback" and t > killed for t, s in got), "the fallback taking over")
-        taken = next(t for t, s in got if s == "fallback" and t > killed)
-        spin_until(lambda: bool(mpc_pids() - {first}), "mpc_controller respawned")
-        spin_until(lambda: any(s == "mpc" and t > taken for t, s in got), "the respawned MPC back in control")
-        back = next(t for t, s in got if s == "mpc" and t > taken)
+        w.spin_until(lambda: any(s == "fallback" and t > killed for t, s in w.got), "the fallback taking over")
+        taken = w.first("fallback", killed)
+        w.spin_until(lambda: bool(mpc_pids() - {first}), "mpc_controller respawned")
+        w.spin_until(lambda: any(s == "mpc" and t > taken for t, s in w.got), "the respawned MPC back in control")
+        back = w.first("mpc", taken)
         # never without a governor: setpoints kept coming from the kill to the return
-        during = [t for t, _ in got if killed < t < back]
+        during = [t for t, _ in w.got if killed < t < back]
         gaps = [b - a for a, b in zip([killed, *during], [*during, back], strict=True)]
         assert max(gaps) < 2.0, (max(gaps), len(during))
         print(f"fallback {taken - killed:.2f} s after the kill, MPC back after {back - killed:.2f} s, "
               f"{len(during)} setpoints between, longest gap {max(gaps):.3f} s")
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            proc.send_signal(signal.SIGINT)
-        code = _wait(proc)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    text = log.read_text()
+        code = w.stop()
+    text = w.log.read_text()
     assert code == 0, text
-    assert "mpc_controller" in text and "respawn" in text.lower(), text[-3000:]
+    # launch_ros started the one mpc_controller action twice: the respawn
+    assert len(re.findall(r"\[mpc_controller-\d+\]: process started with pid", text)) == 2, text[-3000:]
 
 
 def test_a_sync_launch_recording_holds_every_tick(tmp_path):
