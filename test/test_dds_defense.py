@@ -181,7 +181,10 @@ def test_mpc_killed_the_governor_keeps_the_unit_in_control(tmp_path):
         t_kill = time.time() - t0
         for n, p in procs.items():
             if n not in ("mpc_controller", "pid_governor"):
-                assert p.wait(120.0) == 0, p.log.read_text()[-2000:]
+                # the plant healthy (0); an estimator may end degraded (4): a 10 ms node's input
+                # 0.02-0.03 s past its 0.1 s limit now and then on a loaded machine (seen in CI)
+                ok = (0,) if n == "plant_simulator" else (0, 4)
+                assert p.wait(120.0) in ok, p.log.read_text()[-2000:]
         # the governor ended in control: `vshp node` exits 4 (degraded), as `vshp run` would
         gov = procs["pid_governor"]
         assert gov.wait(120.0) == 4, gov.log.read_text()[-2000:]
