@@ -60,7 +60,9 @@ setup(
         # its workers); threadpoolctl pins the workers' BLAS to one thread
         "cluster": CLUSTER,
         # the cluster extra too: test_studies.py runs a study on a two-worker LocalCluster
-        "test": ["pytest", "import-linter>=2.0", "ruff", "qpsolvers", "quadprog", "piqp", *CLUSTER],
+        # pytest-rerunfailures: the few realtime tests marked flaky, each with its reason
+        "test": ["pytest", "pytest-rerunfailures", "import-linter>=2.0", "ruff", "qpsolvers", "quadprog", "piqp",
+                 *CLUSTER],
     },
     tests_require=["pytest"],
     zip_safe=True,

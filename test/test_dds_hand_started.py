@@ -28,6 +28,9 @@ def _env():
         yield env
 
 
+# failed once in CI (load 2.5) with its output lost, and passed 4 of 4 alone right after: a
+# realtime run of six hand-started processes on 2 cores; rerun up to twice, the cause still open
+@pytest.mark.flaky(reruns=2, reruns_delay=5)
 def test_hand_started_realtime_nodes_close_the_loop(tmp_path):
     common = ("--clock", "realtime", "--scenario", SCENARIO, "--duration", DURATION)
     rec_log = open(tmp_path / "record.log", "wb")  # noqa: SIM115 - closed below
