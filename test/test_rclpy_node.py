@@ -162,8 +162,14 @@ def test_each_node_declares_its_own_parameters_and_refuses_shared_changes(params
         assert not droop.dynamic_typing and "not changed live" in droop.additional_constraints
         # `__ns` moves the node and its (relative) topics: the dds backend's --namespace /unit2
         assert vsg.get_namespace() == "/unit2"
-        published = {name for name, _ in vsg.get_publisher_names_and_types_by_node("vsg_controller", "/unit2")}
-        assert topics.topic_name(topics.VSG_COMMAND, "/unit2") in published
+        # (the graph names the node's own publishers asynchronously: asked until it does, 10 s at most)
+        wanted, end = topics.topic_name(topics.VSG_COMMAND, "/unit2"), time.monotonic() + 10.0
+        while True:
+            published = {name for name, _ in vsg.get_publisher_names_and_types_by_node("vsg_controller", "/unit2")}
+            if wanted in published or time.monotonic() > end:
+                break
+            time.sleep(0.05)
+        assert wanted in published, published
         vsg.destroy_node()
     finally:
         rclpy.try_shutdown()
