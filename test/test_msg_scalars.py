@@ -56,3 +56,18 @@ def test_cells_format_as_fmt_cell():
     row = [0.1, -0.0, math.nan, math.inf, -math.inf, 1e-300, 5e-324, 1 / 3, np.float64(0.2), np.float64(math.nan),
            True, False, 3, None, "mpc", "", "a,b"]
     assert _cells(row) == [_fmt_cell(v) for v in row]
+
+
+@pytest.mark.parametrize("typename", ["diagnostic_msgs/msg/DiagnosticArray", "rcl_interfaces/msg/ParameterEvent"])
+def test_a_message_holding_a_sequence_of_messages_takes_the_walk(typename):
+    # What an rclpy run's bag holds besides the vshp topics (/diagnostics, /parameter_events):
+    # a sequence of nested messages is no scalar field, and no reason to fail (CI of 75e012b).
+    store = m.typestore()
+    cls = store.types[typename]
+    stamp = store.types["builtin_interfaces/msg/Time"](sec=1, nanosec=2)
+    if typename.startswith("diagnostic"):
+        msg = cls(header=store.types["std_msgs/msg/Header"](stamp=stamp, frame_id="f"), status=[])
+    else:
+        msg = cls(stamp=stamp, node="/vshp/mpc", new_parameters=[], changed_parameters=[], deleted_parameters=[])
+    assert scalars(msg) == scalars_plain(msg)
+    assert scalars(msg)["__msgtype__"] == typename

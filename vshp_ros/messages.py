@@ -108,10 +108,10 @@ def _field_specs(typename: str) -> tuple[tuple[str, str, int | None], ...]:
             continue
         if kind.name == "BASE":
             specs.append((name, spec[0], None))
-        elif kind.name in ("ARRAY", "SEQUENCE"):
+        elif kind.name in ("ARRAY", "SEQUENCE") and spec[0][0].name == "BASE":
             (_, (base, _)), size = spec
             specs.append((name, base, size if kind.name == "ARRAY" else 0))
-        else:
+        else:  # a nested message, or an array of them (diagnostic_msgs/DiagnosticArray.status)
             raise TypeError(f"{typename}.{name}: nested field types are not supported by make()")
     return tuple(specs)
 
