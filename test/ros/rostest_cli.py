@@ -17,6 +17,7 @@ bounded generously (a loaded machine starts Python processes slowly); nothing is
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -35,6 +36,7 @@ if shutil.which("ros2") is None:
     pytest.skip("the ros2 command is not on PATH (source the workspace)", allow_module_level=True)
 
 from vshp_ros import messages as m  # noqa: E402
+from vshp_ros.bag import custom_data as bag_custom_data  # noqa: E402
 from vshp_ros.bag import message_counts, read_messages  # noqa: E402
 from vshp_ros.config import resolve  # noqa: E402
 from vshp_ros.nodes import base as topics  # noqa: E402
@@ -267,6 +269,10 @@ def test_a_mixed_rclpy_and_dds_loop_in_sync_equals_lockstep(mix, tmp_path):
     finally:
         for proc in procs.values():
             _stop(proc)
+    # the rclpy recorder notes the run as the dds one does: `vshp results BAG` needs no --scenario
+    noted = bag_custom_data(bag)
+    assert noted["vshp_ros.scenario"] == SCENARIO
+    assert json.loads(noted["vshp_ros.parameters"]) == json.loads(json.dumps(cfg.sections))
     rec = Recorder()
     rec.feed(read_messages(bag))
     ts = Timeseries.from_recorder(rec)

@@ -117,6 +117,12 @@ class RunSpec:
 
         return [create_node(n, cfg, scenario) for n in self.node_names]
 
+    def notes(self) -> dict[str, str]:
+        """What a bag notes of its run (metadata.yaml custom_data), so that `vshp results BAG`
+        rebuilds it with the run's own scenario and parameters, wherever the bag is taken."""
+        return {"vshp_ros.scenario": self.scenario_name,
+                "vshp_ros.parameters": json.dumps(self.sections, separators=(",", ":"))}
+
     def with_identity(self, run_id: str | None = None, namespace: str | None = None) -> RunSpec:
         return dataclasses.replace(self, schedule=self.schedule.with_identity(run_id, namespace))
 

@@ -171,13 +171,6 @@ class BagRecorder:
             self.participant.close()
 
 
-def spec_notes(spec: Any) -> dict[str, str]:
-    """What the bag notes of its run (metadata.yaml custom_data), so that `vshp results BAG`
-    rebuilds it with the run's own scenario and parameters, wherever the bag is taken."""
-    return {"vshp_ros.scenario": spec.scenario_name,
-            "vshp_ros.parameters": json.dumps(spec.sections, separators=(",", ":"))}
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m vshp_ros.transport.dds.recorder")
     p.add_argument("--out", required=True, help="bag folder to create")
@@ -201,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
 
         spec = RunSpec.read(Path(args.spec))
         schedule, clock = spec.schedule, args.clock or spec.clock
-        noted = spec_notes(spec)
+        noted = spec.notes()
     else:
         schedule, clock, noted = Schedule.read(Path(args.schedule)), args.clock or "realtime", {}
     logging.basicConfig(level=logging.INFO, format=f"[%(levelname)s] {NAME}: %(message)s", stream=sys.stderr)

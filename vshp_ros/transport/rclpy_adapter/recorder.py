@@ -62,8 +62,7 @@ class BagRecorderNode(RosNode):
         self.last_arrival: float | None = None
         ns = spec.namespace  # the wire names of the run's namespace, as the dds recorder writes them
         self.bag = BagWriter(Path(self.runtime.bag_path), [(topic_name(t, ns), ty, q) for t, ty, q in topics],
-                             custom_data={"vshp_ros.scenario": spec.scenario_name,
-                                          "vshp_ros.clock": spec.clock, "vshp_ros.namespace": ns})
+                             custom_data={**spec.notes(), "vshp_ros.clock": spec.clock, "vshp_ros.namespace": ns})
         # the run's trust rule (trust.py), as the dds recorder's: other runs' writers stay out;
         # the producers are in the run's namespace, not in the recorder's own
         self.trust = GraphTrust(self, self.schedule, secure=os.environ.get("ROS_SECURITY_ENABLE", "").lower() == "true",
