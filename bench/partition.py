@@ -6,10 +6,12 @@ link came back each node's inputs were fresh again (target: every one within 1 s
 
     sudo python bench/partition.py --repeat 10          # needs root (ip netns)
     sudo python bench/partition.py --repeat 3 --trace --pcap --mute-b 3 --pin-neighbours
+    sudo python bench/partition.py --repeat 10 --arp-retry-ms 200
 
 --trace counts the participant leases lost (each node's Cyclone discovery trace), --pcap keeps
 each node's packets for bench/rtps_pcap.py; --mute-b and --pin-neighbours are the experiments
-that told a lost lease (README "When a part fails") from ARP and from a lost ACKNACK.
+that told a lost lease (README "When a part fails") from ARP and from a lost ACKNACK;
+--arp-retry-ms tries the host setting that shortens an ARP retry after the link comes back.
 
 Host A: plant_simulator and vsg_controller; host B: the estimators and controllers, so every
 node has inputs that cross the link. Stale spells come from each node's report
@@ -46,6 +48,8 @@ def main() -> None:
                     help="host B sends nothing for S s after the link is back (its first ACKNACKs are lost)")
     ap.add_argument("--pin-neighbours", action="store_true",
                     help="permanent neighbour entries on the link (no ARP when it comes back)")
+    ap.add_argument("--arp-retry-ms", type=int, default=None, metavar="MS",
+                    help="both ends' ARP retry interval (net.ipv4.neigh.DEV.retrans_time_ms; kernel default 1000)")
     ap.add_argument("--trace", action="store_true",
                     help="each node's Cyclone discovery trace in RUN/trace/NODE.log (participant leases lost)")
     ap.add_argument("--pcap", action="store_true",
@@ -58,7 +62,7 @@ def main() -> None:
     for i in range(args.repeat):
         r = run_once(out / f"run{i}", args.duration, args.cut_at, args.cut, args.domain, args.link, args.by_hand,
                      trace=out / f"run{i}" / "trace" if args.trace else None, mute_b_s=args.mute_b,
-                     pin_neighbours=args.pin_neighbours, packets=args.pcap)
+                     pin_neighbours=args.pin_neighbours, packets=args.pcap, arp_retry_ms=args.arp_retry_ms)
         (out / f"run{i}" / "result.json").write_text(json.dumps(r, indent=1))
         rec = r["inputs"]
         worst = max((v if v is not None else float("inf")) for v in rec.values()) if rec else 0.0

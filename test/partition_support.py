@@ -61,15 +61,26 @@ def _pin_neighbours(hosts) -> None:
                         "nud", "permanent"], check=True, capture_output=True, text=True)
 
 
+def _arp_retry(hosts, ms: int) -> None:
+    """Each end's ARP retry interval on the link (net.ipv4.neigh.DEV.retrans_time_ms, the
+    kernel's default 1000), set in the host's own namespace: the operating system's knob for
+    how soon a lost ARP request after the link comes back is asked again."""
+    for h in "AB":
+        subprocess.run(["ip", "netns", "exec", hosts.ns[h], "sysctl", "-q", "-w",
+                        f"net.ipv4.neigh.{hosts.dev[h]}.retrans_time_ms={ms}"], check=True, capture_output=True,
+                       text=True)
+
+
 def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: int, link: str = "veth",
              by_hand: bool = False, trace: Path | None = None, mute_b_s: float = 0.0,
-             pin_neighbours: bool = False, packets: bool = True) -> dict:
+             pin_neighbours: bool = False, packets: bool = True, arp_retry_ms: int | None = None) -> dict:
     """One run; `trace`: a directory for each node's Cyclone trace (discovery) and packet
     capture (NODE.log, NODE.pcap unless not `packets`), to see what the wire did after the link came back;
     `mute_b_s`: host B sends nothing for this long after the link is back (its egress drops
     every packet: what a late carrier or ARP on one side does), so the first requests for
     what was lost (ACKNACKs) and B's own data after the cut are lost; `pin_neighbours`: no ARP
-    on the link (permanent neighbour entries, set again when the link is back)."""
+    on the link (permanent neighbour entries, set again when the link is back); `arp_retry_ms`:
+    the ARP retry interval of both ends (the kernel's default when None)."""
     from netns_support import TwoHosts
 
     from vshp_ros.config import resolve
@@ -84,6 +95,8 @@ def run_once(out: Path, duration: float, cut_at: float, cut_s: float, domain: in
         try:
             if pin_neighbours:
                 _pin_neighbours(hosts)
+            if arp_retry_ms is not None:
+                _arp_retry(hosts, arp_retry_ms)
             for name in names:
                 host = "A" if name in HOST_A else "B"
                 xml = hosts.cyclone_xml(host)
