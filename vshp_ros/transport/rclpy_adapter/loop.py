@@ -50,21 +50,29 @@ class WaitLoop:
         self._gen: tuple | None = None
         self._sig: tuple = ((), (), (), ())
         self._wait_set: Any = None
+        # each entity by its handle's pointer, as the wait set names the ready ones
+        self._subs: dict[int, Any] = {}
+        self._timers: dict[int, Any] = {}
+        self._services: dict[int, Any] = {}
+        self._guards: dict[int, Any] = {}
         self.wakeups = 0  # for bench/rclpy.py
+
+    def _rebuild(self, gen: tuple) -> None:
+        """The wait set and the entity maps anew: the node gained or lost an entity."""
+        self._gen = gen
+        subs, timers, services, guards = self._sig = _entities(self.node, self._keep)
+        self._wait_set = _rclpy.WaitSet(len(subs), len(guards), len(timers), 0, len(services), 0,
+                                        self.context.handle)
+        self._subs = {s.handle.pointer: s for s in subs}
+        self._timers = {t.handle.pointer: t for t in timers}
+        self._services = {s.handle.pointer: s for s in services}
+        self._guards = {g.handle.pointer: g for g in guards}
 
     def spin_once(self, timeout_sec: float) -> None:
         """Wait up to `timeout_sec` for work and do all of it that is ready."""
         gen = _generation(self.node)
         if gen != self._gen:
-            self._gen = gen
-            sig = self._sig = _entities(self.node, self._keep)
-            subs, timers, services, guards = sig
-            self._wait_set = _rclpy.WaitSet(len(subs), len(guards), len(timers), 0, len(services), 0,
-                                            self.context.handle)
-            self._subs = {s.handle.pointer: s for s in subs}
-            self._timers = {t.handle.pointer: t for t in timers}
-            self._services = {s.handle.pointer: s for s in services}
-            self._guards = {g.handle.pointer: g for g in guards}
+            self._rebuild(gen)
         ws = self._wait_set
         ws.clear_entities()
         subs, timers, services, guards = self._sig
