@@ -12,7 +12,8 @@ every run within the tracking bounds.
     python bench/realtime.py --rt-priority 50      # SCHED_FIFO + mlockall (where the OS allows)
 
 Per node it prints the missed deadlines with their causes (transport/realtime.MISS_CAUSES:
-gc_pause, late_wakeup, preempted, long_step), the longest GC pause and the wake-up lateness p99.
+gc_pause, late_wakeup, preempted, long_step), the longest GC pause and the wake-up lateness p99;
+per run, the share of CPU time the hypervisor gave to other guests (steal, bench/machine.py).
 
 Cyclone is pinned to loopback unless CYCLONEDDS_URI is set; the domain is ROS_DOMAIN_ID or one
 derived from the pid. Each run's folder is kept under --out.
@@ -28,6 +29,9 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from machine import CpuTimes, steal_pct
 
 # Cyclone DDS on loopback only: the configuration the package installs for users
 LOOPBACK_URI = (Path(__file__).resolve().parent.parent / "config" / "cyclonedds-loopback.xml").as_uri()
@@ -38,11 +42,11 @@ def one_run(scenario: str, duration: float, rtf: float, out: Path, lock_ts, gc_m
     from vshp_ros.orchestrator import RunRequest, run
     from vshp_ros.tracking import compare
 
-    load_before = os.getloadavg()
+    load_before, cpu_before = os.getloadavg(), CpuTimes.now()
     res = run(RunRequest(scenario, out, backend="dds", clock="realtime", duration_s=duration,
                          realtime_factor=rtf, plots=False, overwrite=True,
                          overrides={"dds_transport.realtime_gc": gc_mode}, rt_priority=rt_priority))
-    load_after = os.getloadavg()
+    load_after, cpu_after = os.getloadavg(), CpuTimes.now()
     tr = compare(lock_ts, res.timeseries)
     t = res.metrics["transport"]
     nodes = res.metrics["nodes"]
@@ -66,7 +70,8 @@ def one_run(scenario: str, duration: float, rtf: float, out: Path, lock_ts, gc_m
                          "wake_late_p99_ms": (e.get("start_lateness_ms") or {}).get("p99"),
                          "wake_late_max_ms": (e.get("start_lateness_ms") or {}).get("max")}
                      for n, e in nodes.items()},
-        "load_before": load_before, "load_after": load_after, "out": str(res.out),
+        "load_before": load_before, "load_after": load_after, "steal_pct": steal_pct(cpu_before, cpu_after),
+        "out": str(res.out),
     }
 
 
@@ -110,6 +115,8 @@ def main() -> int:
               f"{tr['std_ratio']:>6.2f} {100 * tr['dp_g_2s_rel_error']:>8.2f}% {100 * tr['peak_df_rel_error']:>8.2f}% "
               f"{'yes' if not r['failures'] else 'NO':>6} {r['missed_deadlines']:>4}/{r['steps']:<5} "
               f"{r['skipped_ticks']:>7} {held:>12} {r['plant_held_commands']!s:>14} {r['plant_catch_ups']!s:>9}")
+        if r["steal_pct"] is not None:
+            print(f"      CPU time the hypervisor gave elsewhere (steal) during the run: {r['steal_pct']:.1f} %")
         for name, e in r["per_node"].items():
             causes = ", ".join(f"{c} {n}" for c, n in sorted(e["causes"].items())) or "-"
             gc_max = "n/a" if e["gc_max_ms"] is None else f"{e['gc_max_ms']:.2f} ms"
