@@ -16,10 +16,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from diagnostics_support import check_final_arrays
 from test_dds_support import Background, dds_environment, start_run
 
 from vshp_ros.bag import read_messages
+from vshp_ros.config import resolve
 from vshp_ros.nodes import base as topics
+from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.orchestrator import RunRequest, run
 from vshp_ros.results import Timeseries
 from vshp_ros.tracking import compare
@@ -78,7 +81,12 @@ def test_realtime_load_step_tracks_lockstep(tmp_path):
     assert by_node.keys() == rt.metrics["nodes"].keys()
     for name, seen in by_node.items():
         assert len(seen) >= duration / 2, name  # about once a second of the run
-        assert int(seen[-1]["missed_deadlines"]) <= rt.metrics["nodes"][name]["missed_deadlines"], name
+    # and each node's final array, after its last tick: the counters of its report
+    n = int(round(duration / 0.01))
+    scenario, cfg = resolve("load-step-1pct")
+    check_final_arrays(rt.out / "bag", rt.metrics["nodes"],
+                       {node.name: n // node.period_ticks * node.period_ticks for node in create_nodes(cfg, scenario)},
+                       0.01)
 
 
 def test_a_stopped_plant_resumes_without_blowing_up(tmp_path):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from diagnostics_support import check_final_arrays
 from test_dds_support import dds_environment
 
 from vshp_ros import bag
@@ -55,6 +56,16 @@ def test_sync_run_reports_no_timeouts_and_its_measurements(runs):
         assert node["rejected"] == 0 and node["stale_steps"] == 0, name
         assert "inputs" in node  # the node's own diagnostics
     assert dds.metrics["nodes"]["pll_estimator"]["latency_ms"]["/vshp/plant/measurement"]["n"] > 0
+
+
+def test_bag_holds_every_nodes_final_diagnostics(runs):
+    """However short the run, each node's last array is in the bag: after its last tick,
+    stamped with it, counting all its steps."""
+    dds, _ = runs
+    n = int(round(DURATION / 0.01))
+    scenario, cfg = resolve("load-step-1pct")
+    last = {node.name: n // node.period_ticks * node.period_ticks for node in create_nodes(cfg, scenario)}
+    check_final_arrays(dds.out / "bag", dds.metrics["nodes"], last, 0.01)
 
 
 def test_bag_holds_every_topic_with_the_expected_counts(runs):

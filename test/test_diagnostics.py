@@ -123,6 +123,19 @@ def test_the_array_is_the_ros2_wire_type_and_reads_back():
     assert all(s.hardware_id == "host1" and s.values for s in back.status)
 
 
+def test_the_final_arrays_are_stamped_at_each_nodes_last_tick_and_name_their_node():
+    from vshp_ros.transport.spec import schedule_of
+
+    scenario, cfg = resolve("load-step-1pct")
+    final = d.final_stamps_ns(schedule_of(cfg, scenario, 0.01), 301)
+    assert final["plant_simulator"] == 3_010_000_000  # every tick
+    assert final["mpc_controller"] == 3_000_000_000  # every 20 ticks: its last is tick 300
+    assert final["kalman_filter"] == 3_000_000_000  # every 2 ticks
+    node = _node("mpc_controller")
+    assert d.node_of(d.Reporter(node.name).message(3.0, {"diagnostics": node.diagnostics()}, node)) == node.name
+    assert d.node_of(m.msg_class(d.TYPE)(header=m.header(0.0), status=[])) is None
+
+
 def test_summary_keeps_the_worst_and_last_level_per_status():
     node = _node("vsg_controller")
     rep = d.Reporter(node.name)

@@ -28,7 +28,11 @@ diagnostic_msgs = pytest.importorskip("diagnostic_msgs.msg")
 if shutil.which("ros2") is None:
     pytest.skip("the ros2 command is not on PATH (source the workspace)", allow_module_level=True)
 
+from diagnostics_support import check_final_arrays  # noqa: E402 - test/: on the path (its conftest.py)
+
 from vshp_ros.bag import read_messages  # noqa: E402
+from vshp_ros.config import resolve  # noqa: E402
+from vshp_ros.nodes.registry import create_nodes  # noqa: E402
 from vshp_ros.orchestrator import RunRequest, run  # noqa: E402
 from vshp_ros.transport.diagnostics import TOPIC  # noqa: E402
 
@@ -96,9 +100,15 @@ def test_an_rclpy_subscriber_gets_every_dds_nodes_array(tmp_path):
 
 
 def test_an_rclpy_run_publishes_diagnostics_into_its_bag(tmp_path):
+    """Its bag holds every node's arrays, each node's final one (after its last tick, stamped
+    with it, with its report's counters) too: 300 ticks take about a second of wall time, less
+    than the 1 Hz period, and the recorder waits for the final arrays."""
     res = run(RunRequest("load-step-1pct", tmp_path / "run", backend="rclpy", duration_s=3.0, plots=False))
     arrays = [msg for _, msg in read_messages(res.out / "bag", [TOPIC])]
     names = {s.name for arr in arrays for s in arr.status}
     for n in ("plant_simulator", "pll_estimator", "kalman_filter", "mpc_controller", "vsg_controller"):
         assert {f"{n}: inputs", f"{n}: timing"} <= names, names
     assert {"plant_simulator: plant", "mpc_controller: mpc", "vsg_controller: vsg"} <= names
+    scenario, cfg = resolve("load-step-1pct")
+    last = {node.name: 300 // node.period_ticks * node.period_ticks for node in create_nodes(cfg, scenario)}
+    check_final_arrays(res.out / "bag", res.metrics["nodes"], last, 0.01)

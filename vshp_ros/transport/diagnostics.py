@@ -4,7 +4,8 @@ dds runner.NodeRunner._diagnostics_report, rclpy `attach_rclpy` below) and the n
 and stale inputs, as rosbags
 messages, which each transport serializes to CDR and publishes on its own (pure Python here).
 
-Each node publishes one array about once a second with these statuses, named `NODE: PART`:
+Each node publishes one array about once a second, and a final one after its last tick (stamped
+with it; the recorders wait for it: final_stamps_ns), with these statuses, named `NODE: PART`:
 - inputs: staleness (STALE while a required input is stale, WARN if one was since the last
   array), rejections by reason (WARN when new ones came in since the last array), sync timeouts;
 - timing: missed deadlines, skipped ticks (WARN when new ones), step-time p99 over the window;
@@ -22,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .. import messages as m
+from .schedule import stamp_ns_at
 
 TOPIC = "/diagnostics"  # global, as every ROS 2 node publishes it
 TYPE = "diagnostic_msgs/msg/DiagnosticArray"
@@ -235,11 +237,11 @@ class Periodic:
 
 
 def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str,
-                 timer_clock: Any = None) -> tuple[Any, Any]:
+                 timer_clock: Any = None) -> tuple[Any, Any, Callable[[], None]]:
     """rclpy: a publisher of /diagnostics on `ros_node` and a 1 Hz timer (on `timer_clock`, e.g.
     a steady clock) publishing, as CDR bytes, the array of the node behind `stepper`
-    (rclpy_adapter/sync.py) stamped with its time; (publisher, timer), for the node to destroy
-    on a lifecycle cleanup."""
+    (rclpy_adapter/sync.py) stamped with its time; (publisher, timer, publish): the first two
+    for the node to destroy on a lifecycle cleanup, `publish` for its final array."""
     node = stepper.node
     reporter = Reporter(node.name)
     pub = ros_node.create_publisher(msg_class, TOPIC, 10)
@@ -250,7 +252,24 @@ def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str,
                   "sync_timeouts": dict(stats.timeouts), "missed_deadlines": stats.missed_deadlines}
         pub.publish(m.serialize(reporter.message(stepper.time.now_ns() * 1e-9, report, node)))
 
-    return pub, ros_node.create_timer(PERIOD_S, publish, clock=timer_clock)
+    return pub, ros_node.create_timer(PERIOD_S, publish, clock=timer_clock), publish
+
+
+# -- every node's final array (a run's bag holds it, however short the run) ---------------------
+def final_stamps_ns(schedule: Any, n: int) -> dict[str, int]:
+    """node -> the stamp (ns) of its final array in a run of ticks 0..n: that of its last tick.
+    Each node publishes one after its last tick, on every transport, and the recorders keep
+    the run open until they hold them."""
+    return {s.name: stamp_ns_at(s.last_due(n), schedule.tick_s) for s in schedule.nodes}
+
+
+def node_of(array: Any) -> str | None:
+    """The node a DiagnosticArray is of (its statuses are named `NODE: PART`), or None."""
+    for s in array.status:
+        name, sep, _ = s.name.partition(":")
+        if sep:
+            return name
+    return None
 
 
 # -- reading them back (bags: `vshp bag-info`, `vshp results`) ---------------------------------------

@@ -284,6 +284,7 @@ def run_dds(args: argparse.Namespace) -> int:
             else:
                 runner.completed = run_realtime(runner, n_ticks, t0[0], spec.rtf)
             report["wall_s"] = time.perf_counter() - start
+            runner.publish_diagnostics()  # the final array, stamped at its last tick: every bag holds it
             runner.flush()
     except SyncTimeoutsExceeded as err:  # an expected failure: said plainly, no traceback
         log.error("%s failed: %s", node.name, err)

@@ -391,13 +391,16 @@ class NodeRunner:
             writer.publish(msg)
 
     def flush(self, timeout_s: float = 5.0) -> None:
-        """Wait until every reliable reader acknowledged what this node wrote."""
-        for ch in self.outputs.values():
-            if ch.port.qos != "clock":
-                try:
-                    ch.writer.wait_for_acks(timeout_s)
-                except Exception as err:  # the reader may be gone: the flush is best effort
-                    log.debug("%s: wait_for_acks on %s: %s", self.node.name, ch.port.topic, err)
+        """Wait until every reliable reader acknowledged what this node wrote (its outputs
+        and /diagnostics)."""
+        writers = [(ch.port.topic, ch.writer) for ch in self.outputs.values() if ch.port.qos != "clock"]
+        if self._diag_writer is not None:
+            writers.append((diagnostics.TOPIC, self._diag_writer))
+        for topic, writer in writers:
+            try:
+                writer.wait_for_acks(timeout_s)
+            except Exception as err:  # the reader may be gone: the flush is best effort
+                log.debug("%s: wait_for_acks on %s: %s", self.node.name, topic, err)
 
     def close(self) -> None:
         self.participant.close()

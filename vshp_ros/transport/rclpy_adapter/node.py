@@ -308,8 +308,10 @@ class VshpNode(DeclaringNode):
         self._watch = self.create_timer(WATCH_PERIOD_S, self._on_watch, clock=steady_clock())
         self._wall_timer: Timer | None = None
         self._io.append(self._watch)
-        self._io.extend(attach_rclpy(self, ros_class(DIAGNOSTICS_TYPE), self.stepper, spec.clock,
-                                     steady_clock()))  # /diagnostics: its publisher and timer
+        # /diagnostics: its publisher and 1 Hz timer, and the final array after the last tick
+        *diagnostics, self._final_diagnostics = attach_rclpy(self, ros_class(DIAGNOSTICS_TYPE), self.stepper,
+                                                             spec.clock, steady_clock())
+        self._io.extend(diagnostics)
         self._k = 0
         self._t0 = 0.0
         self._ticks_start: float | None = None
@@ -421,6 +423,7 @@ class VshpNode(DeclaringNode):
             self.ticks_wall_s = time.monotonic() - self._ticks_start
         if self._wall_timer is not None:
             self._wall_timer.cancel()
+        self._final_diagnostics()  # stamped at its last tick: every bag holds it (the recorder waits)
         self.phase, self._deadline = "linger", time.monotonic() + LINGER_S
 
     def _fail(self, why: str) -> None:

@@ -22,11 +22,13 @@ from rclpy.node import Node as RosNode
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+from ... import messages as m
 from ...bag import BagWriter, stamp_from_cdr
 from ...config import ConfigError, load_scenario
 from ...nodes.base import normalize_namespace, topic_name
 from ...settings.base import SettingsError
 from ..diagnostics import ENDPOINT as DIAGNOSTICS
+from ..diagnostics import final_stamps_ns, node_of
 from ..schedule import tick_at_ns, trusted_run
 from ..spec import RunSpec, build_spec
 from .convert import ros_class
@@ -58,6 +60,9 @@ class BagRecorderNode(RosNode):
         topics = [*self.schedule.topics(), DIAGNOSTICS]  # and every node's /diagnostics
         data = {t for t, _, qos in topics if qos == "data"}
         self.final = {t: k for t, k in final_ticks(self.schedule, n).items() if t in data}
+        # and every node's final array (published after its last tick), by node
+        self.final_diagnostics = final_stamps_ns(self.schedule, n)
+        self.newest_diagnostics: dict[str, int] = {}
         self.newest: dict[str, int] = {}
         self.last_arrival: float | None = None
         ns = spec.namespace  # the wire names of the run's namespace, as the dds recorder writes them
@@ -94,16 +99,29 @@ class BagRecorderNode(RosNode):
                 return
             stamp = stamp_from_cdr(data)
             self.bag.write(wire, stamp, data)
-            self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
+            if topic == DIAGNOSTICS[0]:
+                self._diagnostics_of(data, stamp)
+            else:
+                self.newest[topic] = max(self.newest.get(topic, -1), tick_at_ns(stamp, self.schedule.tick_s))
             self.last_arrival = time.monotonic()
 
         def callback(data: bytes) -> None:  # held while the graph does not name its writers (trust.py)
             self.trust.receive(topic, self._subs[topic], data, record)
         return callback
 
+    def _diagnostics_of(self, data: bytes, stamp: int) -> None:
+        """Note the node and stamp of a DiagnosticArray (about 1 Hz per node: decoding is cheap)."""
+        try:
+            node = node_of(m.deserialize(data, DIAGNOSTICS[1]))
+        except Exception:  # an undecodable array is recorded; it just ends nothing
+            return
+        if node is not None:
+            self.newest_diagnostics[node] = max(self.newest_diagnostics.get(node, -1), stamp)
+
     @property
     def complete(self) -> bool:
-        return all(self.newest.get(t, -1) >= k for t, k in self.final.items())
+        return (all(self.newest.get(t, -1) >= k for t, k in self.final.items())
+                and all(self.newest_diagnostics.get(name, -1) >= ns for name, ns in self.final_diagnostics.items()))
 
     @property
     def idle(self) -> bool:
@@ -121,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{NAME}: rejected messages of writers outside the run: {node.rejected_foreign}", file=sys.stderr)
         if not node.complete:
             short = {t: (node.newest.get(t, -1), k) for t, k in node.final.items() if node.newest.get(t, -1) < k}
+            tick = node.schedule.tick_s
+            short.update({f"{DIAGNOSTICS[0]} of {name}": (tick_at_ns(node.newest_diagnostics.get(name, -1), tick),
+                                                          tick_at_ns(ns, tick))
+                          for name, ns in node.final_diagnostics.items() if node.newest_diagnostics.get(name, -1) < ns})
             print(f"{NAME}: stopped before the last tick of {short}", file=sys.stderr)
         return 0
     except (SettingsError, ConfigError, ValueError) as err:
