@@ -99,25 +99,34 @@ def _handle(h: int) -> int:
     return h & 0xFFFF_FFFF_FFFF_FFFF
 
 
-def _matched_in_run(handles: list[int], lookup: Any, run_id: str | None, cache: dict[int, str | None],
-                    guids: dict[int, str] | None = None) -> int:
-    """How many matched endpoints (by instance handle) announce run `run_id` (all if None or
-    "": a node outside a launched run trusts its domain, schedule.trusted_run)."""
-    n = 0
+_GONE = object()  # a matched endpoint whose data DDS no longer has
+
+
+def _matched_runs(handles: list[int], lookup: Any, cache: dict[int, str | None],
+                  guids: dict[int, str] | None = None) -> list[tuple[int, Any]]:
+    """(instance handle, the run id it announces, or _GONE) of each matched endpoint; the
+    runs (and GUIDs) are looked up once per endpoint and kept in `cache` (and `guids`)."""
+    out: list[tuple[int, Any]] = []
     for h in map(_handle, handles):
         if h not in cache:
             try:
                 ep = lookup(h)
             except Exception:
                 ep = None
-            if ep is None:  # gone again: counts only for a node that trusts its domain
-                n += not run_id
+            if ep is None:
+                out.append((h, _GONE))
                 continue
             cache[h] = _run_of_endpoint(ep)
             if guids is not None:
                 guids[h] = str(ep.key)
-        n += not run_id or cache[h] == run_id
-    return n
+        out.append((h, cache[h]))
+    return out
+
+
+def _in_run(run: Any, run_id: str | None) -> bool:
+    """Whether an endpoint of `run` counts for run `run_id`: every one (a gone one too) for a
+    node outside a launched run, which trusts its domain (schedule.trusted_run)."""
+    return not run_id or (run is not _GONE and run == run_id)
 
 
 class RawWriter:
@@ -150,9 +159,9 @@ class RawWriter:
         """Matched readers of this writer's own run (all of them outside a run)."""
         if self.run_id is None:
             return self.entity.get_publication_matched_status().current_count
-        return _matched_in_run(_matched_handles(self.entity.get_matched_subscriptions),
-                               self.entity.get_matched_subscription_data,
-                               self.run_id, self._peer_runs)
+        runs = _matched_runs(_matched_handles(self.entity.get_matched_subscriptions),
+                             self.entity.get_matched_subscription_data, self._peer_runs)
+        return sum(_in_run(run, self.run_id) for _, run in runs)
 
     def wait_for_acks(self, timeout_s: float) -> bool:
         return self.entity.wait_for_acks(int(timeout_s * 1e9))
@@ -220,17 +229,16 @@ class RawReader:
         """Matched writers of this reader's own run (all of them outside a run)."""
         if self.run_id is None:
             return self.entity.get_subscription_matched_status().current_count
-        return _matched_in_run(_matched_handles(self.entity.get_matched_publications),
-                               self.entity.get_matched_publication_data,
-                               self.run_id, self._writer_runs, self.writer_guids)
+        return sum(_in_run(run, self.run_id) for _, run in self._matched_runs())
 
     def run_writers(self) -> set[str]:
         """The GUIDs of the writers matched now that announce this reader's run."""
-        handles = [_handle(h) for h in _matched_handles(self.entity.get_matched_publications)]
-        _matched_in_run(handles, self.entity.get_matched_publication_data, self.run_id, self._writer_runs,
-                        self.writer_guids)
-        return {self.writer_guids[h] for h in handles
-                if h in self.writer_guids and (not self.run_id or self._writer_runs.get(h) == self.run_id)}
+        return {self.writer_guids[h] for h, run in self._matched_runs()
+                if run is not _GONE and h in self.writer_guids and _in_run(run, self.run_id)}
+
+    def _matched_runs(self) -> list[tuple[int, Any]]:
+        return _matched_runs(_matched_handles(self.entity.get_matched_publications),
+                             self.entity.get_matched_publication_data, self._writer_runs, self.writer_guids)
 
 
 class RosParticipant:
