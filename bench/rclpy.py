@@ -222,6 +222,10 @@ def main() -> int:
                   f"{sum(t['sync_timeouts'].values()):8d} {diff:9.2g}  {cpu_text}")
             if clock == "realtime":
                 print(f"{'':22s} missed per node: {t['missed_deadlines']}")
+                steps = {n: e.get("steps") for n, e in metrics.get("nodes", {}).items()}
+                print(f"{'':22s} steps per node: {steps}")
+                if "skipped_ticks" in t:  # rclpy; dds has them per node (metrics nodes.*.skipped_ticks)
+                    print(f"{'':22s} skipped ticks: {t['skipped_ticks']}, caught up: {t.get('caught_up_ticks')}")
                 tracking = compare(Timeseries.read_csv(out / "inproc" / "timeseries.csv"),
                                    Timeseries.read_csv(folder / "timeseries.csv"))
                 print(f"{'':22s} tracks lockstep (vshp_ros/tracking.py): "

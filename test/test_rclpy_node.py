@@ -104,6 +104,62 @@ def test_plant_alone_runs_its_ticks_on_rclpy(params_file):
         rclpy.try_shutdown()
 
 
+def test_a_realtime_node_catches_up_the_ticks_whose_clock_it_missed(params_file):
+    """issue 16 item 8: /clock keeps only its newest sample, so a node busy or descheduled
+    for a tick sees a later one next. It steps every due tick between, in order, each with the
+    inputs up to its own tick (none skipped, each a missed deadline); a gap longer than
+    CATCH_UP_S (a stalled process) is skipped, and counted."""
+    from vshp_ros.transport.rclpy_adapter.node import CATCH_UP_S
+
+    rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file), "-p", "runtime.clock:=realtime",
+                     "-p", "runtime.scenario:=load-step-1pct", "-p", "runtime.duration_s:=1.0"])
+    try:
+        pll = VshpNode("pll_estimator")
+        autostart(pll)
+        assert pll.phase == "running"
+        stepped: list[tuple[int, list[int]]] = []  # (tick, stamps of the measurements it received)
+        received: list[int] = []
+        receive, step = pll.core.receive, pll.stepper.step
+
+        def spy_receive(topic, msg):
+            if topic == topics.MEASUREMENT:
+                received.append(m.stamp_ns(msg))
+            receive(topic, msg)
+
+        def spy_step(t, catch_up=False):
+            k, out = step(t, catch_up)
+            stepped.append((k, received[:]))
+            received.clear()
+            return k, out
+
+        pll.core.receive, pll.stepper.step = spy_receive, spy_step
+
+        def clock(k):
+            pll._on_clock(m.serialize(m.clock(k * 0.01)))
+
+        def measurement(k):
+            pll.stepper.offer(topics.MEASUREMENT, m.serialize(m.make(m.PLANT_MEASUREMENT, k * 0.01, omega=1.0)))
+
+        measurement(0)
+        clock(0)
+        for k in range(1, 6):
+            measurement(k)
+        clock(5)  # the /clock of ticks 1-4 never seen
+        assert [k for k, _ in stepped] == [0, 1, 2, 3, 4, 5]
+        assert [got for _, got in stepped] == [[k * 10_000_000] for k in range(6)]  # each its own tick's
+        stats = pll.stepper.stats
+        assert (stats.caught_up_ticks, stats.skipped_ticks) == (4, 0) and stats.missed_deadlines >= 4
+        stepped.clear()
+        back = round(CATCH_UP_S / 0.01)
+        clock(40)  # a stall: 34 due ticks missed, only the newest `back` of them caught up
+        assert [k for k, _ in stepped] == list(range(40 - back, 41))
+        assert (stats.caught_up_ticks, stats.skipped_ticks) == (4 + back, 34 - back)
+        assert pll.diagnostics()["skipped_ticks"] == 34 - back
+        pll.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+
+
 def test_parameters_are_declared_with_descriptors_from_the_settings(params_file):
     rclpy.init(args=["test", "--ros-args", "--params-file", str(params_file)])
     try:

@@ -249,7 +249,8 @@ def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str,
     def publish() -> None:
         stats = stepper.stats
         report = {**node.diagnostics(), "clock": clock_name, "steps": stats.steps,
-                  "sync_timeouts": dict(stats.timeouts), "missed_deadlines": stats.missed_deadlines}
+                  "sync_timeouts": dict(stats.timeouts), "missed_deadlines": stats.missed_deadlines,
+                  "skipped_ticks": stats.skipped_ticks}
         pub.publish(m.serialize(reporter.message(stepper.time.now_ns() * 1e-9, report, node)))
 
     return pub, ros_node.create_timer(PERIOD_S, publish, clock=timer_clock), publish

@@ -164,6 +164,9 @@ def _metrics(names: list[str], reports: Path, clock: str, wall: float, ticks: fl
         "simulated_per_wall": (ticks * tick_s / nodes["plant_simulator"]["ticks_wall_s"]
                                if nodes.get("plant_simulator", {}).get("ticks_wall_s") else None),
         "missed_deadlines": {n: e.get("missed_deadlines", 0) for n, e in nodes.items()},
+        # realtime: due ticks stepped late after a missed /clock, and those never stepped
+        "caught_up_ticks": {n: e.get("caught_up_ticks", 0) for n, e in nodes.items()},
+        "skipped_ticks": {n: e.get("skipped_ticks", 0) for n, e in nodes.items()},
         "sync_timeouts": {n: sum(e.get("sync_timeouts", {}).values()) for n, e in nodes.items()},
         "rejected": {n: e["rejected"] for n, e in nodes.items()},
         # per node, per reason (nodes/base.py REJECT_REASONS), over its inputs, as on dds

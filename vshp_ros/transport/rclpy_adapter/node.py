@@ -91,6 +91,9 @@ READER_DEPTH = HISTORY_DEPTH
 WATCH_PERIOD_S = 0.05  # steady-clock timer: discovery, sync timeouts, a stopped /clock
 SETTLE_S = 0.5  # after discovery, let every pair of endpoints match, not only ours
 LINGER_S = 0.5  # after the last tick, let the last messages reach their readers
+#: realtime: due ticks a node missed the /clock of are caught up to this long back (simulated s);
+#: an older gap (a stalled process) is skipped and counted (skipped_ticks)
+CATCH_UP_S = 0.1
 #: the recorders a plant with `runtime.expect_recorder` waits for: `ros2 bag record`'s node, ours
 RECORDER_NODES = ("rosbag2_recorder", "vshp_recorder")
 DISCOVERY_CLOCK_NS = 1  # the plant's /clock while the graph forms: started (non-zero), before tick 0
@@ -480,20 +483,35 @@ class VshpNode(DeclaringNode):
         if self.phase != "running" or stamp == DISCOVERY_CLOCK_NS:
             return
         self._clock_ns = max(self._clock_ns, stamp)
+        period = self.core.period_ticks
         k = tick_at_ns(stamp, self.core.tick_s)
-        k -= k % self.core.period_ticks
+        k -= k % period
         if k <= self._last_k or k > self._last_due():
             return
-        if self._last_k >= 0:  # due ticks that passed while this node was busy or /clock dropped
-            self.stepper.stats.missed_deadlines += (k - self._last_k) // self.core.period_ticks - 1
-        self._last_k = k
+        stats = self.stepper.stats
+        # due ticks whose /clock this node missed (busy, descheduled: the /clock reader keeps
+        # only the newest) are stepped now, in order, each with its own tick's inputs: none is
+        # skipped, each is a missed deadline; only beyond CATCH_UP_S is the gap skipped
+        first = self._last_k + period if self._last_k >= 0 else k
+        back = round(CATCH_UP_S / self.core.tick_s) // period * period  # ticks
+        if k - first > back:
+            stats.skipped_ticks += (k - back - first) // period
+            first = k - back
+        for j in range(first, k, period):
+            self._step_at(j, catch_up=True)
+            stats.caught_up_ticks += 1
+            stats.missed_deadlines += 1
         start = time.monotonic()
-        _, outputs = self.stepper.step(k * self.core.tick_s)
-        self.publish(outputs)
+        self._step_at(k)
         if time.monotonic() - start > self.core.period_s / self.rtf:
-            self.stepper.stats.missed_deadlines += 1
+            stats.missed_deadlines += 1
         if k >= self._last_due():
             self._end()
+
+    def _step_at(self, k: int, catch_up: bool = False) -> None:
+        self._last_k = k
+        _, outputs = self.stepper.step(k * self.core.tick_s, catch_up)
+        self.publish(outputs)
 
     # -- reporting --------------------------------------------------------------------------
     def _progress(self, k: int) -> None:
@@ -510,6 +528,8 @@ class VshpNode(DeclaringNode):
             "steps": stats.steps,
             "sync_timeouts": dict(stats.timeouts),
             "missed_deadlines": stats.missed_deadlines,
+            "skipped_ticks": stats.skipped_ticks,
+            "caught_up_ticks": stats.caught_up_ticks,
             "step_time_ms": summary(self.core.step_times_ms),
             "interrupted": self.interrupted,
             "cpu_s": time.process_time(),

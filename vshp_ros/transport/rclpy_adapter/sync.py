@@ -61,6 +61,8 @@ class StepperStats:
     steps: int = 0
     timeouts: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     missed_deadlines: int = 0
+    skipped_ticks: int = 0  # realtime: due ticks never stepped (a gap longer than the catch-up bound)
+    caught_up_ticks: int = 0  # realtime: due ticks stepped late, after a later tick's /clock
     wait_s: float = 0.0
 
 
@@ -178,7 +180,9 @@ class RealtimeStepper(_Bound):
         rt = RealtimeClock(schedule.tick_s, rtf, common_start=source is not None, source=source)
         super().__init__(node, schedule, rt)
 
-    def step(self, t: float) -> tuple[int, dict[str, Any]]:
+    def step(self, t: float, catch_up: bool = False) -> tuple[int, dict[str, Any]]:
+        """Step at t with the newest inputs; `catch_up` (a due tick stepped late, after a later
+        one's /clock): with the inputs up to its own tick, as the sync clock delivers them."""
         k = round(t / self.schedule.tick_s)
-        self.inputs.deliver(None)
+        self.inputs.deliver(k if catch_up else None)
         return k, self._tick(k)
