@@ -247,10 +247,7 @@ def attach_rclpy(ros_node: Any, msg_class: type, stepper: Any, clock_name: str,
     pub = ros_node.create_publisher(msg_class, TOPIC, 10)
 
     def publish() -> None:
-        stats = stepper.stats
-        report = {**node.diagnostics(), "clock": clock_name, "steps": stats.steps,
-                  "sync_timeouts": dict(stats.timeouts), "missed_deadlines": stats.missed_deadlines,
-                  "skipped_ticks": stats.skipped_ticks}
+        report = {**node.diagnostics(), "clock": clock_name, **stepper.stats.report()}
         pub.publish(m.serialize(reporter.message(stepper.time.now_ns() * 1e-9, report, node)))
 
     return pub, ros_node.create_timer(PERIOD_S, publish, clock=timer_clock), publish

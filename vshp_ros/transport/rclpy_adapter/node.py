@@ -299,6 +299,8 @@ class VshpNode(DeclaringNode):
             for port in self.core.inputs}
         self._io = [*(pub for _, pub in self._vshp_pubs.values()), *self._vshp_subs.values()]
         self._last_k = -1
+        # realtime: how many ticks back a missed /clock's due ticks are caught up (CATCH_UP_S)
+        self._catch_up_ticks = round(CATCH_UP_S / self.core.tick_s) // self.core.period_ticks * self.core.period_ticks
         self._clock_seen: float | None = None
         if not self.sync and not self.is_plant:
             self._io.append(self.create_subscription(ros_class(m.CLOCK), CLOCK, self._on_clock,
@@ -493,7 +495,7 @@ class VshpNode(DeclaringNode):
         # only the newest) are stepped now, in order, each with its own tick's inputs: none is
         # skipped, each is a missed deadline; only beyond CATCH_UP_S is the gap skipped
         first = self._last_k + period if self._last_k >= 0 else k
-        back = round(CATCH_UP_S / self.core.tick_s) // period * period  # ticks
+        back = self._catch_up_ticks
         if k - first > back:
             stats.skipped_ticks += (k - back - first) // period
             first = k - back
@@ -519,17 +521,12 @@ class VshpNode(DeclaringNode):
             print(f"VSHP_PROGRESS {k} {self.n}", flush=True)
 
     def diagnostics(self) -> dict[str, Any]:
-        stats = self.stepper.stats
         return {
             **self.core.diagnostics(),
             **self.stepper.inputs.report(),  # the binding core's report, as a dds node's
             "transport": "rclpy",
             "clock": self.clock_name,
-            "steps": stats.steps,
-            "sync_timeouts": dict(stats.timeouts),
-            "missed_deadlines": stats.missed_deadlines,
-            "skipped_ticks": stats.skipped_ticks,
-            "caught_up_ticks": stats.caught_up_ticks,
+            **self.stepper.stats.report(),  # steps, sync timeouts, missed, skipped and caught-up ticks
             "step_time_ms": summary(self.core.step_times_ms),
             "interrupted": self.interrupted,
             "cpu_s": time.process_time(),

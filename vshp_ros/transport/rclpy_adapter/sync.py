@@ -65,6 +65,11 @@ class StepperStats:
     caught_up_ticks: int = 0  # realtime: due ticks stepped late, after a later tick's /clock
     wait_s: float = 0.0
 
+    def report(self) -> dict[str, Any]:
+        """The counters a node reports (its metrics.json entry and its /diagnostics)."""
+        return {"steps": self.steps, "sync_timeouts": dict(self.timeouts), "missed_deadlines": self.missed_deadlines,
+                "skipped_ticks": self.skipped_ticks, "caught_up_ticks": self.caught_up_ticks}
+
 
 class _Bound:
     """A node behind the binding core (transport/binding.Inputs): what arrives is offered
