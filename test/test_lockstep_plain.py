@@ -1,7 +1,9 @@
 """The lockstep run's fast paths change no result: a run with every one of them swapped for
 its plain form (the runtime's publish(), the input checks' field walk, the attribute walk for
-a message's scalars, a header per message, every topic taken apart, _fmt_cell per CSV cell)
-writes the same timeseries.csv and the same metrics as the run as it is."""
+a message's scalars, a header per message, every topic taken apart, _fmt_cell per CSV cell,
+the plant's first RK4 slope computed afresh each tick rather than taken from its publish,
+scipy.linalg.expm itself in the discretisation) writes the same timeseries.csv and the same
+metrics as the run as it is."""
 
 from __future__ import annotations
 
@@ -12,10 +14,12 @@ import pytest
 from vshp_ros import messages as m
 from vshp_ros import results
 from vshp_ros.config import resolve
+from vshp_ros.control import discretise
 from vshp_ros.msg_scalars import scalars_plain
 from vshp_ros.nodes import base
 from vshp_ros.nodes import base as topics
 from vshp_ros.nodes.input_checks import check_message
+from vshp_ros.nodes.plant_simulator import PlantSimulator
 from vshp_ros.nodes.registry import create_nodes
 from vshp_ros.orchestrator import hard_limits
 from vshp_ros.transport.inproc import LockstepRuntime
@@ -62,6 +66,8 @@ def plain(monkeypatch):
     monkeypatch.setattr(results, "_RESULT_TOPIC_SET", _EveryTopicButClock())
     monkeypatch.setattr(results, "_cells", lambda row: [results._fmt_cell(v) for v in row])
     monkeypatch.setattr(m, "_header_at", m.header)
+    monkeypatch.setattr(PlantSimulator, "_first_slope", lambda self: None)
+    monkeypatch.setattr(discretise, "expm_dense", discretise.expm)
     m._maker.cache_clear()  # the makers take the header function when they are generated
     yield
     m._maker.cache_clear()

@@ -66,8 +66,14 @@ def test_make_equals_the_field_rules_for_every_type(typename):
         fields = {k: v for k, v in fields.items() if v is not None or i % 2}  # given as None, or left out
         t = 12.345678901 + i
         assert same(m.make(typename, t, **fields), reference_make(typename, t, **fields)), fields
+        assert same(m.maker(typename)(t, **fields), reference_make(typename, t, **fields)), fields
 
 
 def test_make_names_an_unknown_field():
     with pytest.raises(TypeError, match=r"has no field\(s\) \['nope'\]"):
         m.make(m.PLANT_MEASUREMENT, 0.0, g=1.0, nope=2.0)
+
+
+def test_a_maker_names_its_type_and_the_unknown_field():
+    with pytest.raises(TypeError, match=r"make_PlantMeasurement\(\) got an unexpected keyword argument 'nope'"):
+        m.maker(m.PLANT_MEASUREMENT)(0.0, g=1.0, nope=2.0)

@@ -1,11 +1,13 @@
 """The fast paths of the models compute what the component functions compute, bit for bit.
 
-The plant's right-hand side (models.plant.PlantModel._make_rhs) and the hydraulic block's RK4
-prediction and Jacobians (models.hydraulics) are written out with their constants hoisted, for
-speed. Here they are checked against the readable composition of the component functions of
-models.servo, models.waterway, models.turbine, models.generator, models.grid and
-models.optimal_speed, at random states away from the stationary point, with a tripped unit and
-a load change: equal to the last bit, so studies and runs give unchanged results.
+The plant's right-hand side (models.plant.PlantModel._make_rhs, with the unit governors of
+models.grid.governor_block) and its RK4 arithmetic, the hydraulic block's RK4 prediction, Jacobians
+and measured outputs (models.hydraulics) are written out with their constants hoisted, for
+speed; the matrix exponential of the discretisation calls scipy's kernels directly. Here they
+are checked against the readable composition of the component functions of models.servo,
+models.waterway, models.turbine, models.generator, models.grid and models.optimal_speed (and
+against scipy.linalg.expm), at random states away from the stationary point, with a tripped unit
+and a load change: equal to the last bit, so studies and runs give unchanged results.
 """
 
 from __future__ import annotations
@@ -14,7 +16,10 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
+from vshp_ros.control import kalman_model as km
+from vshp_ros.control.discretise import expm_dense, zoh
 from vshp_ros.models import hydraulics as hyd
 from vshp_ros.models.converter import clip_command, converter_power
 from vshp_ros.models.generator import speed_rate
@@ -171,3 +176,73 @@ def test_hydraulic_integrate_equals_rk4_over_derivatives(shared):
             z = hyd.rk4_step(f, z, 0.02 / 3)
         got = hyd.integrate(x, u, 0.02, 3, p)
         assert got.tolist() == z
+
+
+def test_advance_from_a_given_first_slope_equals_advance_computing_it(shared):
+    """The plant simulator hands `advance` the slope its publish computed at the same point."""
+    model = PlantModel(shared)
+    for x, p_g, g_ref in random_states(model, 50):
+        k1 = model.rates(x, p_g, g_ref)[0]
+        assert model.advance(x, p_g, g_ref, 0.7, 0.01, 2, k1) == model.advance(x, p_g, g_ref, 0.7, 0.01, 2)
+
+
+def test_measured_outputs_and_slopes_equal_head_power_and_their_jacobians_bit_for_bit(shared):
+    p = shared.plant
+    checked = 0
+    for x, u in hydraulic_points(shared):
+        h, p_m, dh, dpm, dpm_domega = hyd.outputs_and_slopes(x, u[hyd.OMEGA], p)
+        jac = hyd.jacobians(x, u, p)
+        assert (h, p_m) == (hyd.head(x, p), hyd.power(x, u[hyd.OMEGA], p))
+        assert np.array_equal(dh, jac.dh_dx) and np.array_equal(dpm, jac.dpm_dx) and dpm_domega == jac.dpm_domega
+        y, c = km.measurement(x, u, p)
+        assert np.array_equal(y, km.outputs(x, u, p)) and np.array_equal(c, km.jacobians(x, u, p).c)
+        checked += 1
+    assert checked == 200
+
+
+def test_state_and_output_jacobians_are_the_two_halves_of_jacobians(shared):
+    p = shared.plant
+    for x, u in hydraulic_points(shared, 20):
+        jac = hyd.jacobians(x, u, p)
+        a, b = hyd.state_jacobians(x, u, p)
+        dh, dpm, dpm_domega = hyd.output_jacobians(x, u, p)
+        assert np.array_equal(a, jac.a) and np.array_equal(b, jac.b)
+        assert np.array_equal(dh, jac.dh_dx) and np.array_equal(dpm, jac.dpm_dx) and dpm_domega == jac.dpm_domega
+
+
+def exponent_cases():
+    rng = np.random.default_rng(11)
+    for scale in (1e-3, 0.02, 0.2, 1.0, 5.0, 60.0):  # no squaring up to many squarings
+        for n in (2, 6, 9):
+            yield rng.normal(0.0, scale, (n, n))
+    dense = rng.normal(0.0, 1.0, (6, 6))
+    yield np.triu(dense)  # scipy's triangular path: expm_dense hands these to scipy
+    yield np.tril(dense)
+    yield np.diag(np.diag(dense))
+    yield np.zeros((4, 4))
+
+
+def test_expm_dense_equals_scipy_expm_bit_for_bit():
+    n_cases = 0
+    for a in exponent_cases():
+        assert np.array_equal(expm_dense(a), expm(a)), a
+        n_cases += 1
+    assert n_cases == 22
+    assert expm_dense(np.eye(3, dtype=np.float32)).dtype == expm(np.eye(3, dtype=np.float32)).dtype
+
+
+def test_expm_dense_runs_scipys_kernels_on_the_filters_and_the_mpcs_matrices(shared, monkeypatch):
+    """Not the fallback: the augmented matrices of the zero-order hold are neither triangular nor
+    diagonal, so the kernels run (and give scipy's result, above)."""
+    from vshp_ros.control import discretise
+
+    def no_fallback(a):
+        raise AssertionError("fell back to scipy.linalg.expm")
+
+    monkeypatch.setattr(discretise, "expm", no_fallback)
+    for x, u in hydraulic_points(shared, 10):
+        a, b = hyd.state_jacobians(x, u, shared.plant)
+        f, g, _ = zoh(a, b, None, 0.02)
+        block = np.zeros((6, 6))
+        block[:4, :4], block[:4, 4:] = a, b
+        assert np.array_equal(f, expm(block * 0.02)[:4, :4]) and np.array_equal(g, expm(block * 0.02)[:4, 4:])

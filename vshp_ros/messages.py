@@ -166,12 +166,20 @@ def _maker(typename: str) -> Callable[..., Any]:
         args.append(f"{name}=None")
     params = ", ".join(["_t", "*", *args]) if args else "_t"
     body = ", ".join(["header=_header(_t)", *lines])
-    src = f"def make_msg({params}):\n    return _cls({body})\n"
+    fn = "make_" + typename.rsplit("/", 1)[-1]  # named for the type in a TypeError (an unknown field)
+    src = f"def {fn}({params}):\n    return _cls({body})\n"
     if len(set(names)) != len(names) or any(keyword.iskeyword(n) or not n.isidentifier() or n.startswith("_")
                                             for n in names):
         raise TypeError(f"{typename}: field names make() cannot take as keywords: {names}")
     exec(compile(src, f"<make {typename}>", "exec"), env)  # the source holds only the type's own field names
-    return env["make_msg"]
+    return env[fn]
+
+
+def maker(typename: str) -> Callable[..., Any]:
+    """make() for one type: `maker(typename)(t, **fields)` is `make(typename, t, **fields)`,
+    without make()'s second pass over the keyword arguments, which costs as much as building the
+    message (the nodes' every-tick messages are made this way)."""
+    return _maker(typename)
 
 
 def make(typename: str, t: float, **fields: Any) -> Any:

@@ -143,8 +143,8 @@ class HydraulicKalmanFilter:
                 kf.predict(u=du, B=g, F=f, Q=q)
             return
         x = self._safe(self.x)
-        lin = hyd.jacobians(x, u, self.plant)  # A and B (km.jacobians' C and D are not needed here)
-        f, _, _ = zoh(lin.a, lin.b, None, h)
+        a, b = hyd.state_jacobians(x, u, self.plant)  # km.jacobians' C and D are not needed here
+        f, _, _ = zoh(a, b, None, h)
         x_next = hyd.integrate(x, u, h, opts.substeps, self.plant)
         if self.steady:
             kf.F = f
@@ -164,8 +164,8 @@ class HydraulicKalmanFilter:
                 x = self.x_0 + f @ (x - self.x_0) + g @ (u - self.u_0)
             else:
                 xs = self._safe(x)
-                lin = km.jacobians(xs, u, self.plant)
-                f, _, _ = zoh(lin.a, lin.b, None, h)
+                a, b = hyd.state_jacobians(xs, u, self.plant)
+                f, _, _ = zoh(a, b, None, h)
                 x = hyd.integrate(xs, u, h, self.opts.substeps, self.plant)
             p = f @ p @ f.T + np.diag(self.opts.q_diag_per_s) * h
         return x, p
@@ -177,10 +177,10 @@ class HydraulicKalmanFilter:
             z = y - self.y_0 - self.lin_0.d @ (u - self.u_0)
         else:
             x = self._safe(self.x)
-            lin = km.jacobians(x, u, self.plant)
-            kf.H = lin.c
+            y_hat, c = km.measurement(x, u, self.plant)
+            kf.H = c
             # residual y - h(x, u) expressed as z - H dx, the form filterpy's update expects
-            z = y - km.outputs(x, u, self.plant) + lin.c @ kf.x
+            z = y - y_hat + c @ kf.x
             if self.steady:
                 kf.K, kf.P = steady_state_gain(kf.F, kf.H, kf.Q, kf.R)
         if self.steady:

@@ -47,12 +47,35 @@ def jacobians(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> Linearisation:
     -------
     Linearisation
     """
-    jac = hyd.jacobians(x, u, p)
-    n = hyd.N_STATES
-    c = np.zeros((4, n))
+    a, b = hyd.state_jacobians(x, u, p)
+    c, dpm_domega = _output_rows(x, u, p)
+    d = np.zeros((4, len(hyd.INPUTS)))
+    d[3, OMEGA] = dpm_domega
+    return Linearisation(a=a, b=b, c=c, d=d)
+
+
+def measurement(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
+    """(y, C) at (x, u): `outputs` and `jacobians`' C, what the extended filter's update needs
+    (without A, B and D), in one pass (models.hydraulics.outputs_and_slopes)."""
+    h, p_m, dh_dx, dpm_dx, _ = hyd.outputs_and_slopes(x, u[OMEGA], p)
+    c = _MEASURED_ROWS.copy()
+    c[2], c[3] = dh_dx, dpm_dx
+    return np.array([x[G], x[H_ST], h, p_m]), c
+
+
+def _measured_rows() -> np.ndarray:
+    c = np.zeros((4, hyd.N_STATES))
     for row, state in enumerate(MEASURED_STATES):
         c[row, state] = 1.0
-    c[2], c[3] = jac.dh_dx, jac.dpm_dx
-    d = np.zeros((4, len(hyd.INPUTS)))
-    d[3, OMEGA] = jac.dpm_domega
-    return Linearisation(a=jac.a, b=jac.b, c=c, d=d)
+    return c
+
+
+_MEASURED_ROWS = _measured_rows()  # C's rows of the directly measured states; rows 2, 3 are filled per point
+
+
+def _output_rows(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> tuple[np.ndarray, float]:
+    """C = dy/dx (rows g, h_st, h, P_m) and dP_m/domega at (x, u)."""
+    dh_dx, dpm_dx, dpm_domega = hyd.output_jacobians(x, u, p)
+    c = _MEASURED_ROWS.copy()
+    c[2], c[3] = dh_dx, dpm_dx
+    return c, dpm_domega

@@ -6,6 +6,7 @@ enters scaled by S_v/S_sys. Governor and turbine limits are not modelled (small 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from ..settings.plant import GovernorSettings, GridSettings
@@ -26,6 +27,32 @@ def governor_rates(z: float, gate: float, w: float, delta_f: float,
     gate_ref = lead * u + (1.0 - lead) * z
     dp_m = 3.0 * w - 2.0 * gate
     return (u - z) / t_2, (gate_ref - gate) / gov.t_g_s, (gate - w) / (0.5 * gov.t_w_s), dp_m
+
+
+#: governors(x, u, weights) -> ([dz/dt, dgate/dt, dw/dt] of every unit, sum of weight_i dP_m,i)
+GovernorBlock = Callable[[Sequence[float], float, Sequence[float]], tuple[list[float], float]]
+
+
+def governor_block(gov: GovernorSettings, first: int, n_units: int) -> GovernorBlock:
+    """`governor_rates` of `n_units` units whose (z, gate, w) are x[first:first + 3 n_units], all
+    driven by the same u = -delta_f/R_p, and their power on the grid base (each dP_m,i weighted by
+    the unit's connected share): one call of straight-line code, generated once per grid, since
+    the plant's right-hand side calls it eight times a tick. It computes what `governor_rates`
+    computes, operation by operation, and sums the weighted powers in the units' order
+    (test/test_plant_physics.py checks it bit for bit)."""
+    t_2 = gov.t_r_s * gov.r_t / gov.r_p
+    lead = gov.t_r_s / t_2
+    env = {"t_2": t_2, "lead": lead, "lag": 1.0 - lead, "t_g": gov.t_g_s, "half_t_w": 0.5 * gov.t_w_s}
+    lines = ["def governors(x, u, weights):"]
+    rates, powers = [], ["0.0"]
+    for i in range(n_units):
+        k = first + GOVERNOR_STATES * i
+        lines.append(f"    z{i}, gate{i}, w{i} = x[{k}], x[{k + 1}], x[{k + 2}]")
+        rates += [f"(u - z{i}) / t_2", f"(lead * u + lag * z{i} - gate{i}) / t_g", f"(gate{i} - w{i}) / half_t_w"]
+        powers.append(f"weights[{i}] * (3.0 * w{i} - 2.0 * gate{i})")
+    lines.append(f"    return [{', '.join(rates)}], {' + '.join(powers)}")
+    exec(compile("\n".join(lines) + "\n", f"<governors of {n_units} units>", "exec"), env)  # numbers only
+    return env["governors"]
 
 
 def frequency_rate(h_sys_s: float, dp_units: float, dp_vshp: float, dp_load: float,

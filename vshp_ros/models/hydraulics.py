@@ -120,7 +120,8 @@ class Jacobians:
 
 
 def jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> Jacobians:
-    """Analytic Jacobians of eqs. (1)-(3) and of the outputs h and P_m at (x, u) (eq. (lin)).
+    """Analytic Jacobians of eqs. (1)-(3) and of the outputs h and P_m at (x, u) (eq. (lin)):
+    `state_jacobians` and `output_jacobians` together.
 
     Valid away from the stationary point too: the throttle term f_0 dq|dq| contributes
     2 f_0 |dq|. Checked against central finite differences of `rates`, `head` and `power` in
@@ -138,6 +139,14 @@ def jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> Jacob
     -------
     Jacobians
     """
+    a, b = state_jacobians(x, u, p)
+    dh_dx, dpm_dx, dpm_domega = output_jacobians(x, u, p)
+    return Jacobians(a=a, b=b, dh_dx=dh_dx, dpm_dx=dpm_dx, dpm_domega=dpm_domega)
+
+
+def state_jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
+    """A = d(dx/dt)/dx (N_STATES x N_STATES) and B = d(dx/dt)/du (N_STATES x 2) of eqs. (1)-(3)
+    at (x, u) (eq. (lin)): what a prediction needs, `jacobians` without the outputs."""
     g, q, q_hr = float(x[G]), float(x[Q]), float(x[Q_HR])
     omega = float(u[OMEGA])
     c = _constants(p)
@@ -150,9 +159,47 @@ def jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> Jacob
         [0.0, throttle / c.t_w2, (-throttle - c.two_f_p2 * abs(q_hr)) / c.t_w2, c.minus_inv_t_w2],
         [0.0, c.minus_inv_c_s, c.inv_c_s, 0.0]])
     b = np.array([[c.inv_t_g, 0.0], [0.0, -c.kq * 2.0 * c.sigma * omega], [0.0, 0.0], [0.0, 0.0]])
-    dpm_dq, dpm_dg, dpm_domega = power_slopes(q, g, omega, p)
-    return Jacobians(a=a, b=b, dh_dx=np.array([0.0, dh_q, throttle, 1.0]), dpm_dx=np.array([dpm_dg, dpm_dq, 0.0, 0.0]),
-                     dpm_domega=dpm_domega)
+    return a, b
+
+
+def output_jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> tuple[np.ndarray, np.ndarray, float]:
+    """(dh/dx of eq. (2), dP_m/dx of eq. (3), dP_m/domega of eq. (3)) at (x, u): what a
+    measurement update needs, `jacobians` without A and B."""
+    g, q, q_hr = float(x[G]), float(x[Q]), float(x[Q_HR])
+    c = _constants(p)
+    throttle = c.two_f_0 * abs(q_hr - q)
+    dh_q = -throttle - c.two_f_p1 * abs(q)
+    dpm_dq, dpm_dg, dpm_domega = power_slopes(q, g, float(u[OMEGA]), p)
+    return np.array([0.0, dh_q, throttle, 1.0]), np.array([dpm_dg, dpm_dq, 0.0, 0.0]), dpm_domega
+
+
+def outputs_and_slopes(x: Sequence[float], omega: float,
+                       p: PlantSettings) -> tuple[float, float, np.ndarray, np.ndarray, float]:
+    """(h, P_m, dh/dx, dP_m/dx, dP_m/domega) at state x and speed omega: `head`, `power` and
+    `output_jacobians` in one pass, what the Kalman filter's update needs each step.
+
+    The same operations as those functions (models.waterway, models.turbine, `power_slopes`)
+    on the same values, with the constants taken once and the inlet angle's sine and cosine
+    shared; test/test_hydraulics.py checks it against them bit for bit."""
+    g, q, q_hr, h_st = float(x[G]), float(x[Q]), float(x[Q_HR]), float(x[H_ST])
+    omega = float(omega)
+    c = _constants(p)
+    dq = q_hr - q
+    h = h_st + c.f_0 * dq * abs(dq) - c.f_p1 * q * abs(q)  # eq. (2)
+    r, xi, psi, sin_r, tan_r = c.q_r, c.xi, c.psi, c.sin_r, c.tan_r
+    a1 = math.asin(max(-1.0, min(1.0, r * g * sin_r)))  # eq. (3)
+    sin_a1, cos_a1 = math.sin(a1), math.cos(a1)
+    t_g = tan_r * sin_a1 + cos_a1
+    p_m = r * q * omega * (xi * (q / g) * t_g - psi * omega)
+    throttle = c.two_f_0 * abs(dq)
+    dh_q = -throttle - c.two_f_p1 * abs(q)
+    da1_dg = r * sin_r / cos_a1
+    dt_dg = (tan_r * cos_a1 - sin_a1) * da1_dg
+    ratio = q / g
+    dpm_dq = r * omega * (2.0 * xi * ratio * t_g - psi * omega)
+    dpm_dg = r * q * omega * xi * q * (dt_dg * g - t_g) / (g * g)
+    dpm_domega = r * q * (xi * ratio * t_g - 2.0 * psi * omega)
+    return h, p_m, np.array([0.0, dh_q, throttle, 1.0]), np.array([dpm_dg, dpm_dq, 0.0, 0.0]), dpm_domega
 
 
 def rk4_step(f: Callable[[list[float], float], Sequence[float]], x: Sequence[float], h: float) -> list[float]:
@@ -238,6 +285,11 @@ class _Constants:
     sigma: float
     kq_den: float
     kq: float
+    q_r: float
+    sin_r: float
+    tan_r: float
+    xi: float
+    psi: float
 
 
 _CONSTANTS: dict[int, tuple[PlantSettings, _Constants]] = {}
@@ -255,7 +307,8 @@ def _constants(p: PlantSettings) -> _Constants:
                    f_0=ww.f_0, two_f_0=2.0 * ww.f_0, f_p1=ww.f_p1, two_f_p1=2.0 * ww.f_p1, f_p2=ww.f_p2,
                    two_f_p2=2.0 * ww.f_p2, t_w2=ww.t_w2_s, minus_inv_t_w2=-1.0 / ww.t_w2_s, c_s=ww.c_s_s,
                    inv_c_s=1.0 / ww.c_s_s, minus_inv_c_s=-1.0 / ww.c_s_s, hr=p.h_r_over_h_rt, sigma=tb.sigma,
-                   kq_den=kq_den, kq=1.0 / kq_den)
+                   kq_den=kq_den, kq=1.0 / kq_den, q_r=tb.q_r_over_q_rt, sin_r=math.sin(tb.alpha_1r),
+                   tan_r=math.tan(tb.alpha_1r), xi=tb.xi, psi=tb.psi)
     if len(_CONSTANTS) >= 64:  # a long sweep makes a settings object per run
         _CONSTANTS.clear()
     _CONSTANTS[id(p)] = (p, c)

@@ -11,11 +11,12 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 from ..settings.plant import SharedSettings
 from . import hydraulics as hyd
 from .converter import clip_command, converter_power
-from .grid import GOVERNOR_STATES, GridNetwork
+from .grid import GOVERNOR_STATES, GridNetwork, governor_block
 from .optimal_speed import optimal_speed
 from .steady_state import hydraulic_steady_state
 
@@ -24,6 +25,21 @@ G, Q, Q_HR, H_ST = hyd.G, hyd.Q, hyd.Q_HR, hyd.H_ST
 OMEGA, DELTA_F, ANGLE = range(hyd.N_STATES, hyd.N_STATES + 3)
 N_PLANT = hyd.N_STATES + 3
 STATE_NAMES = (*hyd.STATES, "omega", "delta_f", "angle")  # x[:N_PLANT], by index
+
+
+@cache
+def _rk4_arithmetic(n: int) -> tuple[Callable[..., list[float]], Callable[..., list[float]]]:
+    """(stage, combine) for states of length n: stage(x, k, h) = x + h k and
+    combine(x, k1, k2, k3, k4, h6) = x + h6 (k1 + 2 k2 + 2 k3 + k4), element by element, as
+    straight-line code generated once per length: a third of the cost of the same list
+    comprehension over zip, and the same operations in the same order."""
+    stage = ", ".join(f"x[{i}] + h * k[{i}]" for i in range(n))
+    combine = ", ".join(f"x[{i}] + h6 * (k1[{i}] + 2.0 * k2[{i}] + 2.0 * k3[{i}] + k4[{i}])" for i in range(n))
+    src = (f"def stage(x, k, h):\n    return [{stage}]\n"
+           f"def combine(x, k1, k2, k3, k4, h6):\n    return [{combine}]\n")
+    env: dict = {}
+    exec(compile(src, f"<rk4 of {n} states>", "exec"), env)  # indices only
+    return env["stage"], env["combine"]
 
 
 @dataclass
@@ -47,6 +63,7 @@ class PlantModel:
         self.p_g0 = shared.plant.rating.p_g0
         self.two_pi_f0 = 2.0 * math.pi * shared.plant.rating.f_nominal_hz
         self.n_units = len(self.network.units)
+        self.n_states = N_PLANT + GOVERNOR_STATES * self.n_units
         self._rhs = self._make_rhs()
 
     # -- initial point ---------------------------------------------------------------------
@@ -56,7 +73,7 @@ class PlantModel:
         p_g = self.p_g0 if p_g is None else p_g
         omega = optimal_speed(p_g, self.s.plant.optimal_speed)
         hp = hydraulic_steady_state(p_g, omega, self.s.plant)
-        x = [0.0] * (N_PLANT + GOVERNOR_STATES * self.n_units)
+        x = [0.0] * self.n_states
         x[:hyd.N_STATES] = hp.state().tolist()
         x[OMEGA] = omega
         return x, p_g
@@ -87,11 +104,7 @@ class PlantModel:
         x_first, y_first, x_last, y_last = knots[0][0], knots[0][1], knots[-1][0], knots[-1][1]
         slope_below, slope_above = os_.slope_below, os_.slope_above
         r_p = gov.r_p
-        t_2 = gov.t_r_s * gov.r_t / gov.r_p
-        lead = gov.t_r_s / t_2
-        lag = 1.0 - lead
-        gov_t_g, half_t_w = gov.t_g_s, 0.5 * gov.t_w_s
-        units = tuple(range(N_PLANT, N_PLANT + GOVERNOR_STATES * self.n_units, GOVERNOR_STATES))
+        governors = governor_block(gov, N_PLANT, self.n_units)
         asin, sin, cos = math.asin, math.sin, math.cos
 
         def rhs(x: Sequence[float], p_g: float, g_ref: float) -> tuple:
@@ -119,12 +132,8 @@ class PlantModel:
                   (p_m - p_g - d_gen * (omega - omega_ref) * omega) / (two_h_s * omega),  # eq. (4)
                   0.0,
                   two_pi_f0 * delta_f]
-            u = -delta_f / r_p
-            dp_units = 0.0
-            for k, weight in zip(units, net._weights, strict=True):  # the unit governors (models.grid)
-                z, gate, w = x[k], x[k + 1], x[k + 2]
-                dx += ((u - z) / t_2, (lead * u + lag * z - gate) / gov_t_g, (gate - w) / half_t_w)
-                dp_units += weight * (3.0 * w - 2.0 * gate)
+            gov_dx, dp_units = governors(x, -delta_f / r_p, net._weights)  # the unit governors (models.grid)
+            dx += gov_dx
             rocof = (dp_units + vshp_scale * (p_g - p_g0) - net.dp_load - d_l * delta_f) / (2.0 * net._h_sys)
             dx[DELTA_F] = rocof  # eq. (6)
             return dx, h, p_m, rocof, omega_ref, dp_units
@@ -138,22 +147,29 @@ class PlantModel:
         return dx, Outputs(h=h, p_m=p_m, rocof=rocof, omega_ref=omega_ref, dp_units=dp_units)
 
     def advance(self, x: list[float], p_g: float, g_ref: float, p_g_cmd: float,
-                dt: float, substeps: int) -> tuple[list[float], float]:
+                dt: float, substeps: int, k1: list[float] | None = None) -> tuple[list[float], float]:
         """Integrate [t, t + dt) holding g_ref and the converter command (zero-order hold):
         classical RK4 on x (as models.hydraulics.rk4_step, inlined), the exact lag solution for
-        P_g at each stage (models.converter). Returns (x, P_g) at t + dt."""
+        P_g at each stage (models.converter). Returns (x, P_g) at t + dt.
+
+        `k1`: dx/dt at (x, p_g, g_ref) when the caller has it already (`rates` at the same
+        point and the same grid), the first stage's slope; computed when None."""
         c = self.s.plant.converter
         cmd = clip_command(p_g_cmd, c.p_min, c.p_max)
         h = dt / substeps
         hh, h6 = 0.5 * h, h / 6.0
         rhs = self._rhs
+        if len(x) != self.n_states:
+            raise ValueError(f"plant state of length {len(x)}, not {self.n_states}")
+        stage, combine = _rk4_arithmetic(self.n_states)
         pg = p_g
-        for _ in range(substeps):
+        for i in range(substeps):
             pg_half, pg_end = converter_power(pg, cmd, 0.5 * h, c.t_c_s), converter_power(pg, cmd, h, c.t_c_s)
-            k1 = rhs(x, pg, g_ref)[0]
-            k2 = rhs([a + hh * b for a, b in zip(x, k1, strict=True)], pg_half, g_ref)[0]
-            k3 = rhs([a + hh * b for a, b in zip(x, k2, strict=True)], pg_half, g_ref)[0]
-            k4 = rhs([a + h * b for a, b in zip(x, k3, strict=True)], pg_end, g_ref)[0]
-            x = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)]
+            if i or k1 is None:
+                k1 = rhs(x, pg, g_ref)[0]
+            k2 = rhs(stage(x, k1, hh), pg_half, g_ref)[0]
+            k3 = rhs(stage(x, k2, hh), pg_half, g_ref)[0]
+            k4 = rhs(stage(x, k3, h), pg_end, g_ref)[0]
+            x = combine(x, k1, k2, k3, k4, h6)
             pg = pg_end
         return x, pg

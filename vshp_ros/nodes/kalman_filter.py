@@ -102,7 +102,7 @@ class KalmanFilterNode(Node):
             self.predicted_steps += 1
         else:
             x, cov = self.filter.x, self.filter.covariance
-        return {KALMAN: m.make(m.HYDRAULIC_ESTIMATE, t, **dict(zip(HYDRAULIC_STATES, x, strict=True)),
+        return {KALMAN: m.maker(m.HYDRAULIC_ESTIMATE)(t, **dict(zip(HYDRAULIC_STATES, x, strict=True)),
                                covariance=cov.reshape(-1))}
 
     def diagnostics(self) -> dict[str, Any]:

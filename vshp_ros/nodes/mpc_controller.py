@@ -94,13 +94,13 @@ class MpcControllerNode(Node):
         if slack > SLACK_USED:
             self.slack_steps += 1
             self.slack_max = max(self.slack_max, slack)
-        return {MPC_SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
+        return {MPC_SETPOINTS: m.maker(m.SETPOINTS)(t, p_g_ref=out.p_g_ref, g_ref=out.g_ref, source=out.source),
                 MPC_DIAGNOSTICS: self._diagnostics_msg(t, out)}
 
     def _diagnostics_msg(self, t: float, out: MpcOutput) -> Any:
         ctl = self.controller
-        return m.make(
-            m.MPC_DIAGNOSTICS, t, status=out.status, solver=out.solver, solve_time_ms=out.solve_time_ms,
+        return m.maker(m.MPC_DIAGNOSTICS)(
+            t, status=out.status, solver=out.solver, solve_time_ms=out.solve_time_ms,
             step_time_ms=out.step_time_ms, iterations=out.iterations, cost=_finite(out.cost),
             slack_q=out.slacks.get("q", 0.0), slack_h_st=out.slacks.get("h_st", 0.0),
             slack_omega=out.slacks.get("omega", 0.0), omega_ref=_finite(out.omega_ref),

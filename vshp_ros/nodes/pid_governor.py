@@ -118,7 +118,7 @@ class PidGovernorNode(Node):
         meas = inputs[MEASUREMENT]
         if not self.supervising:
             self._pi(meas)
-            return {SETPOINTS: m.make(m.SETPOINTS, t, p_g_ref=self.p_g_ref, g_ref=self.governor.g_ref, source="pid")}
+            return {SETPOINTS: m.maker(m.SETPOINTS)(t, p_g_ref=self.p_g_ref, g_ref=self.governor.g_ref, source="pid")}
         return self._supervise(t, meas, inputs[MPC_SETPOINTS], inputs[MPC_DIAGNOSTICS])
 
     # -- beside the MPC ------------------------------------------------------------------------
@@ -154,7 +154,7 @@ class PidGovernorNode(Node):
         self._applied = (t, g, p_g_ref)
         if source == FALLBACK:
             self.governor.g_ref = g  # what was applied is what the PI moves on from
-        return m.make(m.SETPOINTS, t, p_g_ref=p_g_ref, g_ref=g, source=source)
+        return m.maker(m.SETPOINTS)(t, p_g_ref=p_g_ref, g_ref=g, source=source)
 
     def _track(self, meas: Any) -> None:
         """Bumpless: the PI follows the applied g* while the MPC is in control."""

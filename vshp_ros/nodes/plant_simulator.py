@@ -27,7 +27,6 @@ from .. import messages as m
 from ..errors import InputError, NumericalInstability
 from ..models.converter import clip_command
 from ..models.layout import HYDRAULIC_STATES, N_HYDRAULIC
-from ..models.optimal_speed import optimal_speed
 from ..models.plant import ANGLE, DELTA_F, H_ST, N_PLANT, OMEGA, STATE_NAMES, G, PlantModel, Q
 from ..models.protection import ProtectionTrip, Trip, check_physical, check_trip, closing_reference
 from ..models.servo import ServoReferenceGuard
@@ -134,6 +133,9 @@ class PlantSimulator(Node):
         self._g_at_trip = 0.0
         self._trip_msgs: list[Any] = []
         self.extremes = {k: [math.inf, -math.inf] for k in ("omega", "h_st", "p_g")}  # over the run, for reports
+        #: (x, P_g, g*, dx/dt) of the newest `publish`: the next integration's first slope when it
+        #: starts from that very point (the grid unchanged in between); None once used or stale
+        self._slope: tuple[list[float], float, float, list[float]] | None = None
 
     def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
         """Apply every fresh command; hold only the stale ones (a stale setpoint is not trusted
@@ -169,6 +171,7 @@ class PlantSimulator(Node):
             else:
                 net.trip(e.target, e.value_mw, e.fraction)
             h_grid = net.h_sys() * self.shared.grid.s_sys_mva / self.shared.plant.rating.s_v_mva
+            self._slope = None  # the grid changed
             fired.append(m.make(m.GRID_EVENT, t, kind=e.kind, target=e.target, value=e.value_mw,
                                 fraction=e.fraction, h_grid=h_grid))
         return fired
@@ -235,7 +238,8 @@ class PlantSimulator(Node):
                 self._log_catch_up(t, gap, n)
             h = gap / n
             for j in range(1, n + 1):  # never an integration step longer than a tick
-                x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd, h, self.own.substeps)
+                x, p_g = self.model.advance(self.x, self.p_g, self.g_ref, self.p_g_cmd, h, self.own.substeps,
+                                            self._first_slope())
                 check_finite(self.model, self.t_last + j * h, x, p_g)
                 self.x, self.p_g = x, p_g
                 t_j = self.t_last + j * h
@@ -253,6 +257,13 @@ class PlantSimulator(Node):
         if self._trip_msgs:
             out[PROTECTION], self._trip_msgs = self._trip_msgs, []
         return out
+
+    def _first_slope(self) -> list[float] | None:
+        """dx/dt at the state the integration starts from, if `publish` computed it there."""
+        slope, self._slope = self._slope, None
+        if slope is not None and slope[0] is self.x and slope[1] == self.p_g and slope[2] == self.g_ref:
+            return slope[3]
+        return None
 
     def _log_catch_up(self, t: float, gap: float, n: int) -> None:
         self.catch_ups += 1
@@ -286,7 +297,8 @@ class PlantSimulator(Node):
 
     def publish(self, t: float, fired: list[Any]) -> dict[str, Any]:
         x, p = self.x, self.shared.plant
-        _, out = self.model.rates(x, self.p_g, self.g_ref)
+        dx, out = self.model.rates(x, self.p_g, self.g_ref)
+        self._slope = (x, self.p_g, self.g_ref, dx)
         truth = dict(g=x[G], h_st=x[H_ST], h=out.h, p_m=out.p_m, omega=x[OMEGA], p_g=self.p_g)
         meas = dict(truth)
         noise = self.own.noise
@@ -299,13 +311,12 @@ class PlantSimulator(Node):
         s_sys, s_v = self.shared.grid.s_sys_mva, p.rating.s_v_mva
         outputs: dict[str, Any] = {
             CLOCK: m.clock(t),
-            MEASUREMENT: m.make(m.PLANT_MEASUREMENT, t, **meas),
-            VOLTAGE: m.make(m.VOLTAGE_PHASOR, t, magnitude=1.0,
-                            angle=math.remainder(x[ANGLE], 2 * math.pi)),
-            STATE: m.make(
-                m.PLANT_STATE, t, **dict(zip(HYDRAULIC_STATES, x[:N_HYDRAULIC], strict=True)),  # x's first
+            MEASUREMENT: m.maker(m.PLANT_MEASUREMENT)(t, **meas),
+            VOLTAGE: m.maker(m.VOLTAGE_PHASOR)(t, magnitude=1.0, angle=math.remainder(x[ANGLE], 2 * math.pi)),
+            STATE: m.maker(m.PLANT_STATE)(
+                t, **dict(zip(HYDRAULIC_STATES, x[:N_HYDRAULIC], strict=True)),  # x's first
                 delta_f=x[DELTA_F], rocof=out.rocof, g_ref=self.g_ref,
-                omega_ref=optimal_speed(self.p_g, p.optimal_speed), p_g_cmd=self.p_g_cmd, p_g_ref=self.p_g_ref,
+                omega_ref=out.omega_ref, p_g_cmd=self.p_g_cmd, p_g_ref=self.p_g_ref,
                 p_load=net.dp_load * s_sys / s_v, p_units=out.dp_units * s_sys / s_v,
                 h_grid=net.h_sys() * s_sys / s_v, angle=x[ANGLE], h=out.h, p_m=out.p_m, omega=x[OMEGA],
                 p_g=self.p_g,

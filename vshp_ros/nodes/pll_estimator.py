@@ -100,8 +100,8 @@ class PllEstimator(Node):
 
     @staticmethod
     def _messages(t: float, f: Any, b: Any) -> dict[str, Any]:
-        return {FREQUENCY: m.make(m.FREQUENCY_ESTIMATE, t, delta_f=f.delta_f, rocof=f.rocof),
-                POWER_BALANCE: m.make(m.POWER_BALANCE, t, p_pb=b.p_pb, delta_f_filtered=b.delta_f_filtered,
+        return {FREQUENCY: m.maker(m.FREQUENCY_ESTIMATE)(t, delta_f=f.delta_f, rocof=f.rocof),
+                POWER_BALANCE: m.maker(m.POWER_BALANCE)(t, p_pb=b.p_pb, delta_f_filtered=b.delta_f_filtered,
                                       rocof_filtered=b.rocof_filtered, h_grid=b.h_grid)}
 
     def diagnostics(self) -> dict[str, Any]:

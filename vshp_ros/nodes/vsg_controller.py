@@ -56,7 +56,7 @@ class VsgController(Node):
         c = self.converter
         out = vsg_power(self.p_g_ref, delta_f, rocof, self.vsg.k_p, self.vsg.k_d_s, c.p_min, c.p_max)
         self.saturated_steps += out.saturated
-        return {VSG_COMMAND: m.make(m.CONVERTER_COMMAND, t, p_g_cmd=out.p_g_cmd, saturated=out.saturated)}
+        return {VSG_COMMAND: m.maker(m.CONVERTER_COMMAND)(t, p_g_cmd=out.p_g_cmd, saturated=out.saturated)}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()
