@@ -24,7 +24,9 @@ def variants(msg):
     for name, value in vars(msg).items():
         if name == "header":
             continue
-        bad = ([np.array([1.0, math.nan]), np.array([math.inf, 0.0]), np.zeros(0), [0.5, math.nan]]
+        bad = ([np.array([1.0, math.nan]), np.array([math.inf, 0.0]), np.zeros(0), [0.5, math.nan],
+                np.array([math.inf, -math.inf]), np.array([1e308, 1e308]),  # a NaN sum; a finite walk, an Inf sum
+                np.array([[0.5, math.nan]]), np.array([1, 2])]
                if isinstance(value, np.ndarray) else
                [math.nan, math.inf, -math.inf, 1e9, -1e9, 0.0, -0.0, 3, True, "x", np.float64(math.nan), None])
         for v in bad:

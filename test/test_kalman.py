@@ -12,7 +12,7 @@ from vshp_ros import messages as m
 from vshp_ros.config import resolve
 from vshp_ros.control import kalman_model as km
 from vshp_ros.control.discretise import zoh
-from vshp_ros.control.kalman import HydraulicKalmanFilter, KalmanOptions, steady_state_gain
+from vshp_ros.control.kalman import HydraulicKalmanFilter, KalmanOptions, inverse, steady_state_gain
 from vshp_ros.models import hydraulics as hyd
 from vshp_ros.models.optimal_speed import optimal_speed
 from vshp_ros.models.plant import H_ST, OMEGA, G, PlantModel
@@ -219,3 +219,18 @@ def test_bad_settings_name_the_key(key, value, problem):
     with pytest.raises(SettingsError, match=problem) as err:
         kalman_filter.create(cfg, scenario)
     assert err.value.key.startswith(key)
+
+
+def test_the_filters_inverse_is_numpys_bit_for_bit_and_refuses_a_singular_matrix(shared, kfs, point):
+    """filterpy's update inverts S = H P H' + R with `inverse` (its `inv` hook)."""
+    kf = HydraulicKalmanFilter(shared.plant, options(kfs), *point)
+    assert kf.kf.inv is inverse
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        a = rng.normal(0.0, 1.0, (4, 4))
+        s = a @ a.T + np.diag(rng.uniform(1e-6, 1.0, 4))  # an innovation covariance: SPD
+        for mat in (s, a):
+            assert np.array_equal(inverse(mat), np.linalg.inv(mat))
+    with pytest.warns(RuntimeWarning), pytest.raises(np.linalg.LinAlgError):
+        inverse(np.array([[1.0, 2.0], [2.0, 4.0]]))
+    assert inverse(np.eye(2, dtype=np.float32)).dtype == np.float32

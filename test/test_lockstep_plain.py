@@ -2,19 +2,20 @@
 its plain form (the runtime's publish(), the input checks' field walk, the attribute walk for
 a message's scalars, a header per message, every topic taken apart, _fmt_cell per CSV cell,
 the plant's first RK4 slope computed afresh each tick rather than taken from its publish,
-scipy.linalg.expm itself in the discretisation) writes the same timeseries.csv and the same
+scipy.linalg.expm itself in the discretisation, numpy.linalg.inv itself in the filter) writes the same timeseries.csv and the same
 metrics as the run as it is."""
 
 from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 
 from vshp_ros import messages as m
 from vshp_ros import results
 from vshp_ros.config import resolve
-from vshp_ros.control import discretise
+from vshp_ros.control import discretise, kalman
 from vshp_ros.msg_scalars import scalars_plain
 from vshp_ros.nodes import base
 from vshp_ros.nodes import base as topics
@@ -68,6 +69,7 @@ def plain(monkeypatch):
     monkeypatch.setattr(m, "_header_at", m.header)
     monkeypatch.setattr(PlantSimulator, "_first_slope", lambda self: None)
     monkeypatch.setattr(discretise, "expm_dense", discretise.expm)
+    monkeypatch.setattr(kalman, "inverse", np.linalg.inv)
     m._maker.cache_clear()  # the makers take the header function when they are generated
     yield
     m._maker.cache_clear()

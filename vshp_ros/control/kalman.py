@@ -34,6 +34,26 @@ from .discretise import zoh
 
 G_MIN = 1e-3  # the turbine model divides by g: evaluate it no closer to a closed vane
 
+try:  # the LAPACK gufunc behind numpy.linalg.inv
+    from numpy.linalg._umath_linalg import inv as _lapack_inv
+except ImportError:  # pragma: no cover - another numpy: its public inv
+    _lapack_inv = None
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """`numpy.linalg.inv(a)` of a float64 matrix, bit for bit (the same LAPACK gufunc), without
+    its argument checks and error-state switching, which cost more than the inverse of the
+    filter's 4 x 4 innovation covariance each update: filterpy's `KalmanFilter.inv` hook. A
+    singular matrix (the gufunc's all-NaN result, after numpy's RuntimeWarning; never the
+    filter's S = H P H' + R with R > 0) goes to numpy.linalg.inv, which raises LinAlgError.
+    test/test_kalman.py checks the two agree bit for bit."""
+    if _lapack_inv is None or a.dtype != np.float64:
+        return np.linalg.inv(a)
+    out = _lapack_inv(a, signature="d->d")
+    if out.size and math.isnan(out.item(0)):
+        return np.linalg.inv(a)
+    return out
+
 
 @dataclass(frozen=True)
 class KalmanOptions:
@@ -70,6 +90,7 @@ class HydraulicKalmanFilter:
         # the paper's filter is continuous-time: Q is an intensity, Q_d = Q T per period
         kf.Q, kf.R = np.diag(opts.q_diag_per_s) * opts.period_s, np.diag(opts.r_diag)
         kf.P = np.diag(opts.p0_diag)
+        kf.inv = inverse  # S^-1 in filterpy's update
         self.kf = kf
         self.steady = opts.gain == "steady_state"
         if self.steady:
@@ -96,6 +117,12 @@ class HydraulicKalmanFilter:
 
     def _safe(self, x: np.ndarray) -> np.ndarray:
         x = np.array(x, float)
+        x[km.G] = max(x[km.G], G_MIN)
+        return x
+
+    def _safe_estimate(self) -> np.ndarray:
+        """_safe(self.x), without the copy of the fresh sum."""
+        x = self.x_0 + self.kf.x
         x[km.G] = max(x[km.G], G_MIN)
         return x
 
@@ -142,7 +169,7 @@ class HydraulicKalmanFilter:
             else:
                 kf.predict(u=du, B=g, F=f, Q=q)
             return
-        x = self._safe(self.x)
+        x = self._safe_estimate()
         a, b = hyd.state_jacobians(x, u, self.plant)  # km.jacobians' C and D are not needed here
         f, _, _ = zoh(a, b, None, h)
         x_next = hyd.integrate(x, u, h, opts.substeps, self.plant)
@@ -176,7 +203,7 @@ class HydraulicKalmanFilter:
         if self.opts.linearisation == "fixed":
             z = y - self.y_0 - self.lin_0.d @ (u - self.u_0)
         else:
-            x = self._safe(self.x)
+            x = self._safe_estimate()
             y_hat, c = km.measurement(x, u, self.plant)
             kf.H = c
             # residual y - h(x, u) expressed as z - H dx, the form filterpy's update expects
@@ -185,8 +212,8 @@ class HydraulicKalmanFilter:
                 kf.K, kf.P = steady_state_gain(kf.F, kf.H, kf.Q, kf.R)
         if self.steady:
             kf.update_steadystate(z)
-        else:
-            kf.update(z)
+        else:  # H given: filterpy then takes z as the (dim_z,) vector it is, without reshaping it
+            kf.update(z, H=kf.H)
 
     def step(self, y: np.ndarray, u: np.ndarray, u_interval: np.ndarray | None = None) -> np.ndarray:
         """One filter period: predict over the period just ended with `u_interval` (the input

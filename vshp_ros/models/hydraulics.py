@@ -250,7 +250,7 @@ def integrate(x: Sequence[float], u: Sequence[float], period_s: float, substeps:
 
     h = period_s / substeps
     hh, h6 = 0.5 * h, h / 6.0
-    g, q, q_hr, h_st = (float(v) for v in x)
+    g, q, q_hr, h_st = map(float, x)
     for _ in range(substeps):  # rk4_step on the four states, unrolled
         a1, b1, c1, d1 = f(g, q, q_hr, h_st)
         a2, b2, c2, d2 = f(g + hh * a1, q + hh * b1, q_hr + hh * c1, h_st + hh * d1)

@@ -16,6 +16,8 @@ from collections.abc import Callable, Mapping
 from functools import lru_cache
 from typing import Any
 
+import numpy as np
+
 Limits = Mapping[str, tuple[float, float]]
 
 
@@ -70,7 +72,8 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
     if not names or any(not n.isidentifier() or keyword.iskeyword(n) for n in names):
         return lambda msg: check_message(msg, bounds)
     env: dict[str, Any] = {"_isfinite": math.isfinite, "_field": check_field, "_limits": bounds,
-                           "_plain": check_message, "_n": len(names)}
+                           "_plain": check_message, "_n": len(names), "_ndarray": np.ndarray, "_f64": np.float64,
+                           "_sum": sum}
     lines = ["def check(msg):",
              "    if len(msg.__dict__) != _n:",  # not the class's own fields: the general walk
              "        return _plain(msg, _limits)"]
@@ -85,6 +88,10 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
                       f"            return f'{name} = {{v}} outside [{{_lo{i}}}, {{_hi{i}}}]'"]
         if name == "header":  # check_field: a header that is not a float has no problem
             continue
+        if name not in bounds:  # a float array whose sum is finite has no NaN or Inf: nothing to walk
+            lines += ["    elif (type(v) is _ndarray and v.dtype == _f64 and v.ndim == 1",
+                      "          and _isfinite(_sum(v.tolist()))):",
+                      "        pass"]
         # check_field: a str or a bool has no problem (others, subclasses too, go through it)
         lines += ["    elif type(v) is not str and type(v) is not bool:",
                   f"        p = _field({name!r}, v, _limits)",

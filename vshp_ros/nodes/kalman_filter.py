@@ -102,8 +102,8 @@ class KalmanFilterNode(Node):
             self.predicted_steps += 1
         else:
             x, cov = self.filter.x, self.filter.covariance
-        return {KALMAN: m.maker(m.HYDRAULIC_ESTIMATE)(t, **dict(zip(HYDRAULIC_STATES, x, strict=True)),
-                               covariance=cov.reshape(-1))}
+        return {KALMAN: m.maker(m.HYDRAULIC_ESTIMATE)(t, **dict(zip(HYDRAULIC_STATES, x.tolist(), strict=True)),
+                                                      covariance=cov.reshape(-1))}
 
     def diagnostics(self) -> dict[str, Any]:
         out = super().diagnostics()

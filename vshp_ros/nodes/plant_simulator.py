@@ -299,8 +299,7 @@ class PlantSimulator(Node):
         x, p = self.x, self.shared.plant
         dx, out = self.model.rates(x, self.p_g, self.g_ref)
         self._slope = (x, self.p_g, self.g_ref, dx)
-        truth = dict(g=x[G], h_st=x[H_ST], h=out.h, p_m=out.p_m, omega=x[OMEGA], p_g=self.p_g)
-        meas = dict(truth)
+        meas = dict(g=x[G], h_st=x[H_ST], h=out.h, p_m=out.p_m, omega=x[OMEGA], p_g=self.p_g)
         noise = self.own.noise
         if noise.enabled:
             for key in meas:
