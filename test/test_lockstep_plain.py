@@ -2,8 +2,8 @@
 its plain form (the runtime's publish(), the input checks' field walk, the attribute walk for
 a message's scalars, a header per message, every topic taken apart, _fmt_cell per CSV cell,
 the plant's first RK4 slope computed afresh each tick rather than taken from its publish,
-scipy.linalg.expm itself in the discretisation, numpy.linalg.inv itself in the filter) writes the same timeseries.csv and the same
-metrics as the run as it is."""
+scipy.linalg.expm itself in the discretisation, numpy.linalg.inv itself in the filter) writes
+the same timeseries.csv and the same metrics as the run as it is."""
 
 from __future__ import annotations
 
