@@ -108,6 +108,13 @@ def local_cluster():
 def sweep(cluster: bool) -> None:
     from vshp_ros.studies import designs, governor_tradeoff, load_settings
 
+    if cluster:
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            print("  (no Dask here: the LocalCluster run is left out; pip install '.[cluster]' for it)")
+            cluster = False
+
     st = load_settings()
     n = len(designs(st.grid(coarse=True)))
     ways: dict[str, dict] = {"--jobs 1": {"jobs": 1}, "--jobs 2": {"jobs": 2}}
