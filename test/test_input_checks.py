@@ -76,3 +76,26 @@ def test_a_bad_field_is_named_and_the_limits_hold():
     assert check(msg) == "omega = 2.0 outside [0.5, 1.5]"
     msg.g = math.inf
     assert check(msg) == "g = inf"  # the first field in definition order
+
+
+@pytest.mark.parametrize("typename", TYPES)
+def test_every_type_has_the_fast_test_of_a_good_message(typename):
+    """The generated check first tests the whole message in one expression (input_checks._all_good);
+    without it every good message would take the field walk."""
+    import dataclasses
+
+    from vshp_ros.nodes.input_checks import _all_good
+
+    cls = type(sample(typename))
+    names = [f.name for f in dataclasses.fields(cls)]
+    for limits in port_limits():
+        assert _all_good(cls, names, limits, {}), (typename, limits)
+
+
+def test_a_good_message_whose_float_sum_overflows_is_still_good():
+    """The fast test sums the unbounded floats: a sum that overflows falls to the field walk."""
+    msg = m.make(m.SETPOINTS, 1.0, p_g_ref=1e308, g_ref=1e308)
+    check = message_check(type(msg), {})
+    assert check(msg) is None and check_message(msg, {}) is None
+    msg.g_ref = math.inf
+    assert check(msg) == check_message(msg, {}) == "g_ref = inf"

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from .. import messages as m
+
 Limits = Mapping[str, tuple[float, float]]
 
 
@@ -77,6 +79,11 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
     lines = ["def check(msg):",
              "    if len(msg.__dict__) != _n:",  # not the class's own fields: the general walk
              "        return _plain(msg, _limits)"]
+    fast = _all_good(cls, names, bounds, env)
+    if fast:  # every field as its type declares and within bounds: no problem, without the walk below
+        lines += [f"    {', '.join(f'v{i}' for i in range(len(names)))}, = {', '.join(f'msg.{n}' for n in names)},",
+                  f"    if {fast}:",
+                  "        return None"]
     for i, name in enumerate(names):
         lines += [f"    v = msg.{name}",
                   "    if type(v) is float:",
@@ -100,3 +107,50 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
     lines.append("    return None")
     exec(compile("\n".join(lines) + "\n", f"<check {cls.__name__}>", "exec"), env)  # field names only
     return env["check"]
+
+
+def _all_good(cls: type, names: list[str], bounds: Mapping[str, tuple[float, float]], env: dict[str, Any]) -> str:
+    """The generated check's first test, as the source of one expression over v0, v1, ... (the
+    fields in order): true only when the field walk would find no problem, so that a good
+    message, nearly every one, costs a type test per field, one comparison per bounded field
+    and one isfinite of a sum; the walk then runs only for a message with a problem, to name
+    its first one. Every field must have the type its .msg declares: a float (within finite
+    bounds, which proves it finite, or else part of the sum: a finite sum has no NaN or Inf
+    term), an int within its bounds, a str, a bool, a float array without bounds (its sum in the
+    sum), the header anything but a float, a field the .msg does not declare a str. "" (no fast test) for any other field or class."""
+    try:
+        specs = {name: (base, size) for name, base, size in m._field_specs(cls.__msgtype__)}
+    except (AttributeError, KeyError, TypeError):
+        return ""
+    terms, summed = [], []
+    for i, name in enumerate(names):
+        v, bound = f"v{i}", bounds.get(name)
+        if name == "header":
+            terms.append(f"type({v}) is not float")
+            continue
+        if name not in specs:  # rosbags' own __msgtype__ (a str: no problem either way)
+            terms.append(f"type({v}) is str")
+            continue
+        base, size = specs[name]
+        if bound is not None:
+            env[f"_lo{i}"], env[f"_hi{i}"] = bound
+        if size is None and base.startswith("float"):
+            terms.append(f"type({v}) is float")
+            if bound is not None:
+                terms.append(f"_lo{i} <= {v} <= _hi{i}")
+            if bound is None or not (math.isfinite(bound[0]) and math.isfinite(bound[1])):
+                summed.append(v)
+        elif size is None and base in ("string", "wstring", "bool"):
+            terms.append(f"type({v}) is {'bool' if base == 'bool' else 'str'}")
+        elif size is None and base.startswith(("int", "uint", "byte", "char", "octet")):
+            terms.append(f"type({v}) is int")
+            if bound is not None:
+                terms.append(f"_lo{i} <= {v} <= _hi{i}")
+        elif size is not None and base.startswith("float") and bound is None:
+            terms.append(f"type({v}) is _ndarray and {v}.dtype == _f64 and {v}.ndim == 1")
+            summed.append(f"_sum({v}.tolist())")
+        else:
+            return ""
+    if summed:
+        terms.append(f"_isfinite({' + '.join(summed)})")
+    return " and ".join(terms)
