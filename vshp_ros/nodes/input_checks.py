@@ -117,7 +117,8 @@ def _all_good(cls: type, names: list[str], bounds: Mapping[str, tuple[float, flo
     its first one. Every field must have the type its .msg declares: a float (within finite
     bounds, which proves it finite, or else part of the sum: a finite sum has no NaN or Inf
     term), an int within its bounds, a str, a bool, a float array without bounds (its sum in the
-    sum), the header anything but a float, a field the .msg does not declare a str. "" (no fast test) for any other field or class."""
+    sum), the header anything but a float, a field the .msg does not declare a str. "" (no
+    fast test) for any other field or class."""
     try:
         specs = {name: (base, size) for name, base, size in m._field_specs(cls.__msgtype__)}
     except (AttributeError, KeyError, TypeError):
