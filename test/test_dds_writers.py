@@ -73,3 +73,30 @@ def test_instance_handles_are_compared_unsigned():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                          env={**os.environ, "PYTHONPATH": str(REPO)})
     assert res.stdout.split() == ["15411954310263633215", "15411954310263633215", "7"], res.stderr
+
+
+def test_a_writer_first_seen_without_its_run_is_looked_up_again_while_matched():
+    # the likely path of a CI failure of the test above ([None]): the first lookup of a matched
+    # writer gave no run (its USER_DATA not there yet) and that None was kept for good
+    code = """
+import json
+from types import SimpleNamespace
+from cyclonedds.core import Policy
+from vshp_ros.transport.dds.participant import _GONE, _matched_runs
+def endpoint(user_data):
+    qos = {Policy.Userdata: SimpleNamespace(data=user_data)} if user_data else {}
+    return SimpleNamespace(qos=qos, key="guid-7")
+answers = [endpoint(None), endpoint(b"vshp_run=run42;")]  # no run yet, then the run
+lookups = []
+def lookup(h):
+    lookups.append(h)
+    return answers.pop(0)
+cache, guids = {}, {}
+seen = [_matched_runs([7], lookup, cache, guids)[0][1] for _ in range(4)]
+print(json.dumps([None if r is _GONE else r for r in seen] + [len(lookups), guids[7]]))
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    # None at first, the run once it is there, and then kept without asking again
+    assert json.loads(res.stdout.strip().splitlines()[-1]) == [None, "run42", "run42", "run42", 2, "guid-7"], \
+        res.stderr

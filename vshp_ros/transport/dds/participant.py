@@ -105,16 +105,20 @@ _GONE = object()  # a matched endpoint whose data DDS no longer has
 def _matched_runs(handles: list[int], lookup: Any, cache: dict[int, str | None],
                   guids: dict[int, str] | None = None) -> list[tuple[int, Any]]:
     """(instance handle, the run id it announces, or _GONE) of each matched endpoint; the
-    runs (and GUIDs) are looked up once per endpoint and kept in `cache` (and `guids`)."""
+    runs (and GUIDs) are looked up once per endpoint and kept in `cache` (and `guids`). An
+    endpoint that announced no run is looked up again on every call while it stays matched,
+    so that a run seen late (USER_DATA missing from the first lookup) replaces the None a
+    sample's lookup may have cached: a writer of the run, once known, stays known after it
+    leaves (test_dds_writers)."""
     out: list[tuple[int, Any]] = []
     for h in map(_handle, handles):
-        if h not in cache:
+        if cache.get(h) is None:
             try:
                 ep = lookup(h)
             except Exception:
                 ep = None
             if ep is None:
-                out.append((h, _GONE))
+                out.append((h, cache.get(h, _GONE)))
                 continue
             cache[h] = _run_of_endpoint(ep)
             if guids is not None:
