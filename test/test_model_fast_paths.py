@@ -246,3 +246,81 @@ def test_expm_dense_runs_scipys_kernels_on_the_filters_and_the_mpcs_matrices(sha
         block = np.zeros((6, 6))
         block[:4, :4], block[:4, 4:] = a, b
         assert np.array_equal(f, expm(block * 0.02)[:4, :4]) and np.array_equal(g, expm(block * 0.02)[:4, 4:])
+
+
+class _ScanGuard:
+    """models.servo.ServoReferenceGuard.apply as written before WindowExtremes: a scan of the
+    window's values every call."""
+
+    def __init__(self, g_min, g_max, rate, window_s, g_0):
+        self.g_min, self.g_max, self.dg_max, self.window_s = g_min, g_max, rate * window_s, window_s
+        self.history, self.g_ref = [], min(g_max, max(g_min, g_0))
+
+    def apply(self, t, g_wanted):
+        from vshp_ros.models.timebase import TIME_TOL_S
+
+        g = min(self.g_max, max(self.g_min, g_wanted))
+        hist = self.history
+        if not hist:
+            hist.append((t, self.g_ref))
+        while hist and t - hist[0][0] >= self.window_s - TIME_TOL_S:
+            hist.pop(0)
+        if hist:
+            values = [v for _, v in hist]
+            g = min(min(values) + self.dg_max, max(max(values) - self.dg_max, g))
+        hist.append((t, g))
+        self.g_ref = g
+        return g
+
+
+def test_the_servo_guard_with_window_extremes_equals_the_scan_of_its_window():
+    from vshp_ros.models.servo import ServoReferenceGuard
+
+    rng = np.random.default_rng(2)
+    fast, scan = ServoReferenceGuard(0.1, 1.3, 0.2, 0.2, 0.7), _ScanGuard(0.1, 1.3, 0.2, 0.2, 0.7)
+    t, limited = 0.0, 0
+    for _ in range(5000):
+        t += float(rng.choice([0.01, 0.01, 0.02, 0.005, 0.3]))  # ticks, late ticks, a gap beyond the window
+        wanted = float(rng.choice([scan.g_ref + rng.normal(0.0, 0.01), rng.uniform(-0.5, 2.0)]))
+        got, want = fast.apply(t, wanted), scan.apply(t, wanted)
+        assert got == want
+        limited += got != min(1.3, max(0.1, wanted))
+    assert fast.rate_limited == limited > 100  # the rate limit acted, often
+
+
+def test_the_applied_rate_guard_with_window_extremes_equals_the_scan_of_its_window():
+    from vshp_ros.control.fallback import AppliedRateGuard
+    from vshp_ros.models.timebase import REL_TOL, TIME_TOL_S
+
+    class ScanGuard(AppliedRateGuard):  # apply() as written before WindowExtremes
+        def apply(self, t, g_wanted):
+            t = round(t * 1e9) * 1e-9
+            g = g_wanted
+            if self.set_at is not None:
+                t_set, g_set = self.set_at
+                step = self.rate * max(t - t_set, 0.0)
+                if abs(g - g_set) > step * (1 + REL_TOL):
+                    g = g_set + math.copysign(step * (1 - REL_TOL), g - g_set)
+            hist = self.scanned = getattr(self, "scanned", [])
+            while hist and t - hist[0][0] >= self.window_s - TIME_TOL_S:
+                hist.pop(0)
+            if hist:
+                lo_v, hi_v = min(v for _, v in hist), max(v for _, v in hist)
+                dg = self.rate * self.window_s
+                if max(hi_v, g) - min(lo_v, g) > dg * (1 + REL_TOL):
+                    g = min(lo_v + dg * (1 - REL_TOL), max(hi_v - dg * (1 - REL_TOL), g))
+            hist.append((t, g))
+            if self.set_at is None or g != self.set_at[1]:
+                self.set_at = (t, g)
+            return g
+
+    rng = np.random.default_rng(4)
+    fast, scan = AppliedRateGuard(0.2, 0.2), ScanGuard(0.2, 0.2)
+    t, changed = 0.0, 0
+    for _ in range(5000):
+        t += float(rng.choice([0.02, 0.02, 0.2, 0.01, 0.5]))
+        wanted = 0.7 + float(rng.normal(0.0, 0.05))
+        got = fast.apply(t, wanted)
+        assert got == scan.apply(t, wanted)
+        changed += got != wanted
+    assert changed > 100

@@ -14,9 +14,9 @@ moves at most rate x (time since the g* in force was set) from it, whoever reque
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
+from ..models.servo import WindowExtremes
 from ..models.timebase import REL_TOL, TIME_TOL_S
 
 MPC, FALLBACK = "mpc", "fallback"
@@ -115,7 +115,7 @@ class AppliedRateGuard:
 
     def __init__(self, rate_max_per_s: float, window_s: float):
         self.rate, self.window_s = rate_max_per_s, window_s
-        self.history: deque[tuple[float, float]] = deque()  # (t, g) applied within the window
+        self.window = WindowExtremes(window_s)  # the g applied within the window
         self.set_at: tuple[float, float] | None = None  # (t, g): when the g* in force was set
         self.limited = 0
 
@@ -127,16 +127,15 @@ class AppliedRateGuard:
             step = self.rate * max(t - t_set, 0.0)
             if abs(g - g_set) > step * (1 + REL_TOL):  # beyond the limit: to just inside it
                 g = g_set + math.copysign(step * (1 - REL_TOL), g - g_set)
-        hist = self.history
-        while hist and t - hist[0][0] >= self.window_s - TIME_TOL_S:
-            hist.popleft()
-        if hist:
-            lo_v, hi_v = min(v for _, v in hist), max(v for _, v in hist)
+        win = self.window
+        win.expire(t)
+        if win:
+            lo_v, hi_v = win.min(), win.max()
             dg = self.rate * self.window_s
             if max(hi_v, g) - min(lo_v, g) > dg * (1 + REL_TOL):
                 g = min(lo_v + dg * (1 - REL_TOL), max(hi_v - dg * (1 - REL_TOL), g))
         self.limited += g != g_wanted
-        hist.append((t, g))
+        win.append(t, g)
         if self.set_at is None or g != self.set_at[1]:
             self.set_at = (t, g)
         return g
