@@ -49,7 +49,7 @@ def expm_dense(a: np.ndarray) -> np.ndarray:
     directly, without expm's argument handling, which costs more than the kernels on the small
     matrices of the filter and the MPC (each called every step). A triangular or diagonal
     matrix, or a scipy without these kernels, goes to `scipy.linalg.expm` itself.
-    test/test_discretise.py checks the two agree bit for bit.
+    test/test_model_fast_paths.py checks the two agree bit for bit.
     """
     n = a.shape[0]
     if pick_pade_structure is None or a.dtype != np.float64 or not _neither_triangular(a):

@@ -48,19 +48,17 @@ def jacobians(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> Linearisation:
     Linearisation
     """
     a, b = hyd.state_jacobians(x, u, p)
-    c, dpm_domega = _output_rows(x, u, p)
+    dh_dx, dpm_dx, dpm_domega = hyd.output_jacobians(x, u, p)
     d = np.zeros((4, len(hyd.INPUTS)))
     d[3, OMEGA] = dpm_domega
-    return Linearisation(a=a, b=b, c=c, d=d)
+    return Linearisation(a=a, b=b, c=_measurement_matrix(dh_dx, dpm_dx), d=d)
 
 
 def measurement(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> tuple[np.ndarray, np.ndarray]:
     """(y, C) at (x, u): `outputs` and `jacobians`' C, what the extended filter's update needs
     (without A, B and D), in one pass (models.hydraulics.outputs_and_slopes)."""
     h, p_m, dh_dx, dpm_dx, _ = hyd.outputs_and_slopes(x, u[OMEGA], p)
-    c = _MEASURED_ROWS.copy()
-    c[2], c[3] = dh_dx, dpm_dx
-    return np.array([x[G], x[H_ST], h, p_m]), c
+    return np.array([x[G], x[H_ST], h, p_m]), _measurement_matrix(dh_dx, dpm_dx)
 
 
 def _measured_rows() -> np.ndarray:
@@ -73,9 +71,8 @@ def _measured_rows() -> np.ndarray:
 _MEASURED_ROWS = _measured_rows()  # C's rows of the directly measured states; rows 2, 3 are filled per point
 
 
-def _output_rows(x: np.ndarray, u: np.ndarray, p: PlantSettings) -> tuple[np.ndarray, float]:
-    """C = dy/dx (rows g, h_st, h, P_m) and dP_m/domega at (x, u)."""
-    dh_dx, dpm_dx, dpm_domega = hyd.output_jacobians(x, u, p)
+def _measurement_matrix(dh_dx: np.ndarray, dpm_dx: np.ndarray) -> np.ndarray:
+    """C = dy/dx, rows g, h_st, h, P_m."""
     c = _MEASURED_ROWS.copy()
     c[2], c[3] = dh_dx, dpm_dx
-    return c, dpm_domega
+    return c

@@ -39,7 +39,7 @@ def governor_block(gov: GovernorSettings, first: int, n_units: int) -> GovernorB
     the unit's connected share): one call of straight-line code, generated once per grid, since
     the plant's right-hand side calls it eight times a tick. It computes what `governor_rates`
     computes, operation by operation, and sums the weighted powers in the units' order
-    (test/test_plant_physics.py checks it bit for bit)."""
+    (test/test_model_fast_paths.py checks the plant's rates bit for bit)."""
     t_2 = gov.t_r_s * gov.r_t / gov.r_p
     lead = gov.t_r_s / t_2
     env = {"t_2": t_2, "lead": lead, "lag": 1.0 - lead, "t_g": gov.t_g_s, "half_t_w": 0.5 * gov.t_w_s}

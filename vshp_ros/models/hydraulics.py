@@ -164,13 +164,8 @@ def state_jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) ->
 
 def output_jacobians(x: Sequence[float], u: Sequence[float], p: PlantSettings) -> tuple[np.ndarray, np.ndarray, float]:
     """(dh/dx of eq. (2), dP_m/dx of eq. (3), dP_m/domega of eq. (3)) at (x, u): what a
-    measurement update needs, `jacobians` without A and B."""
-    g, q, q_hr = float(x[G]), float(x[Q]), float(x[Q_HR])
-    c = _constants(p)
-    throttle = c.two_f_0 * abs(q_hr - q)
-    dh_q = -throttle - c.two_f_p1 * abs(q)
-    dpm_dq, dpm_dg, dpm_domega = power_slopes(q, g, float(u[OMEGA]), p)
-    return np.array([0.0, dh_q, throttle, 1.0]), np.array([dpm_dg, dpm_dq, 0.0, 0.0]), dpm_domega
+    measurement update needs, `jacobians` without A and B (from `outputs_and_slopes`)."""
+    return outputs_and_slopes(x, u[OMEGA], p)[2:]
 
 
 def outputs_and_slopes(x: Sequence[float], omega: float,
@@ -180,7 +175,7 @@ def outputs_and_slopes(x: Sequence[float], omega: float,
 
     The same operations as those functions (models.waterway, models.turbine, `power_slopes`)
     on the same values, with the constants taken once and the inlet angle's sine and cosine
-    shared; test/test_hydraulics.py checks it against them bit for bit."""
+    shared; test/test_model_fast_paths.py checks it against them bit for bit."""
     g, q, q_hr, h_st = float(x[G]), float(x[Q]), float(x[Q_HR]), float(x[H_ST])
     omega = float(omega)
     c = _constants(p)

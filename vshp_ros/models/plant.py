@@ -85,7 +85,7 @@ class PlantModel:
         reads no settings attribute, builds no intermediate list and no dataclass. It computes
         exactly what the component functions compute, operation by operation (models.servo,
         models.waterway, models.turbine, models.generator, models.grid, models.optimal_speed):
-        test/test_plant_physics.py checks it against their composition bit for bit.
+        test/test_model_fast_paths.py checks it against their composition bit for bit.
 
         Returns (dx/dt, h, P_m, rocof, omega*, dP_units); the grid's load, inertia and unit
         weights are read at each call (events change them)."""

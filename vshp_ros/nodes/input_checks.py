@@ -95,10 +95,6 @@ def _generated(cls: type, limits: tuple[tuple[str, tuple[float, float]], ...]) -
                       f"            return f'{name} = {{v}} outside [{{_lo{i}}}, {{_hi{i}}}]'"]
         if name == "header":  # check_field: a header that is not a float has no problem
             continue
-        if name not in bounds:  # a float array whose sum is finite has no NaN or Inf: nothing to walk
-            lines += ["    elif (type(v) is _ndarray and v.dtype == _f64 and v.ndim == 1",
-                      "          and _isfinite(_sum(v.tolist()))):",
-                      "        pass"]
         # check_field: a str or a bool has no problem (others, subclasses too, go through it)
         lines += ["    elif type(v) is not str and type(v) is not bool:",
                   f"        p = _field({name!r}, v, _limits)",

@@ -134,7 +134,8 @@ class PlantSimulator(Node):
         self._trip_msgs: list[Any] = []
         self.extremes = {k: [math.inf, -math.inf] for k in ("omega", "h_st", "p_g")}  # over the run, for reports
         #: (x, P_g, g*, dx/dt) of the newest `publish`: the next integration's first slope when it
-        #: starts from that very point (the grid unchanged in between); None once used or stale
+        #: starts from that very point (publish ends a step, after its grid events: the next
+        #: integration starts on the same grid); None once used
         self._slope: tuple[list[float], float, float, list[float]] | None = None
 
     def _apply_commands(self, inputs: Mapping[str, Any]) -> None:
@@ -171,7 +172,6 @@ class PlantSimulator(Node):
             else:
                 net.trip(e.target, e.value_mw, e.fraction)
             h_grid = net.h_sys() * self.shared.grid.s_sys_mva / self.shared.plant.rating.s_v_mva
-            self._slope = None  # the grid changed
             fired.append(m.make(m.GRID_EVENT, t, kind=e.kind, target=e.target, value=e.value_mw,
                                 fraction=e.fraction, h_grid=h_grid))
         return fired
